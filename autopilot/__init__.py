@@ -1,0 +1,1 @@
+"""The flight controller: the seed's sliding-mode cascade on unit quaternions."""

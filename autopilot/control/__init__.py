@@ -1,0 +1,1 @@
+"""The cascade's stages, each a pure class (state and setpoint in, command out)."""

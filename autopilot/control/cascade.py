@@ -1,0 +1,125 @@
+"""The whole cascade at its fixed rates: position SMC -> thrust/attitude -> attitude SMC -> mixer.
+
+``Cascade`` is pure: it is stepped once per attitude period with the measured state and the
+current position setpoint, and returns the four rotor commands. It has no clock of its own:
+the tick count it is given (attitude periods since start) is its time, so the multi-rate timing
+is exact whatever drives it (the in-process runner, or the autopilot process on the plant's
+clock). The position stage runs on every ``attitude_hz // position_hz``-th tick.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from autopilot.control.attitude_reference import (DesiredRateEstimator, ThrustAttitudeExtraction,
+                                                  propagate)
+from autopilot.control.attitude_smc import AttitudeSMC, AttitudeSMCOutput
+from autopilot.control.position_smc import PositionSMC, PositionSMCOutput
+from autopilot.control.types import AttitudeLaw, AttitudeReference, PositionSetpoint, VehicleState
+from autopilot.mixer import Mixer
+from autopilot.vec import Vec3
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """Every number the cascade uses. Units in the names; (3,) tuples are diagonals.
+
+    The model the controller assumes (mass, gravity, inertia, rotor geometry) is part of it:
+    the plant has its own copy, so a mismatch between the two is a scenario option.
+    """
+
+    mass_kg: float
+    gravity_m_s2: float
+    inertia_kg_m2: Vec3
+    arm_length_m: float
+    yaw_moment_coeff_m: float
+    k1: float
+    k2: float
+    rho1: float
+    eps1: float
+    lambda_1_s: Vec3
+    k_omega_Nms: Vec3
+    rho2_Nm: float
+    eps2_rad_s: float
+    k_q_Nm: float
+    attitude_law: AttitudeLaw = AttitudeLaw.CONSISTENT
+    rate_feedforward: bool = True
+    position_hz: int = 100
+    attitude_hz: int = 500
+
+
+def check_rate_ratio(fast_name: str, fast_hz: int, slow_name: str, slow_hz: int) -> int:
+    """Return fast/slow, or raise ValueError when it is not a positive whole number."""
+    if not isinstance(fast_hz, int) or not isinstance(slow_hz, int) or fast_hz <= 0 or slow_hz <= 0:
+        raise ValueError(f"{fast_name}={fast_hz!r} and {slow_name}={slow_hz!r} must be positive "
+                         "whole numbers of hertz")
+    if fast_hz % slow_hz:
+        raise ValueError(f"{fast_name}={fast_hz} is not an integer multiple of "
+                         f"{slow_name}={slow_hz}: every loop must run on whole ticks of the "
+                         "faster one")
+    return fast_hz // slow_hz
+
+
+@dataclass
+class CascadeOutput:
+    """What one attitude step produced (for telemetry and metrics).
+
+    rotor_thrust_N : (4,) commands. thrust_N : u1. torque_Nm : (3,) τ. reference : the outer
+    loop's latest output. desired_attitude : Q_d at this tick (propagated). position : the
+    latest position-stage output. attitude : this step's attitude-stage output.
+    """
+
+    rotor_thrust_N: tuple[float, float, float, float]
+    thrust_N: float
+    torque_Nm: Vec3
+    reference: AttitudeReference
+    desired_attitude: tuple[float, float, float, float]
+    position: PositionSMCOutput
+    attitude: AttitudeSMCOutput
+    position_updated: bool = field(default=False)
+
+
+class Cascade:
+    """The SMC cascade. ``step(tick, state, setpoint)`` once per attitude period."""
+
+    def __init__(self, config: ControllerConfig) -> None:
+        self.config = config
+        self.position_divider = check_rate_ratio("attitude_hz", config.attitude_hz,
+                                                 "position_hz", config.position_hz)
+        self.attitude_period_s = 1.0 / config.attitude_hz
+        self.position = PositionSMC(config.mass_kg, config.gravity_m_s2, config.k1, config.k2,
+                                    config.rho1, config.eps1)
+        self.extraction = ThrustAttitudeExtraction()
+        self.rates = DesiredRateEstimator(config.rate_feedforward)
+        self.attitude = AttitudeSMC(config.inertia_kg_m2, config.lambda_1_s, config.k_omega_Nms,
+                                    config.rho2_Nm, config.eps2_rad_s, config.k_q_Nm,
+                                    config.attitude_law)
+        self.mixer = Mixer(config.arm_length_m, config.yaw_moment_coeff_m)
+        self._reference: AttitudeReference | None = None
+        self._position_out: PositionSMCOutput | None = None
+
+    def reset(self, state: VehicleState) -> None:
+        """Forget the past (references, differencing): start as if switched on in ``state``."""
+        self.extraction.reset(state.attitude)
+        self.rates.reset()
+        self._reference = None
+        self._position_out = None
+
+    def step(self, tick: int, state: VehicleState, setpoint: PositionSetpoint) -> CascadeOutput:
+        """Run the stages due at attitude tick ``tick`` (time = tick / attitude_hz)."""
+        time_s = tick * self.attitude_period_s
+        updated = False
+        if self._reference is None or tick % self.position_divider == 0:
+            self._position_out = self.position.update(state, setpoint)
+            thrust, q_d = self.extraction.update(self._position_out.force_N, setpoint.yaw_rad)
+            self._reference = self.rates.update(time_s, q_d, thrust)
+            updated = True
+        reference = self._reference
+        q_d = propagate(reference, time_s)
+        att = self.attitude.update(state.attitude, state.body_rate_rad_s, q_d,
+                                   reference.body_rate_rad_s, reference.body_accel_rad_s2)
+        rotors = self.mixer.mix(reference.thrust_N, att.torque_Nm)
+        return CascadeOutput(rotor_thrust_N=rotors, thrust_N=reference.thrust_N,
+                             torque_Nm=att.torque_Nm, reference=reference, desired_attitude=q_d,
+                             position=self._position_out, attitude=att,  # type: ignore[arg-type]
+                             position_updated=updated)

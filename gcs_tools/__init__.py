@@ -1,0 +1,1 @@
+"""Ground-station tools that command the autopilot over MAVLink."""

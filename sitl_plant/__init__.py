@@ -1,0 +1,1 @@
+"""The simulated vehicle: the seed's quadrotor model, its actuators, disturbances and ground."""

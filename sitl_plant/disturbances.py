@@ -1,0 +1,128 @@
+"""External disturbances: plug-ins with one interface.
+
+A disturbance is any object with ``wrench(time_s) -> (force_N, torque_Nm)``: δ_F (3,) in the
+inertial NED frame, added to m p̈, and δ_τ (3,) in the body FRD frame, added to J Ω̇, as in the
+seed's model. Built-in kinds (the ``[disturbance]`` table of a scenario):
+
+- ``none``: zero.
+- ``seed``: the seed's δ_F(t) = (0.1 sin(0.1πt), 0.2 sin(0.1πt), 0.3 sin(0.2πt)) N and
+  δ_τ(t) = (0.1 sin(0.1πt), 0.2 cos(0.1πt), 0.3 sin(0.2πt)) N·m, exactly.
+- ``sinusoids``: user-defined sums of a sin(ω t + φ) + offset per axis, given as data.
+- ``python``: user code, ``callable = "package.module:function"``, a function of t returning
+  (force, torque).
+
+Every kind takes ``scale`` (default 1), multiplying both force and torque. Nothing here draws
+random numbers; a random disturbance plug-in must take a seeded ``numpy.random.Generator``.
+"""
+
+from __future__ import annotations
+
+import importlib
+import math
+from dataclasses import dataclass
+from typing import Callable, Protocol
+
+from autopilot.vec import ZERO, Vec3, as_vec3
+
+Wrench = tuple[Vec3, Vec3]
+
+
+class Disturbance(Protocol):
+    def wrench(self, time_s: float) -> Wrench: ...
+
+
+class NoDisturbance:
+    def wrench(self, time_s: float) -> Wrench:
+        return ZERO, ZERO
+
+
+class SeedDisturbance:
+    """The seed's δ_F(t), δ_τ(t), times ``scale``."""
+
+    def __init__(self, scale: float = 1.0) -> None:
+        self.scale = float(scale)
+
+    def wrench(self, time_s: float) -> Wrench:
+        s1 = math.sin(0.1 * math.pi * time_s)
+        c1 = math.cos(0.1 * math.pi * time_s)
+        s2 = math.sin(0.2 * math.pi * time_s)
+        k = self.scale
+        return (k * 0.1 * s1, k * 0.2 * s1, k * 0.3 * s2), (k * 0.1 * s1, k * 0.2 * c1, k * 0.3 * s2)
+
+
+@dataclass(frozen=True)
+class SinusoidTerm:
+    amplitude: float
+    angular_rate_rad_s: float
+    phase_rad: float = 0.0
+
+
+class Sinusoids:
+    """Per axis: offset + Σ a sin(ω t + φ). force_terms/torque_terms : 3 lists of SinusoidTerm."""
+
+    def __init__(self, force_terms, torque_terms, force_offset_N: Vec3 = ZERO,
+                 torque_offset_Nm: Vec3 = ZERO, scale: float = 1.0) -> None:
+        self.force_terms = [list(axis) for axis in force_terms]
+        self.torque_terms = [list(axis) for axis in torque_terms]
+        if len(self.force_terms) != 3 or len(self.torque_terms) != 3:
+            raise ValueError("sinusoids: force and torque need one list of terms per axis (3)")
+        self.force_offset_N = force_offset_N
+        self.torque_offset_Nm = torque_offset_Nm
+        self.scale = float(scale)
+
+    @staticmethod
+    def _axis(terms, offset: float, t: float) -> float:
+        return offset + sum(c.amplitude * math.sin(c.angular_rate_rad_s * t + c.phase_rad)
+                            for c in terms)
+
+    def wrench(self, time_s: float) -> Wrench:
+        k = self.scale
+        force = tuple(k * self._axis(self.force_terms[i], self.force_offset_N[i], time_s)
+                      for i in range(3))
+        torque = tuple(k * self._axis(self.torque_terms[i], self.torque_offset_Nm[i], time_s)
+                       for i in range(3))
+        return force, torque  # type: ignore[return-value]
+
+
+class PythonDisturbance:
+    """Wraps a user function ``f(time_s) -> (force (3,), torque (3,))``."""
+
+    def __init__(self, function: Callable[[float], tuple], scale: float = 1.0) -> None:
+        self.function = function
+        self.scale = float(scale)
+
+    def wrench(self, time_s: float) -> Wrench:
+        force, torque = self.function(time_s)
+        k = self.scale
+        f = as_vec3(force, "disturbance force")
+        t = as_vec3(torque, "disturbance torque")
+        return (k * f[0], k * f[1], k * f[2]), (k * t[0], k * t[1], k * t[2])
+
+
+def _terms(config: dict, key: str) -> list[list[SinusoidTerm]]:
+    axes = config.get(key, [[], [], []])
+    return [[SinusoidTerm(float(t["amplitude"]), float(t["angular_rate_rad_s"]),
+                          float(t.get("phase_rad", 0.0))) for t in axis] for axis in axes]
+
+
+def from_config(config: dict) -> Disturbance:
+    """Build a disturbance from a scenario's ``[disturbance]`` table."""
+    kind = config.get("kind", "none")
+    scale = float(config.get("scale", 1.0))
+    if kind == "none":
+        return NoDisturbance()
+    if kind == "seed":
+        return SeedDisturbance(scale)
+    if kind == "sinusoids":
+        return Sinusoids(_terms(config, "force_N"), _terms(config, "torque_Nm"),
+                         as_vec3(config.get("force_offset_N", ZERO), "force_offset_N"),
+                         as_vec3(config.get("torque_offset_Nm", ZERO), "torque_offset_Nm"), scale)
+    if kind == "python":
+        target = str(config.get("callable", ""))
+        module_name, _, attr = target.partition(":")
+        if not module_name or not attr:
+            raise ValueError(f"disturbance callable must be 'module:function', got {target!r}")
+        function = getattr(importlib.import_module(module_name), attr)
+        return PythonDisturbance(function, scale)
+    raise ValueError(f"unknown disturbance kind {kind!r} "
+                     "(expected 'none', 'seed', 'sinusoids' or 'python')")

@@ -1,0 +1,122 @@
+"""Figures of a run, computed from its samples, and the table of the seed's claims.
+
+Every figure is a float in SI units, or None where a level is never reached. "after X s" means
+over the samples with t ≥ X. "below L from" is the earliest sample time after which the signal
+stays below L to the end of the run. Step figures are over consecutive attitude steps.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+METRIC_KEYS = (
+    "max_pos_err_after_3s_m", "rms_pos_err_after_5s_m", "pos_err_below_1mm_from_s",
+    "eta_err_below_1e-2_from_s", "q_e_final", "u1_min_N", "u1_max_N", "tau_max_after_3s_Nm",
+    "tau_step_rms_after_3s_Nm", "u1_step_rms_after_3s_N", "sim_time_s", "wall_time_s",
+    "transport", "scenario",
+)
+
+
+def below_from(time_s: np.ndarray, signal: np.ndarray, level: float) -> float | None:
+    """Earliest t after which ``signal`` stays below ``level``; None if it ends above it."""
+    above = np.flatnonzero(~(signal < level))
+    if above.size == 0:
+        return float(time_s[0])
+    last = above[-1]
+    if last == signal.size - 1:
+        return None
+    return float(time_s[last + 1])
+
+
+def compute_metrics(samples: dict[str, np.ndarray], *, wall_time_s: float, transport: str,
+                    scenario: str) -> dict:
+    t = samples["time_s"]
+    pos_err = np.linalg.norm(samples["position_m"] - samples["target_m"], axis=1)
+    eta = np.linalg.norm(samples["eta_e"], axis=1)
+    tau = samples["torque_Nm"]
+    u1 = samples["thrust_N"]
+    after3 = t >= 3.0
+    after5 = t >= 5.0
+    # step k compares sample k with k-1; keep the steps that end after 3 s
+    step_after3 = after3[1:]
+    tau_steps = np.linalg.norm(np.diff(tau, axis=0), axis=1)[step_after3]
+    u1_steps = np.abs(np.diff(u1))[step_after3]
+
+    def fmax(x):
+        return float(np.max(x)) if x.size else None
+
+    def frms(x):
+        return float(np.sqrt(np.mean(np.square(x)))) if x.size else None
+
+    return {
+        "max_pos_err_after_3s_m": fmax(pos_err[after3]),
+        "rms_pos_err_after_5s_m": frms(pos_err[after5]),
+        "pos_err_below_1mm_from_s": below_from(t, pos_err, 1e-3),
+        "eta_err_below_1e-2_from_s": below_from(t, eta, 1e-2),
+        "q_e_final": float(samples["q_e"][-1]),
+        "u1_min_N": float(np.min(u1)),
+        "u1_max_N": float(np.max(u1)),
+        "tau_max_after_3s_Nm": fmax(np.linalg.norm(tau[after3], axis=1)),
+        "tau_step_rms_after_3s_Nm": frms(tau_steps),
+        "u1_step_rms_after_3s_N": frms(u1_steps),
+        "sim_time_s": float(t[-1] - t[0]),
+        "wall_time_s": float(wall_time_s),
+        "transport": transport,
+        "scenario": scenario,
+    }
+
+
+@dataclass(frozen=True)
+class Claim:
+    """One of the seed's claims as an acceptance figure: metric <op> limit."""
+
+    key: str
+    op: str  # "<=" or ">="
+    limit: float
+    seed_says: str
+
+    def passed(self, metrics: dict) -> bool:
+        value = metrics.get(self.key)
+        if value is None:
+            return False
+        return value <= self.limit if self.op == "<=" else value >= self.limit
+
+
+SEED_CLAIMS = (
+    Claim("max_pos_err_after_3s_m", "<=", 1.0e-3, "position error ~1e-3 m ..."),
+    Claim("pos_err_below_1mm_from_s", "<=", 3.0, "... within about 2-3 s"),
+    Claim("eta_err_below_1e-2_from_s", "<=", 1.2, "eta_e near zero within about 1 s"),
+    Claim("q_e_final", ">=", 0.9999, "q_e converges to 1"),
+    Claim("tau_step_rms_after_3s_Nm", "<=", 0.1, "smooth torques (no chattering)"),
+    Claim("tau_max_after_3s_Nm", "<=", 1.0, "bounded torques"),
+)
+
+
+def claims_passed(metrics: dict) -> bool:
+    return all(c.passed(metrics) for c in SEED_CLAIMS)
+
+
+def format_value(value) -> str:
+    if value is None:
+        return "never"
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    return str(value)
+
+
+def claims_table(metrics: dict) -> str:
+    """The seed's claims beside the run's figures, with pass or fail, as a Markdown table."""
+    lines = ["| figure | this run | seed's claim | limit | result |",
+             "|---|---|---|---|---|"]
+    for c in SEED_CLAIMS:
+        lines.append(f"| `{c.key}` | {format_value(metrics.get(c.key))} | {c.seed_says} | "
+                     f"{c.op} {c.limit:g} | {'pass' if c.passed(metrics) else 'FAIL'} |")
+    others = [k for k in METRIC_KEYS if k not in {c.key for c in SEED_CLAIMS}]
+    lines.append("")
+    lines.append("| other figure | value |")
+    lines.append("|---|---|")
+    for k in others:
+        lines.append(f"| `{k}` | {format_value(metrics.get(k))} |")
+    return "\n".join(lines)

@@ -1,0 +1,227 @@
+"""Scenarios: one TOML file carries every number of a run.
+
+Built-in scenarios live in ``sitl_plant/scenarios/`` and are named by their stem (``seed``);
+any other path to a ``.toml`` file works too. A file may start from another with
+``base = "NAME"`` (a built-in name or a path relative to the file) and override any table or
+key; tables merge key by key. The tables:
+
+- ``duration_s``, ``description``
+- ``[plant]``: ``vehicle`` (a file in ``sitl_plant/vehicles``), ``actuator`` (ideal | quad_x),
+  ``physics_hz``, ``ground_z_m`` (NED z of the ground plane; the seed's is out of reach)
+- ``[controller]``: the gains (k1, k2, rho1, eps1, lambda_1_s, k_omega_Nms, rho2_Nm,
+  eps2_rad_s, k_q_Nm), ``attitude_law`` (consistent | printed), ``rate_feedforward``,
+  ``position_hz``, ``attitude_hz``; ``[controller.model]`` may override the mass and inertia the
+  controller assumes (a model mismatch), which default to the vehicle's
+- ``[trajectory]``: see ``autopilot.trajectory.from_config``
+- ``[disturbance]``: see ``sitl_plant.disturbances.from_config``
+- ``[initial]``: ``position_m``, ``velocity_m_s``, ``attitude_rpy_deg`` (roll, pitch, yaw),
+  ``body_rate_rad_s``
+
+The rates are checked when the scenario is loaded: physics_hz must be a whole multiple of
+attitude_hz and of position_hz, and attitude_hz of position_hz.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from autopilot import quaternion as quat
+from autopilot import trajectory as trajectories
+from autopilot.control.cascade import ControllerConfig, check_rate_ratio
+from autopilot.control.types import AttitudeLaw
+from autopilot.quaternion import Quat
+from autopilot.vec import Vec3, as_vec3
+from sitl_plant import disturbances
+from sitl_plant.vehicle import VehicleParams, load_vehicle
+
+SCENARIO_DIR = Path(__file__).parent / "scenarios"
+MAX_BASE_DEPTH = 8
+
+
+@dataclass(frozen=True)
+class InitialState:
+    position_m: Vec3
+    velocity_m_s: Vec3
+    attitude: Quat
+    body_rate_rad_s: Vec3
+    attitude_rpy_deg: Vec3
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    path: Path
+    description: str
+    duration_s: float
+    vehicle: VehicleParams
+    actuator: str
+    physics_hz: int
+    ground_z_m: float
+    controller: ControllerConfig
+    initial: InitialState
+    trajectory_config: dict = field(repr=False)
+    disturbance_config: dict = field(repr=False)
+    data: dict = field(repr=False)
+
+    def trajectory(self) -> trajectories.Trajectory:
+        return trajectories.from_config(self.trajectory_config)
+
+    def disturbance(self) -> disturbances.Disturbance:
+        return disturbances.from_config(self.disturbance_config)
+
+    @property
+    def physics_steps_per_attitude_step(self) -> int:
+        return self.physics_hz // self.controller.attitude_hz
+
+
+def builtin_scenarios() -> list[str]:
+    return sorted(p.stem for p in SCENARIO_DIR.glob("*.toml"))
+
+
+def resolve_scenario_path(name_or_path: str | Path, relative_to: Path | None = None) -> Path:
+    text = str(name_or_path)
+    if not text.endswith(".toml"):
+        builtin = SCENARIO_DIR / f"{text}.toml"
+        if builtin.is_file():
+            return builtin
+    path = Path(text)
+    if not path.is_absolute() and relative_to is not None:
+        path = relative_to / path
+    if not path.is_file():
+        raise FileNotFoundError(f"no scenario {text!r}: not a file, and not one of the "
+                                f"built-in scenarios ({', '.join(builtin_scenarios())})")
+    return path
+
+
+def _merge(base: dict, override: dict) -> dict:
+    out = copy.deepcopy(base)
+    for key, value in override.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _merge(out[key], value)
+        else:
+            out[key] = copy.deepcopy(value)
+    return out
+
+
+def load_scenario_data(name_or_path: str | Path) -> tuple[Path, dict]:
+    """The scenario's merged tables (with its ``base`` chain applied) and its path."""
+    path = resolve_scenario_path(name_or_path)
+    chain = []
+    current = path
+    for _ in range(MAX_BASE_DEPTH):
+        with current.open("rb") as f:
+            try:
+                data = tomllib.load(f)
+            except tomllib.TOMLDecodeError as exc:
+                raise ValueError(f"scenario {current}: {exc}") from None
+        chain.append(data)
+        base = data.pop("base", None)
+        if base is None:
+            break
+        current = resolve_scenario_path(base, current.parent)
+    else:
+        raise ValueError(f"scenario {path}: more than {MAX_BASE_DEPTH} levels of 'base'")
+    merged: dict = {}
+    for data in reversed(chain):
+        merged = _merge(merged, data)
+    return path, merged
+
+
+def _require(table: dict, key: str, where: str):
+    if key not in table:
+        raise ValueError(f"scenario: [{where}] is missing {key!r}")
+    return table[key]
+
+
+def scenario_from_data(name: str, path: Path, data: dict) -> Scenario:
+    """Build and validate a Scenario from merged tables (see the module doc)."""
+    plant = data.get("plant", {})
+    ctrl = data.get("controller", {})
+    model = ctrl.get("model", {})
+    initial = data.get("initial", {})
+    vehicle = load_vehicle(str(_require(plant, "vehicle", "plant")), path.parent)
+    physics_hz = _require(plant, "physics_hz", "plant")
+    position_hz = _require(ctrl, "position_hz", "controller")
+    attitude_hz = _require(ctrl, "attitude_hz", "controller")
+    check_rate_ratio("physics_hz", physics_hz, "attitude_hz", attitude_hz)
+    check_rate_ratio("physics_hz", physics_hz, "position_hz", position_hz)
+    check_rate_ratio("attitude_hz", attitude_hz, "position_hz", position_hz)
+    try:
+        law = AttitudeLaw(ctrl.get("attitude_law", "consistent"))
+    except ValueError:
+        raise ValueError(f"scenario {name}: attitude_law must be one of "
+                         f"{[m.value for m in AttitudeLaw]}") from None
+    controller = ControllerConfig(
+        mass_kg=float(model.get("mass_kg", vehicle.mass_kg)),
+        gravity_m_s2=float(model.get("gravity_m_s2", vehicle.gravity_m_s2)),
+        inertia_kg_m2=as_vec3(model.get("inertia_kg_m2", vehicle.inertia_kg_m2), "inertia"),
+        arm_length_m=vehicle.arm_length_m,
+        yaw_moment_coeff_m=vehicle.yaw_moment_coeff_m,
+        k1=float(_require(ctrl, "k1", "controller")),
+        k2=float(_require(ctrl, "k2", "controller")),
+        rho1=float(_require(ctrl, "rho1", "controller")),
+        eps1=float(_require(ctrl, "eps1", "controller")),
+        lambda_1_s=as_vec3(_require(ctrl, "lambda_1_s", "controller"), "lambda_1_s"),
+        k_omega_Nms=as_vec3(_require(ctrl, "k_omega_Nms", "controller"), "k_omega_Nms"),
+        rho2_Nm=float(_require(ctrl, "rho2_Nm", "controller")),
+        eps2_rad_s=float(_require(ctrl, "eps2_rad_s", "controller")),
+        k_q_Nm=float(_require(ctrl, "k_q_Nm", "controller")),
+        attitude_law=law,
+        rate_feedforward=bool(ctrl.get("rate_feedforward", True)),
+        position_hz=position_hz,
+        attitude_hz=attitude_hz,
+    )
+    rpy = as_vec3(initial.get("attitude_rpy_deg", (0.0, 0.0, 0.0)), "attitude_rpy_deg")
+    init = InitialState(
+        position_m=as_vec3(initial.get("position_m", (0.0, 0.0, 0.0)), "position_m"),
+        velocity_m_s=as_vec3(initial.get("velocity_m_s", (0.0, 0.0, 0.0)), "velocity_m_s"),
+        attitude=quat.from_euler_zyx(*(math.radians(a) for a in rpy)),
+        body_rate_rad_s=as_vec3(initial.get("body_rate_rad_s", (0.0, 0.0, 0.0)), "body_rate"),
+        attitude_rpy_deg=rpy,
+    )
+    duration = float(_require(data, "duration_s", "top level"))
+    if not duration > 0.0:
+        raise ValueError(f"scenario {name}: duration_s must be > 0")
+    scenario = Scenario(
+        name=name, path=path, description=str(data.get("description", "")),
+        duration_s=duration, vehicle=vehicle, actuator=str(plant.get("actuator", "ideal")),
+        physics_hz=physics_hz, ground_z_m=float(plant.get("ground_z_m", math.inf)),
+        controller=controller, initial=init,
+        trajectory_config=dict(data.get("trajectory", {})),
+        disturbance_config=dict(data.get("disturbance", {})), data=data,
+    )
+    scenario.trajectory()  # validate now, with a clear error, rather than mid-run
+    scenario.disturbance()
+    return scenario
+
+
+def load_scenario(name_or_path: str | Path, overrides: dict | None = None) -> Scenario:
+    """Load a built-in scenario by name, or a scenario file by path; ``overrides`` (nested
+    tables, as in the file) are merged on top."""
+    path, data = load_scenario_data(name_or_path)
+    if overrides:
+        data = _merge(data, overrides)
+    name = path.stem if path.parent == SCENARIO_DIR else str(path)
+    return scenario_from_data(name, path, data)
+
+
+def parse_override(text: str) -> dict:
+    """``"controller.eps2_rad_s=0.7"`` -> {"controller": {"eps2_rad_s": 0.7}} (TOML value)."""
+    key, sep, value = text.partition("=")
+    if not sep or not key.strip():
+        raise ValueError(f"override {text!r} must look like table.key=value")
+    try:
+        parsed = tomllib.loads(f"v = {value.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        parsed = value.strip()  # a bare word: take it as a string
+    out: dict = {}
+    node = out
+    parts = key.strip().split(".")
+    for part in parts[:-1]:
+        node = node.setdefault(part, {})
+    node[parts[-1]] = parsed
+    return out
