@@ -1,0 +1,152 @@
+"""The plant: dynamics, ground contact, actuator models and disturbance plug-ins."""
+
+import inspect
+import math
+
+import numpy as np
+import pytest
+
+from autopilot import quaternion as quat
+from autopilot.mixer import Mixer
+from sitl_plant import disturbances
+from sitl_plant.actuators import ACTUATOR_MODELS, IdealActuators, QuadXActuators, make_actuators
+from sitl_plant.dynamics import Plant
+from sitl_plant.vehicle import load_vehicle
+
+VEHICLE = load_vehicle("seed_quad")
+MIXER = Mixer(VEHICLE.arm_length_m, VEHICLE.yaw_moment_coeff_m)
+HOVER_N = VEHICLE.mass_kg * VEHICLE.gravity_m_s2
+
+
+def make_plant(ground_z_m=math.inf, actuator="ideal", disturbance=None):
+    plant = Plant(VEHICLE, make_actuators(actuator, VEHICLE), 1000, disturbance, ground_z_m)
+    plant.reset((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), quat.IDENTITY, (0.0, 0.0, 0.0))
+    return plant
+
+
+def test_vehicle_file_holds_the_seed_numbers():
+    assert VEHICLE.mass_kg == 3.0
+    assert VEHICLE.gravity_m_s2 == 9.81
+    assert VEHICLE.inertia_kg_m2 == (0.039, 0.039, 0.039)
+
+
+def test_free_fall_and_hover_thrust():
+    plant = make_plant()
+    for _ in range(1000):
+        plant.step((0.0, 0.0, 0.0, 0.0))
+    assert plant.state.position_m[2] == pytest.approx(0.5 * 9.81, rel=1e-9)
+    plant = make_plant()
+    for _ in range(1000):
+        plant.step(MIXER.mix(HOVER_N, (0.0, 0.0, 0.0)))
+    assert np.allclose(plant.state.position_m, 0.0, atol=1e-12)
+
+
+def test_constant_torque_spins_up_as_j_says_and_quaternion_stays_unit():
+    plant = make_plant()
+    tau = (0.039, 0.0, 0.0)  # 1 rad/s² about x
+    for _ in range(2000):
+        plant.step(MIXER.mix(HOVER_N, tau))
+    assert plant.state.body_rate_rad_s[0] == pytest.approx(2.0, rel=1e-9)
+    roll = quat.to_euler_zyx(plant.state.attitude)[0]
+    assert roll == pytest.approx(2.0, rel=1e-6)  # ½ α t² = 2 rad
+    assert math.isclose(sum(x * x for x in plant.state.attitude), 1.0, rel_tol=1e-14)
+
+
+def test_ground_stops_a_falling_vehicle_and_reports_contact():
+    plant = make_plant(ground_z_m=0.5)
+    for _ in range(2000):
+        plant.step((0.0, 0.0, 0.0, 0.0))
+        assert plant.state.position_m[2] <= 0.5
+    assert plant.state.on_ground
+    assert plant.state.velocity_m_s == (0.0, 0.0, 0.0)
+
+
+def test_vehicle_rests_on_ground_until_thrust_exceeds_weight():
+    plant = Plant(VEHICLE, IdealActuators(VEHICLE), 1000, ground_z_m=0.0)
+    plant.reset((1.0, 2.0, 0.0), (0.0, 0.0, 0.0), quat.IDENTITY, (0.0, 0.0, 0.0))
+    assert plant.state.on_ground
+    for _ in range(500):
+        plant.step(MIXER.mix(0.9 * HOVER_N, (0.0, 0.0, 0.0)))
+    assert plant.state.on_ground and plant.state.position_m == (1.0, 2.0, 0.0)
+    for _ in range(500):
+        plant.step(MIXER.mix(1.2 * HOVER_N, (0.0, 0.0, 0.0)))
+    assert not plant.state.on_ground
+    assert plant.state.position_m[2] < -0.1  # climbed (NED up is negative z)
+
+
+def test_ideal_actuators_apply_the_commanded_wrench():
+    act = IdealActuators(VEHICLE)
+    u1, tau = act.step(MIXER.mix(31.0, (0.2, -0.3, 0.05)), 0.001)
+    assert u1 == pytest.approx(31.0, abs=1e-12)
+    assert np.allclose(tau, (0.2, -0.3, 0.05), atol=1e-12)
+
+
+def test_quad_x_clips_each_rotor_and_lags():
+    act = QuadXActuators(VEHICLE)
+    act.reset((0.0, 0.0, 0.0, 0.0))
+    cmd = (100.0, -5.0, 10.0, 10.0)
+    dt = 0.001
+    act.step(cmd, dt)
+    alpha = 1.0 - math.exp(-dt / VEHICLE.motor_time_constant_s)
+    assert np.allclose(act.rotor_thrust_N, (alpha * VEHICLE.thrust_max_N, 0.0, alpha * 10, alpha * 10))
+    for _ in range(200):
+        act.step(cmd, dt)
+    assert np.allclose(act.rotor_thrust_N, (VEHICLE.thrust_max_N, 0.0, 10.0, 10.0), atol=1e-6)
+
+
+def test_every_actuator_model_keeps_the_interface():
+    for name, cls in ACTUATOR_MODELS.items():
+        model = cls(VEHICLE)
+        assert model.name == name
+        assert list(inspect.signature(model.step).parameters) == ["command_N", "dt_s"]
+        model.reset((1.0, 1.0, 1.0, 1.0))
+        u1, tau = model.step((2.0, 2.0, 2.0, 2.0), 0.001)
+        assert isinstance(u1, float) and len(tau) == 3
+    with pytest.raises(ValueError, match="unknown actuator model"):
+        make_actuators("jet", VEHICLE)
+
+
+def test_seed_disturbance_is_the_seed_formula_exactly():
+    d = disturbances.SeedDisturbance()
+    for t in (0.0, 1.3, 7.7, 19.9):
+        force, torque = d.wrench(t)
+        a, b = 0.1 * math.pi * t, 0.2 * math.pi * t
+        assert force == (0.1 * math.sin(a), 0.2 * math.sin(a), 0.3 * math.sin(b))
+        assert torque == (0.1 * math.sin(a), 0.2 * math.cos(a), 0.3 * math.sin(b))
+    f2, t2 = disturbances.SeedDisturbance(2.0).wrench(1.3)
+    f1, t1 = d.wrench(1.3)
+    assert np.allclose(f2, 2 * np.array(f1)) and np.allclose(t2, 2 * np.array(t1))
+
+
+def constant_push(t):
+    return (0.5, 0.0, 0.0), (0.0, 0.0, 0.01)
+
+
+def test_disturbance_plugins_from_config_keep_the_interface():
+    configs = [
+        {"kind": "none"},
+        {"kind": "seed", "scale": 0.5},
+        {"kind": "sinusoids", "force_N": [[{"amplitude": 1.0, "angular_rate_rad_s": 2.0}], [], []],
+         "torque_Nm": [[], [], [{"amplitude": 0.1, "angular_rate_rad_s": 1.0, "phase_rad": 0.5}]]},
+        {"kind": "python", "callable": "tests.test_plant:constant_push", "scale": 2.0},
+    ]
+    for config in configs:
+        d = disturbances.from_config(config)
+        force, torque = d.wrench(0.25)
+        assert len(force) == 3 and len(torque) == 3
+    sin = disturbances.from_config(configs[2])
+    assert sin.wrench(0.25)[0][0] == pytest.approx(math.sin(0.5))
+    assert sin.wrench(0.25)[1][2] == pytest.approx(0.1 * math.sin(0.75))
+    assert disturbances.from_config(configs[3]).wrench(0.0) == ((1.0, 0.0, 0.0), (0.0, 0.0, 0.02))
+    with pytest.raises(ValueError, match="unknown disturbance kind"):
+        disturbances.from_config({"kind": "gale"})
+
+
+def test_force_disturbance_acts_in_the_inertial_frame():
+    d = disturbances.PythonDisturbance(lambda t: ((3.0, 0.0, 0.0), (0.0, 0.0, 0.0)))
+    plant = Plant(VEHICLE, IdealActuators(VEHICLE), 1000, d)
+    plant.reset((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), quat.from_euler_zyx(0, 0, math.pi / 2),
+                (0.0, 0.0, 0.0))
+    for _ in range(1000):
+        plant.step(MIXER.mix(HOVER_N, (0.0, 0.0, 0.0)))
+    assert plant.state.position_m[0] == pytest.approx(0.5, rel=1e-9)  # ½ (3 N / 3 kg) t², north
