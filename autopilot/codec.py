@@ -1,0 +1,333 @@
+"""The link codec: the one module through which every MAVLink message of the project is
+encoded and decoded, and the only place where quaternion order is converted.
+
+Wire format: MAVLink 2 (``pymavlink.dialects.v20.common``). Our conventions (see
+``autopilot.quaternion`` and ``autopilot.control.types``): positions (m) and velocities (m/s) in
+the local NED frame, body rates (rad/s) and specific force (m/s²) in the body FRD frame,
+attitudes as scalar-LAST unit quaternions (x, y, z, w) body FRD -> NED. MAVLink carries
+quaternions scalar-FIRST (w, x, y, z); ``xyzw_to_wxyz`` / ``wxyz_to_xyzw`` convert.
+
+Precision: every float field of these messages is a float32 on the wire (24-bit significand:
+about 1 µm at 10 m, 1e-7 relative). An encode -> ``parse`` -> decode round trip returns each
+float as the float32 rounding of the input (a Python float holding that value); quaternions are
+renormalised after decoding, so they come back unit-norm and within ~1e-7 of the input instead.
+Timestamps (uint64 µs, uint32 ms) are exact.
+
+Decoders take messages returned by ``Codec.parse`` and return plain tuples of floats.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from pymavlink.dialects.v20 import common as mavlink2
+
+from autopilot import quaternion as quat
+from autopilot.control.types import PositionSetpoint, VehicleState
+from autopilot.quaternion import Quat
+from autopilot.vec import Vec3
+
+# --- POSITION_TARGET_TYPEMASK bits (a set bit means "ignore this field") ------------------------
+POSITION_IGNORE = (mavlink2.POSITION_TARGET_TYPEMASK_X_IGNORE
+                   | mavlink2.POSITION_TARGET_TYPEMASK_Y_IGNORE
+                   | mavlink2.POSITION_TARGET_TYPEMASK_Z_IGNORE)            # 0b111
+VELOCITY_IGNORE = (mavlink2.POSITION_TARGET_TYPEMASK_VX_IGNORE
+                   | mavlink2.POSITION_TARGET_TYPEMASK_VY_IGNORE
+                   | mavlink2.POSITION_TARGET_TYPEMASK_VZ_IGNORE)           # 0b111000
+ACCEL_IGNORE = (mavlink2.POSITION_TARGET_TYPEMASK_AX_IGNORE
+                | mavlink2.POSITION_TARGET_TYPEMASK_AY_IGNORE
+                | mavlink2.POSITION_TARGET_TYPEMASK_AZ_IGNORE)              # 0b111000000
+FORCE_SET = mavlink2.POSITION_TARGET_TYPEMASK_FORCE_SET                     # 512: afx.. are forces
+YAW_IGNORE = mavlink2.POSITION_TARGET_TYPEMASK_YAW_IGNORE                   # 1024
+YAW_RATE_IGNORE = mavlink2.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE         # 2048
+
+# Per-axis ignore bits of position, velocity and acceleration, x y z order.
+_POS_BITS = (mavlink2.POSITION_TARGET_TYPEMASK_X_IGNORE, mavlink2.POSITION_TARGET_TYPEMASK_Y_IGNORE,
+             mavlink2.POSITION_TARGET_TYPEMASK_Z_IGNORE)
+_VEL_BITS = (mavlink2.POSITION_TARGET_TYPEMASK_VX_IGNORE, mavlink2.POSITION_TARGET_TYPEMASK_VY_IGNORE,
+             mavlink2.POSITION_TARGET_TYPEMASK_VZ_IGNORE)
+_ACC_BITS = (mavlink2.POSITION_TARGET_TYPEMASK_AX_IGNORE, mavlink2.POSITION_TARGET_TYPEMASK_AY_IGNORE,
+             mavlink2.POSITION_TARGET_TYPEMASK_AZ_IGNORE)
+
+HIL_SENSOR_ACCEL_GYRO = (mavlink2.HIL_SENSOR_UPDATED_XACC | mavlink2.HIL_SENSOR_UPDATED_YACC
+                         | mavlink2.HIL_SENSOR_UPDATED_ZACC | mavlink2.HIL_SENSOR_UPDATED_XGYRO
+                         | mavlink2.HIL_SENSOR_UPDATED_YGYRO | mavlink2.HIL_SENSOR_UPDATED_ZGYRO)
+
+HIL_ACTUATOR_CHANNELS = 16
+_NAN = math.nan
+_UNKNOWN_COVARIANCE = (_NAN,) + (0.0,) * 20  # ODOMETRY: NaN first element = unknown
+
+
+def xyzw_to_wxyz(q: Sequence[float]) -> tuple[float, float, float, float]:
+    """Scalar-last (x, y, z, w), ours, -> scalar-first (w, x, y, z), MAVLink's."""
+    return (float(q[3]), float(q[0]), float(q[1]), float(q[2]))
+
+
+def wxyz_to_xyzw(q: Sequence[float]) -> Quat:
+    """Scalar-first (w, x, y, z), MAVLink's, -> scalar-last (x, y, z, w), ours."""
+    return (float(q[1]), float(q[2]), float(q[3]), float(q[0]))
+
+
+def _vec3(v: Sequence[float]) -> Vec3:
+    return (float(v[0]), float(v[1]), float(v[2]))
+
+
+@dataclass(frozen=True, slots=True)
+class HilSensor:
+    """A decoded HIL_SENSOR: IMU sample at ``time_usec``.
+
+    specific_force_m_s2 : (3,) FRD, accelerometer reading (non-gravitational acceleration)
+    body_rate_rad_s : (3,) FRD, gyro reading
+    fields_updated : HIL_SENSOR_UPDATED_FLAGS bitmap as received
+    """
+
+    time_usec: int
+    specific_force_m_s2: Vec3
+    body_rate_rad_s: Vec3
+    fields_updated: int
+
+
+class Codec:
+    """Encoder/decoder for one MAVLink 2 endpoint (system_id, component_id).
+
+    Encoding uses one ``MAVLink`` object whose sequence number advances by one per encoded
+    frame. Decoding uses a separate robust parser, fed one UDP datagram at a time by ``parse``.
+    ``rx_errors`` counts receive error events (a run of bad prefix bytes, bad CRC, unknown id,
+    truncated frame, MAVLink 1 frame, any parser exception): one datagram can add several.
+    """
+
+    def __init__(self, system_id: int, component_id: int) -> None:
+        self.system_id = system_id
+        self.component_id = component_id
+        self._mav = mavlink2.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
+        self._parser = mavlink2.MAVLink(None)
+        self._parser.robust_parsing = True
+        self.rx_errors = 0
+
+    # --- framing -------------------------------------------------------------------------------
+
+    def _pack(self, msg: mavlink2.MAVLink_message) -> bytes:
+        frame = msg.pack(self._mav)
+        self._mav.seq = (self._mav.seq + 1) % 256
+        return bytes(frame)
+
+    def parse(self, data: bytes) -> list[mavlink2.MAVLink_message]:
+        """The valid MAVLink 2 messages of one datagram, in order. Never raises.
+
+        Each datagram is parsed on its own: bytes of a frame left incomplete at its end are
+        discarded (counted as an error), so they cannot corrupt the next datagram. Bad data
+        (garbage, bad CRC, unknown message id) and MAVLink 1 frames are counted in ``rx_errors``
+        and dropped.
+        """
+        p = self._parser
+        out: list[mavlink2.MAVLink_message] = []
+        try:
+            for msg in p.parse_buffer(bytes(data)) or ():
+                if msg.get_type() == "BAD_DATA":
+                    self.rx_errors += 1
+                elif msg.get_msgbuf()[0] != mavlink2.PROTOCOL_MARKER_V2:
+                    self.rx_errors += 1  # MAVLink 1: this project's links are MAVLink 2 only
+                else:
+                    out.append(msg)
+            if p.buf_len() > 0:
+                self.rx_errors += 1  # truncated frame at the end of the datagram
+        except Exception:  # noqa: BLE001 - network input must never take the process down
+            self.rx_errors += 1
+        finally:
+            if p.buf_len() > 0:
+                p.buf = bytearray()
+                p.buf_index = 0
+                p.expected_length = mavlink2.HEADER_LEN_V1 + 2
+        return out
+
+    # --- HEARTBEAT -----------------------------------------------------------------------------
+
+    def encode_heartbeat(self, type: int = mavlink2.MAV_TYPE_QUADROTOR,
+                         autopilot: int = mavlink2.MAV_AUTOPILOT_GENERIC, base_mode: int = 0,
+                         custom_mode: int = 0,
+                         system_status: int = mavlink2.MAV_STATE_ACTIVE) -> bytes:
+        """HEARTBEAT (#0). base_mode: MAV_MODE_FLAG bits; system_status: MAV_STATE."""
+        return self._pack(self._mav.heartbeat_encode(type, autopilot, base_mode, custom_mode,
+                                                     system_status))
+
+    # --- ODOMETRY: the plant's state for the autopilot -----------------------------------------
+
+    def encode_odometry(self, time_usec: int, state) -> bytes:
+        """ODOMETRY (#331) from a ``VehicleState``/``PlantState``-like ``state``.
+
+        state.position_m (3,) NED, state.velocity_m_s (3,) NED, state.attitude (x, y, z, w)
+        body FRD -> NED, state.body_rate_rad_s (3,) FRD.
+
+        Frames: ``frame_id`` is the frame of the pose, ``child_frame_id`` the frame of the
+        linear velocity (the field doc: "Coordinate frame of reference for the velocity in
+        free space (twist) data", as in ROS REP 147). We send the velocity in NED, so
+        ``frame_id = child_frame_id = MAV_FRAME_LOCAL_NED``; sending NED velocity labelled
+        BODY_FRD would be a lie. q (w, x, y, z) rotates body FRD to NED. rollspeed, pitchspeed,
+        yawspeed are the body rates about the FRD axes (roll/pitch/yaw rates are body-axis
+        rates by MAVLink convention, as in ATTITUDE). Covariances unknown (NaN first element),
+        reset_counter 0, estimator MAV_ESTIMATOR_TYPE_NAIVE (ground truth), quality 100.
+        """
+        p, v, w = state.position_m, state.velocity_m_s, state.body_rate_rad_s
+        return self._pack(self._mav.odometry_encode(
+            int(time_usec), mavlink2.MAV_FRAME_LOCAL_NED, mavlink2.MAV_FRAME_LOCAL_NED,
+            float(p[0]), float(p[1]), float(p[2]), xyzw_to_wxyz(state.attitude),
+            float(v[0]), float(v[1]), float(v[2]), float(w[0]), float(w[1]), float(w[2]),
+            _UNKNOWN_COVARIANCE, _UNKNOWN_COVARIANCE,
+            reset_counter=0, estimator_type=mavlink2.MAV_ESTIMATOR_TYPE_NAIVE, quality=100))
+
+    @staticmethod
+    def decode_odometry(msg) -> tuple[int, VehicleState]:
+        """ODOMETRY -> (time_usec, VehicleState) in our frames; quaternion renormalised.
+
+        Accepts frame_id LOCAL_NED and a velocity (child_frame_id) in LOCAL_NED or BODY_FRD,
+        the latter rotated to NED with the message's attitude. Raises ValueError for other
+        frames and for an invalid quaternion (e.g. NaN = attitude unknown).
+        """
+        if msg.frame_id != mavlink2.MAV_FRAME_LOCAL_NED:
+            raise ValueError(f"ODOMETRY frame_id {msg.frame_id} is not MAV_FRAME_LOCAL_NED")
+        attitude = quat.normalize(wxyz_to_xyzw(msg.q))
+        velocity = (float(msg.vx), float(msg.vy), float(msg.vz))
+        if msg.child_frame_id == mavlink2.MAV_FRAME_BODY_FRD:
+            velocity = quat.rotate(attitude, velocity)
+        elif msg.child_frame_id != mavlink2.MAV_FRAME_LOCAL_NED:
+            raise ValueError(f"ODOMETRY child_frame_id {msg.child_frame_id} not supported")
+        return msg.time_usec, VehicleState(
+            position_m=(float(msg.x), float(msg.y), float(msg.z)),
+            velocity_m_s=velocity,
+            attitude=attitude,
+            body_rate_rad_s=(float(msg.rollspeed), float(msg.pitchspeed), float(msg.yawspeed)))
+
+    # --- HIL_SENSOR: an IMU sample --------------------------------------------------------------
+
+    def encode_hil_sensor(self, time_usec: int, specific_force_m_s2: Sequence[float],
+                          body_rate_rad_s: Sequence[float], sensor_id: int = 0) -> bytes:
+        """HIL_SENSOR (#107): accel (m/s², FRD) and gyro (rad/s, FRD); mag, pressure and
+        temperature fields are zero and not flagged (fields_updated = accel and gyro bits)."""
+        a, w = specific_force_m_s2, body_rate_rad_s
+        return self._pack(self._mav.hil_sensor_encode(
+            int(time_usec), float(a[0]), float(a[1]), float(a[2]),
+            float(w[0]), float(w[1]), float(w[2]), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+            HIL_SENSOR_ACCEL_GYRO, id=sensor_id))
+
+    @staticmethod
+    def decode_hil_sensor(msg) -> HilSensor:
+        """HIL_SENSOR -> HilSensor (accel and gyro as sent; check ``fields_updated``)."""
+        return HilSensor(msg.time_usec, (float(msg.xacc), float(msg.yacc), float(msg.zacc)),
+                         (float(msg.xgyro), float(msg.ygyro), float(msg.zgyro)),
+                         msg.fields_updated)
+
+    # --- HIL_ACTUATOR_CONTROLS: the autopilot's outputs ----------------------------------------
+
+    def encode_actuators(self, time_usec: int, controls: Sequence[float], armed: bool,
+                         lockstep: bool = False) -> bytes:
+        """HIL_ACTUATOR_CONTROLS (#93): up to 16 controls (padded with 0.0), mode carries
+        MAV_MODE_FLAG_SAFETY_ARMED when armed, flags HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP
+        when lockstep."""
+        if len(controls) > HIL_ACTUATOR_CHANNELS:
+            raise ValueError(f"at most {HIL_ACTUATOR_CHANNELS} controls, got {len(controls)}")
+        padded = [float(c) for c in controls] + [0.0] * (HIL_ACTUATOR_CHANNELS - len(controls))
+        mode = mavlink2.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0
+        flags = mavlink2.HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP if lockstep else 0
+        return self._pack(self._mav.hil_actuator_controls_encode(int(time_usec), padded, mode,
+                                                                 flags))
+
+    @staticmethod
+    def decode_actuators(msg) -> tuple[int, tuple[float, ...], bool]:
+        """HIL_ACTUATOR_CONTROLS -> (time_usec, the 16 controls, armed)."""
+        armed = bool(msg.mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
+        return msg.time_usec, tuple(float(c) for c in msg.controls), armed
+
+    # --- position targets ------------------------------------------------------------------------
+
+    @staticmethod
+    def type_mask_of(setpoint: PositionSetpoint) -> int:
+        """The type_mask that ignores exactly the NaN fields of ``setpoint`` (and yaw rate,
+        which a PositionSetpoint does not carry)."""
+        mask = YAW_RATE_IGNORE
+        for bits, values in ((_POS_BITS, setpoint.position_m), (_VEL_BITS, setpoint.velocity_m_s),
+                             (_ACC_BITS, setpoint.acceleration_m_s2)):
+            for bit, value in zip(bits, values):
+                if math.isnan(value):
+                    mask |= bit
+        if math.isnan(setpoint.yaw_rad):
+            mask |= YAW_IGNORE
+        return mask
+
+    @staticmethod
+    def _target_fields(setpoint: PositionSetpoint) -> tuple[float, ...]:
+        p, v, a = setpoint.position_m, setpoint.velocity_m_s, setpoint.acceleration_m_s2
+        return (*_vec3(p), *_vec3(v), *_vec3(a), float(setpoint.yaw_rad), 0.0)  # yaw_rate 0
+
+    def encode_set_position_target_local_ned(
+            self, time_boot_ms: int, target_system: int, target_component: int,
+            setpoint: PositionSetpoint, type_mask: int | None = None,
+            coordinate_frame: int = mavlink2.MAV_FRAME_LOCAL_NED) -> bytes:
+        """SET_POSITION_TARGET_LOCAL_NED (#84), a command. Fields in ``coordinate_frame`` (NED,
+        m, m/s, m/s², yaw rad). type_mask None: ignore the setpoint's NaN fields and yaw rate."""
+        mask = self.type_mask_of(setpoint) if type_mask is None else type_mask
+        return self._pack(self._mav.set_position_target_local_ned_encode(
+            int(time_boot_ms), target_system, target_component, coordinate_frame, mask,
+            *self._target_fields(setpoint)))
+
+    def encode_position_target_local_ned(self, time_boot_ms: int, setpoint: PositionSetpoint,
+                                         type_mask: int | None = None,
+                                         coordinate_frame: int = mavlink2.MAV_FRAME_LOCAL_NED
+                                         ) -> bytes:
+        """POSITION_TARGET_LOCAL_NED (#85), telemetry of the setpoint being tracked. type_mask as
+        in ``encode_set_position_target_local_ned``."""
+        mask = self.type_mask_of(setpoint) if type_mask is None else type_mask
+        return self._pack(self._mav.position_target_local_ned_encode(
+            int(time_boot_ms), coordinate_frame, mask, *self._target_fields(setpoint)))
+
+    @staticmethod
+    def decode_position_target(msg) -> tuple[int, PositionSetpoint, int, int]:
+        """(SET_)POSITION_TARGET_LOCAL_NED -> (time_boot_ms, setpoint, type_mask, frame).
+
+        Fields the type_mask ignores come back NaN (PX4's convention: NaN = not set); with
+        FORCE_SET the afx..afz fields are forces, not accelerations, so the acceleration comes
+        back NaN. yaw_rate is not part of a PositionSetpoint and is dropped. The values are in
+        ``frame`` (MAV_FRAME), not converted.
+        """
+        mask = msg.type_mask
+
+        def pick(bits: tuple[int, int, int], values: tuple[float, float, float]) -> Vec3:
+            return tuple(_NAN if mask & bit else float(x) for bit, x in zip(bits, values))
+
+        acc_bits = (FORCE_SET,) * 3 if mask & FORCE_SET else _ACC_BITS
+        setpoint = PositionSetpoint(
+            position_m=pick(_POS_BITS, (msg.x, msg.y, msg.z)),
+            velocity_m_s=pick(_VEL_BITS, (msg.vx, msg.vy, msg.vz)),
+            acceleration_m_s2=pick(acc_bits, (msg.afx, msg.afy, msg.afz)),
+            yaw_rad=_NAN if mask & YAW_IGNORE else float(msg.yaw))
+        return msg.time_boot_ms, setpoint, mask, msg.coordinate_frame
+
+    # --- telemetry: LOCAL_POSITION_NED, ATTITUDE_QUATERNION ------------------------------------
+
+    def encode_local_position_ned(self, time_boot_ms: int, position_m: Sequence[float],
+                                  velocity_m_s: Sequence[float]) -> bytes:
+        """LOCAL_POSITION_NED (#32): position (3,) m and velocity (3,) m/s, NED."""
+        return self._pack(self._mav.local_position_ned_encode(
+            int(time_boot_ms), *_vec3(position_m), *_vec3(velocity_m_s)))
+
+    @staticmethod
+    def decode_local_position_ned(msg) -> tuple[int, Vec3, Vec3]:
+        """LOCAL_POSITION_NED -> (time_boot_ms, position_m NED, velocity_m_s NED)."""
+        return (msg.time_boot_ms, (float(msg.x), float(msg.y), float(msg.z)),
+                (float(msg.vx), float(msg.vy), float(msg.vz)))
+
+    def encode_attitude_quaternion(self, time_boot_ms: int, attitude: Sequence[float],
+                                   body_rate_rad_s: Sequence[float]) -> bytes:
+        """ATTITUDE_QUATERNION (#31): attitude (x, y, z, w) body FRD -> NED sent as q1..q4 =
+        (w, x, y, z); body rate (3,) rad/s FRD; repr_offset_q zero (no display offset)."""
+        return self._pack(self._mav.attitude_quaternion_encode(
+            int(time_boot_ms), *xyzw_to_wxyz(attitude), *_vec3(body_rate_rad_s)))
+
+    @staticmethod
+    def decode_attitude_quaternion(msg) -> tuple[int, Quat, Vec3]:
+        """ATTITUDE_QUATERNION -> (time_boot_ms, attitude (x, y, z, w) renormalised, body rate
+        FRD). Raises ValueError for an invalid quaternion."""
+        attitude = quat.normalize(wxyz_to_xyzw((msg.q1, msg.q2, msg.q3, msg.q4)))
+        return (msg.time_boot_ms, attitude,
+                (float(msg.rollspeed), float(msg.pitchspeed), float(msg.yawspeed)))

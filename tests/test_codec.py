@@ -1,0 +1,192 @@
+"""The MAVLink codec: round trips in our conventions, type_mask semantics, robust parsing."""
+
+import math
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v10 import common as mavlink1
+from pymavlink.dialects.v20 import common as mavlink2
+
+from autopilot import codec as cd
+from autopilot import quaternion as quat
+from autopilot.codec import Codec
+from autopilot.control.types import PositionSetpoint, VehicleState
+
+
+def f32(values):
+    return tuple(float(np.float32(v)) for v in values)
+
+
+def one(codec, data):
+    msgs = codec.parse(data)
+    assert len(msgs) == 1, msgs
+    return msgs[0]
+
+
+@pytest.fixture
+def plant():
+    return Codec(1, 1)
+
+
+@pytest.fixture
+def autopilot():
+    return Codec(1, 191)
+
+
+STATE = VehicleState(position_m=(12.345678901, -3.3333333333, -10.1),
+                     velocity_m_s=(0.123456789, -1.1, 2.7182818),
+                     attitude=quat.from_euler_zyx(0.1, -0.2, 0.3),
+                     body_rate_rad_s=(0.31415926535, -0.01, 1e-5))
+
+
+def test_constants_match_mavlink():
+    assert (cd.POSITION_IGNORE, cd.VELOCITY_IGNORE, cd.ACCEL_IGNORE) == (0b111, 0b111000,
+                                                                          0b111000000)
+    assert (cd.FORCE_SET, cd.YAW_IGNORE, cd.YAW_RATE_IGNORE) == (512, 1024, 2048)
+    assert cd.HIL_SENSOR_ACCEL_GYRO == 0b111111
+
+
+def test_quaternion_order_conversion():
+    q = (0.1, 0.2, 0.3, 0.9)
+    assert cd.xyzw_to_wxyz(q) == (0.9, 0.1, 0.2, 0.3)
+    assert cd.wxyz_to_xyzw(cd.xyzw_to_wxyz(q)) == q
+
+
+def test_odometry_round_trip(plant, autopilot):
+    data = plant.encode_odometry(123_456_789_012, STATE)
+    assert data[0] == 0xFD  # MAVLink 2
+    msg = one(autopilot, data)
+    assert msg.get_type() == "ODOMETRY"
+    assert msg.frame_id == msg.child_frame_id == mavlink2.MAV_FRAME_LOCAL_NED
+    assert list(msg.q) == pytest.approx([STATE.attitude[3], *STATE.attitude[:3]], abs=1e-7)
+    assert math.isnan(msg.pose_covariance[0]) and math.isnan(msg.velocity_covariance[0])
+    assert msg.get_srcSystem() == 1 and msg.get_srcComponent() == 1
+
+    t_usec, state = Codec.decode_odometry(msg)
+    assert t_usec == 123_456_789_012
+    assert state.position_m == f32(STATE.position_m)
+    assert state.velocity_m_s == f32(STATE.velocity_m_s)
+    assert state.body_rate_rad_s == f32(STATE.body_rate_rad_s)
+    assert state.attitude == pytest.approx(STATE.attitude, abs=1e-6)  # xyzw, not wxyz
+    assert math.fsum(c * c for c in state.attitude) == pytest.approx(1.0, abs=1e-15)
+
+
+def test_odometry_body_frame_velocity_is_rotated_to_ned(plant):
+    mav = mavlink2.MAVLink(None, 1, 1)
+    v_body = (1.0, 0.0, 0.0)
+    att = quat.from_euler_zyx(0.0, 0.0, math.pi / 2)  # facing east
+    msg = mav.odometry_encode(0, mavlink2.MAV_FRAME_LOCAL_NED, mavlink2.MAV_FRAME_BODY_FRD,
+                              0, 0, 0, cd.xyzw_to_wxyz(att), *v_body, 0, 0, 0,
+                              [math.nan] * 21, [math.nan] * 21)
+    _, state = Codec.decode_odometry(one(plant, msg.pack(mav)))
+    assert state.velocity_m_s == pytest.approx((0.0, 1.0, 0.0), abs=1e-6)
+
+
+def test_sequence_number_advances(plant, autopilot):
+    seqs = [one(autopilot, plant.encode_heartbeat()).get_seq() for _ in range(3)]
+    assert seqs == [0, 1, 2]
+
+
+def test_hil_sensor_round_trip(plant, autopilot):
+    data = plant.encode_hil_sensor(42, (0.1, -0.2, -9.80665), (0.01, 0.02, -0.03))
+    s = Codec.decode_hil_sensor(one(autopilot, data))
+    assert s.time_usec == 42
+    assert s.specific_force_m_s2 == f32((0.1, -0.2, -9.80665))
+    assert s.body_rate_rad_s == f32((0.01, 0.02, -0.03))
+    assert s.fields_updated == 0b111111
+
+
+@pytest.mark.parametrize("armed", [True, False])
+def test_actuators_round_trip(plant, autopilot, armed):
+    data = autopilot.encode_actuators(7_000, (0.1, 0.25, 0.5, 1.0), armed)
+    t_usec, controls, armed_out = Codec.decode_actuators(one(plant, data))
+    assert t_usec == 7_000 and armed_out is armed
+    assert controls == f32((0.1, 0.25, 0.5, 1.0)) + (0.0,) * 12
+    with pytest.raises(ValueError):
+        autopilot.encode_actuators(0, [0.0] * 17, armed)
+
+
+FULL = PositionSetpoint(position_m=(1.5, -2.0, -10.0), velocity_m_s=(0.5, 0.25, -0.125),
+                        acceleration_m_s2=(0.1, 0.2, 0.3), yaw_rad=0.7)
+
+
+def test_full_position_target_round_trip(plant, autopilot):
+    data = plant.encode_set_position_target_local_ned(1234, 1, 191, FULL)
+    msg = one(autopilot, data)
+    assert msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED"
+    t_ms, sp, mask, frame = Codec.decode_position_target(msg)
+    assert (t_ms, mask, frame) == (1234, cd.YAW_RATE_IGNORE, mavlink2.MAV_FRAME_LOCAL_NED)
+    assert sp.position_m == f32(FULL.position_m)
+    assert sp.velocity_m_s == f32(FULL.velocity_m_s)
+    assert sp.acceleration_m_s2 == f32(FULL.acceleration_m_s2)
+    assert sp.yaw_rad == f32([FULL.yaw_rad])[0]
+
+
+@pytest.mark.parametrize("telemetry", [False, True])
+def test_position_only_mask_gives_nan(plant, autopilot, telemetry):
+    mask = cd.VELOCITY_IGNORE | cd.ACCEL_IGNORE | cd.YAW_IGNORE | cd.YAW_RATE_IGNORE
+    if telemetry:  # POSITION_TARGET_LOCAL_NED goes through the same decoder
+        data = autopilot.encode_position_target_local_ned(5, FULL, type_mask=mask)
+    else:
+        data = plant.encode_set_position_target_local_ned(5, 1, 191, FULL, type_mask=mask)
+    _, sp, mask_out, _ = Codec.decode_position_target(one(plant, data))
+    assert mask_out == mask
+    assert sp.position_m == f32(FULL.position_m)
+    assert all(math.isnan(v) for v in (*sp.velocity_m_s, *sp.acceleration_m_s2, sp.yaw_rad))
+
+
+def test_nan_fields_set_the_mask(plant, autopilot):
+    sp_in = PositionSetpoint((1.0, 2.0, math.nan), (math.nan,) * 3, (0.0, 0.0, 0.0), math.nan)
+    _, sp, mask, _ = Codec.decode_position_target(
+        one(autopilot, plant.encode_set_position_target_local_ned(0, 1, 1, sp_in)))
+    assert mask == (mavlink2.POSITION_TARGET_TYPEMASK_Z_IGNORE | cd.VELOCITY_IGNORE
+                    | cd.YAW_IGNORE | cd.YAW_RATE_IGNORE)
+    assert sp.position_m[:2] == (1.0, 2.0) and math.isnan(sp.position_m[2])
+    assert sp.acceleration_m_s2 == (0.0, 0.0, 0.0)
+
+
+def test_telemetry_round_trips(plant, autopilot):
+    t, p, v = Codec.decode_local_position_ned(
+        one(plant, autopilot.encode_local_position_ned(9, (1.1, 2.2, -3.3), (0.1, 0.0, -0.2))))
+    assert (t, p, v) == (9, f32((1.1, 2.2, -3.3)), f32((0.1, 0.0, -0.2)))
+    msg = one(plant, autopilot.encode_attitude_quaternion(10, STATE.attitude, (0.1, 0.2, 0.3)))
+    assert msg.q1 == pytest.approx(STATE.attitude[3], abs=1e-7)  # scalar first on the wire
+    t, att, rate = Codec.decode_attitude_quaternion(msg)
+    assert t == 10 and att == pytest.approx(STATE.attitude, abs=1e-6)
+    assert rate == f32((0.1, 0.2, 0.3))
+
+
+def test_two_messages_in_one_datagram(plant, autopilot):
+    data = plant.encode_odometry(1, STATE) + plant.encode_hil_sensor(2, (0, 0, -9.8), (0, 0, 0))
+    msgs = autopilot.parse(data)
+    assert [m.get_type() for m in msgs] == ["ODOMETRY", "HIL_SENSOR"]
+    assert autopilot.rx_errors == 0
+
+
+def test_parse_never_raises_on_corrupt_input(plant, autopilot):
+    rng = np.random.default_rng(3)
+    good = plant.encode_odometry(1, STATE)
+
+    bad_crc = bytearray(good)
+    bad_crc[12] ^= 0xFF  # a payload byte (the header is 10 bytes)
+    assert autopilot.parse(bytes(bad_crc)) == []
+    assert autopilot.rx_errors == 1
+
+    mav1 = mavlink1.MAVLink(None, 1, 1)
+    v1_frame = mav1.heartbeat_encode(2, 0, 0, 0, 4).pack(mav1)
+    assert v1_frame[0] == 0xFE
+    assert autopilot.parse(bytes(v1_frame)) == []  # valid, but our links are MAVLink 2 only
+    assert autopilot.rx_errors == 2
+
+    corrupt = [b"", good[:5], good[:-1], b"\xfd", b"\xfe\xff", b"\x00" * 40,
+               bytes(rng.integers(0, 256, 300, dtype=np.uint8))]
+    corrupt += [bytes(rng.integers(0, 256, n, dtype=np.uint8)) for n in range(1, 64)]
+    for data in corrupt:
+        assert autopilot.parse(data) == []
+    assert autopilot.rx_errors > 2
+
+    # a truncated frame does not swallow the next datagram
+    errors = autopilot.rx_errors
+    assert autopilot.parse(good[:20]) == []
+    assert [m.get_type() for m in autopilot.parse(good)] == ["ODOMETRY"]
+    assert autopilot.rx_errors == errors + 1
