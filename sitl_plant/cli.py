@@ -1,7 +1,9 @@
-"""``sitl``: run the simulation. ``sitl simulate`` flies a scenario in one process, no sockets.
+"""``sitl``: run the simulation.
 
-    sitl simulate --scenario seed --json out.json
-    sitl simulate --scenario path/to/my.toml --set controller.eps2_rad_s=0.7
+    sitl --scenario seed --speed 1            # the SITL pair: plant + autopilot over UDP
+    sitl demo --json out.json                 # the seed flown over UDP by `gcs lissajous`
+    sitl simulate --scenario seed --json out.json   # in one process, no sockets
+    sitl simulate --scenario my.toml --set controller.eps2_rad_s=0.7
 """
 
 from __future__ import annotations
@@ -40,6 +42,53 @@ def cmd_simulate(args) -> int:
     return 0
 
 
+def cmd_run(args) -> int:
+    import threading
+
+    from sitl_plant.supervisor import Pair, install_stop_handlers
+    stop = threading.Event()
+    install_stop_handlers(stop)
+    if args.free_ports:
+        pair = Pair(args.scenario, instance=args.instance, speed=args.speed, plant_port=0,
+                    gcs_port=0, gcs_remote="none")
+    else:
+        pair = Pair(args.scenario, instance=args.instance, speed=args.speed)
+    i = args.instance
+    print(f"sitl: sitl-plant pid {pair.plant.proc.pid}, autopilot pid "
+          f"{pair.autopilot.proc.pid}", flush=True)
+    print(f"sitl: pair running (system id {i + 1}). Ground stations: the autopilot sends to "
+          f"udp 127.0.0.1:{14550 + i} (QGroundControl, MAVProxy --master=udp:127.0.0.1:"
+          f"{14550 + i}, gcs lissajous --instance {i}) and answers on udp "
+          f"{pair.gcs_address[0]}:{pair.gcs_address[1]}. Ctrl-C stops both.", flush=True)
+    name, code = pair.watch(stop)
+    if name == "sitl":
+        print("sitl: stopped both processes", flush=True)
+        return 0
+    print(f"sitl: {name} exited with status {code}; stopped the other", flush=True)
+    return code or 1
+
+
+def cmd_demo(args) -> int:
+    from sitl_plant.demo import run_demo
+    metrics, _ = run_demo(args.scenario, gcs_rate_hz=args.rate,
+                          echo=False if args.quiet else sys.stdout)
+    print(f"scenario {metrics['scenario']} over UDP (lockstep, full speed, gcs lissajous at "
+          f"{args.rate:g} Hz)")
+    print(claims_table(metrics))
+    print(f"| `lost_datagrams` | {metrics['lost_datagrams']} |")
+    print(f"| `speed_factor` | {metrics['speed_factor']:.2f} |")
+    ok = claims_passed(metrics)
+    print(f"\nseed claims: {'all pass' if ok else 'NOT all met'}; speed "
+          f"{metrics['speed_factor']:.2f}x real time over UDP")
+    if args.json:
+        Path(args.json).write_text(json.dumps(metrics, indent=2) + "\n")
+        print(f"wrote {args.json}")
+    return 0
+
+
+COMMANDS = ("simulate", "demo", "run")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="sitl", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -53,15 +102,36 @@ def build_parser() -> argparse.ArgumentParser:
                      help="override one scenario value (repeatable), e.g. "
                           "controller.attitude_law=printed")
     sim.set_defaults(func=cmd_simulate)
+    run = sub.add_parser("run", help="the SITL pair (the default command): plant and autopilot "
+                                     "over UDP MAVLink, until Ctrl-C")
+    run.add_argument("--scenario", default="seed")
+    run.add_argument("--speed", type=float, default=1.0,
+                     help="N x real time (default 1); 0 runs as fast as possible")
+    run.add_argument("--instance", type=int, default=0,
+                     help="shifts every port by I; MAVLink system id I + 1")
+    run.add_argument("--free-ports", action="store_true",
+                     help="bind free ports instead of the instance's (for tests), send nothing "
+                          "unasked")
+    run.set_defaults(func=cmd_run)
+    demo = sub.add_parser("demo", help="fly the seed over UDP with gcs lissajous and print "
+                                       "the figures beside the seed's claims")
+    demo.add_argument("--scenario", default="seed")
+    demo.add_argument("--json", metavar="PATH", help="write the figures to this JSON file")
+    demo.add_argument("--rate", type=float, default=50.0, help="ground-station target rate")
+    demo.add_argument("--quiet", action="store_true", help="do not echo the processes' output")
+    demo.set_defaults(func=cmd_demo)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or (argv[0] not in COMMANDS and argv[0] not in ("-h", "--help")):
+        argv.insert(0, "run")  # `sitl --scenario seed --speed 1` runs the pair
     args = parser.parse_args(argv)
     try:
         return args.func(args)
-    except (ValueError, FileNotFoundError) as exc:
+    except (ValueError, FileNotFoundError, RuntimeError, TimeoutError) as exc:
         print(f"sitl: error: {exc}", file=sys.stderr)
         return 2
 

@@ -1,0 +1,5 @@
+import sys
+
+from autopilot.process import main
+
+sys.exit(main())

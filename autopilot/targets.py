@@ -1,0 +1,138 @@
+"""Position targets from a ground station, turned into a setpoint at any simulation time.
+
+A target (SET_POSITION_TARGET_LOCAL_NED, decoded by the codec with NaN for every field its
+type_mask ignores) is held and, between targets, extrapolated with its own velocity and
+acceleration: p(t) = p + v Δt + ½ a Δt², v(t) = v + a Δt, for Δt = t − stamp. When the next
+target is already known (a stream sent ahead of the vehicle's clock, as ``gcs lissajous`` does),
+the acceleration is instead interpolated linearly to the next target's (constant jerk) and
+integrated: continuous in acceleration, so the 100 Hz position loop sees no 50 Hz steps in p̈_d
+(a held acceleration jumps at every new target, and the differenced Ω̇_d turns each jump into
+a torque spike). Either way a 20–50 Hz stream tracks as an onboard trajectory would. Missing parts follow PX4's "NaN is not set":
+no velocity or acceleration means zero feed-forward; no position means the held position
+moves with the commanded velocity; no yaw keeps the last yaw.
+
+Stamps: a target whose ``time_boot_ms`` lies within ``STAMP_WINDOW_S`` of the vehicle's clock is
+taken as valid at that time (a stamp ahead of the clock waits in a queue until it is due),
+which makes a stream computed from the vehicle's own clock independent of when the operating
+system delivers it. Any other stamp (a client with a clock of its own) counts as "now".
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+
+from autopilot.control.types import PositionSetpoint
+from autopilot.vec import Vec3
+
+STAMP_WINDOW_S = 1.0
+EXTRAPOLATION_MAX_S = 1.0
+"""Beyond this age a target is held where its extrapolation reached, not carried further."""
+QUEUE_MAX = 64
+
+
+def _finite3(v: Vec3) -> bool:
+    return all(math.isfinite(x) for x in v)
+
+
+@dataclass(frozen=True, slots=True)
+class Target:
+    """A target valid at ``stamp_s`` (simulation time), NaN fields filled in."""
+
+    stamp_s: float
+    setpoint: PositionSetpoint
+
+
+class TargetTracker:
+    """Holds the active target and answers ``setpoint(time_s)``. Pure: no I/O, no clock."""
+
+    def __init__(self) -> None:
+        self.active: Target | None = None
+        self._queue: deque[Target] = deque(maxlen=QUEUE_MAX)
+        self.received = 0
+
+    def hold(self, position_m: Vec3, yaw_rad: float, time_s: float) -> None:
+        """Make "stay at this point" the active target (e.g. at start, before any stream)."""
+        self.active = Target(time_s, PositionSetpoint(position_m=position_m, yaw_rad=yaw_rad))
+        self._queue.clear()
+
+    def accept(self, setpoint: PositionSetpoint, stamp_ms: int | None, now_s: float) -> None:
+        """Take a decoded target (NaN = not set). ``stamp_ms`` is its time_boot_ms."""
+        stamp_s = now_s
+        if stamp_ms is not None and abs(stamp_ms / 1000.0 - now_s) <= STAMP_WINDOW_S:
+            stamp_s = stamp_ms / 1000.0
+        self.received += 1
+        if stamp_s > now_s:
+            if self._queue and stamp_s < self._queue[-1].stamp_s:
+                self._queue.clear()  # a stream restarted: drop what it had queued
+            self._queue.append(Target(stamp_s, setpoint))
+            return
+        self._activate(Target(stamp_s, setpoint), now_s)
+
+    def _activate(self, target: Target, now_s: float) -> None:
+        sp = target.setpoint
+        previous = self._extrapolate(target.stamp_s) if self.active is not None else None
+        velocity = sp.velocity_m_s if _finite3(sp.velocity_m_s) else (0.0, 0.0, 0.0)
+        accel = sp.acceleration_m_s2 if _finite3(sp.acceleration_m_s2) else (0.0, 0.0, 0.0)
+        position = sp.position_m
+        if not _finite3(position):
+            position = previous.position_m if previous is not None else (0.0, 0.0, 0.0)
+        yaw = sp.yaw_rad
+        if not math.isfinite(yaw):
+            yaw = previous.yaw_rad if previous is not None else 0.0
+        self.active = Target(target.stamp_s, PositionSetpoint(position, velocity, accel, yaw))
+
+    def setpoint(self, time_s: float) -> PositionSetpoint:
+        """The setpoint at simulation time ``time_s`` (activating queued targets now due)."""
+        queue = self._queue
+        while queue and queue[0].stamp_s <= time_s:
+            self._activate(queue.popleft(), time_s)
+        if self.active is None:
+            return PositionSetpoint()
+        if queue and queue[0].stamp_s - self.active.stamp_s <= EXTRAPOLATION_MAX_S:
+            following = queue[0].setpoint
+            if (_finite3(following.position_m) and _finite3(following.velocity_m_s)
+                    and _finite3(following.acceleration_m_s2)):
+                return constant_jerk(self.active.stamp_s, self.active.setpoint, queue[0].stamp_s,
+                               following, time_s)
+        return self._extrapolate(time_s)
+
+    def _extrapolate(self, time_s: float) -> PositionSetpoint:
+        """The active target carried to ``time_s`` with its velocity and acceleration."""
+        sp = self.active.setpoint
+        dt = min(max(time_s - self.active.stamp_s, 0.0), EXTRAPOLATION_MAX_S)
+        if dt == 0.0:
+            return sp
+        p, v, a = sp.position_m, sp.velocity_m_s, sp.acceleration_m_s2
+        h = 0.5 * dt * dt
+        moving = time_s - self.active.stamp_s <= EXTRAPOLATION_MAX_S
+        return PositionSetpoint(
+            position_m=(p[0] + v[0] * dt + a[0] * h, p[1] + v[1] * dt + a[1] * h,
+                        p[2] + v[2] * dt + a[2] * h),
+            velocity_m_s=(v[0] + a[0] * dt, v[1] + a[1] * dt, v[2] + a[2] * dt) if moving
+            else (0.0, 0.0, 0.0),
+            acceleration_m_s2=a if moving else (0.0, 0.0, 0.0),
+            yaw_rad=sp.yaw_rad,
+        )
+
+
+
+def constant_jerk(t0: float, a: PositionSetpoint, t1: float, b: PositionSetpoint,
+                  time_s: float) -> PositionSetpoint:
+    """From target ``a`` (at t0) towards ``b`` (at t1), at ``time_s`` in [t0, t1): the
+    acceleration goes linearly from a's to b's (constant jerk), velocity and position integrate
+    it from a's. Continuous in acceleration; ``b``'s position and velocity are not forced (a
+    polynomial that also matched them would divide their float32 rounding by (t1 − t0)² and put
+    that noise into p̈_d), so at t1 the setpoint steps by the model error: about 1e-7 m here."""
+    h = t1 - t0
+    tau = time_s - t0
+    k = tau / h
+    pos, vel, acc = [], [], []
+    for i in range(3):
+        p0, v0, a0 = a.position_m[i], a.velocity_m_s[i], a.acceleration_m_s2[i]
+        jerk = (b.acceleration_m_s2[i] - a0) / h
+        acc.append(a0 + (b.acceleration_m_s2[i] - a0) * k)
+        vel.append(v0 + tau * (a0 + 0.5 * jerk * tau))
+        pos.append(p0 + tau * (v0 + tau * (0.5 * a0 + jerk * tau / 6.0)))
+    return PositionSetpoint(tuple(pos), tuple(vel), tuple(acc), a.yaw_rad)  # type: ignore[arg-type]

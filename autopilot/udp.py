@@ -1,0 +1,73 @@
+"""UDP endpoints on loopback (or a configured address), shared by every process of the pair.
+
+Thin wrappers over ``socket``: bind (port 0 picks a free port), send without raising when the
+peer is gone (UDP has no connection; an ICMP "port unreachable" must not kill a flight
+controller), receive with a timeout. No MAVLink here: bytes only.
+"""
+
+from __future__ import annotations
+
+import select
+import socket
+
+MAX_DATAGRAM_BYTES = 65535
+
+Address = tuple[str, int]
+
+
+class UdpEndpoint:
+    """A bound UDP socket. ``address`` is the (host, port) actually bound."""
+
+    def __init__(self, host: str = "127.0.0.1", port: int = 0) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+        self.sock.bind((host, port))
+        self.sock.setblocking(False)
+        self.address: Address = self.sock.getsockname()
+        self.send_errors = 0
+
+    def send(self, data: bytes, peer: Address) -> bool:
+        try:
+            self.sock.sendto(data, peer)
+            return True
+        except OSError:
+            self.send_errors += 1
+            return False
+
+    def recv(self) -> tuple[bytes, Address] | None:
+        """One datagram if one is waiting, else None (never blocks)."""
+        try:
+            return self.sock.recvfrom(MAX_DATAGRAM_BYTES)
+        except (BlockingIOError, InterruptedError):
+            return None
+        except OSError:  # e.g. ECONNREFUSED reported from an earlier send
+            return None
+
+    def fileno(self) -> int:
+        return self.sock.fileno()
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+def wait_readable(endpoints: list[UdpEndpoint], timeout_s: float) -> list[UdpEndpoint]:
+    """The endpoints with a datagram waiting, after at most ``timeout_s`` seconds."""
+    try:
+        ready, _, _ = select.select(endpoints, [], [], max(0.0, timeout_s))
+    except InterruptedError:
+        return []
+    return ready
+
+
+def parse_address(text: str, default_host: str = "127.0.0.1") -> Address:
+    """``"HOST:PORT"`` or ``"PORT"`` -> (host, port)."""
+    host, sep, port = text.rpartition(":")
+    if not sep:
+        host, port = default_host, text
+    try:
+        value = int(port)
+    except ValueError:
+        raise ValueError(f"bad UDP address {text!r}: expected HOST:PORT") from None
+    if not 0 <= value <= 65535:
+        raise ValueError(f"bad UDP port in {text!r}")
+    return (host or default_host, value)

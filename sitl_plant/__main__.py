@@ -1,0 +1,5 @@
+import sys
+
+from sitl_plant.process import main
+
+sys.exit(main())

@@ -1,0 +1,76 @@
+"""``sitl demo``: the seed flown over UDP by the real processes and the real ground station.
+
+Starts the pair in lockstep at full speed on free ports, holds the clock at t = 0 until the
+ground station's stream starts, runs ``gcs lissajous`` as its own process (udpout to the
+autopilot), and afterwards merges the plant's true states with the controller's samples into
+the same figures as ``sitl simulate`` (``transport = "udp"``), plus the link's counters.
+"""
+
+from __future__ import annotations
+
+import json
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from autopilot.trajectory import Lissajous
+from sitl_plant.metrics import compute_metrics
+from sitl_plant.scenario import load_scenario
+from sitl_plant.supervisor import Child, Pair, python_module
+
+DEMO_TIMEOUT_S = 600.0
+
+
+def merge_samples(plant_npz: Path, autopilot_npz: Path, trajectory) -> dict[str, np.ndarray]:
+    """Join the two processes' samples on their common stamps into ``SampleLog`` arrays."""
+    plant = np.load(plant_npz)
+    ap = np.load(autopilot_npz)
+    common, ip, ia = np.intersect1d(plant["time_usec"], ap["time_usec"], return_indices=True)
+    t = common / 1e6
+    target = np.array([trajectory.setpoint(float(x)).position_m for x in t])
+    return {"time_s": t, "position_m": plant["position_m"][ip], "target_m": target,
+            "eta_e": ap["eta_e"][ia], "q_e": ap["q_e"][ia], "thrust_N": ap["thrust_N"][ia],
+            "torque_Nm": ap["torque_Nm"][ia], "attitude": plant["attitude"][ip],
+            "on_ground": plant["on_ground"][ip]}
+
+
+def run_demo(scenario_name: str = "seed", gcs_rate_hz: float = 50.0, echo=None,
+             workdir: Path | None = None) -> tuple[dict, dict[str, np.ndarray]]:
+    """Fly the demo; return (figures, merged samples)."""
+    scenario = load_scenario(scenario_name)
+    duration = scenario.duration_s
+    tmp = tempfile.TemporaryDirectory(prefix="sitl-demo-") if workdir is None else None
+    work = Path(tmp.name) if tmp is not None else Path(workdir)
+    plant_npz, ap_npz, summary = work / "plant.npz", work / "autopilot.npz", work / "plant.json"
+    wall_start = time.monotonic()
+    pair = Pair(scenario_name, plant_port=0, gcs_port=0, gcs_remote="none", duration_s=duration,
+                plant_extra=["--samples", str(plant_npz), "--summary", str(summary)],
+                autopilot_extra=["--hold-for-target", "--samples", str(ap_npz)], echo=echo)
+    gcs = None
+    try:
+        host, port = pair.gcs_address
+        gcs = Child("gcs", python_module(
+            "gcs_tools", "lissajous", "--master", f"udpout:{host}:{port}", "--t0", "0",
+            "--duration", repr(duration), "--rate", repr(gcs_rate_hz)), echo)
+        status = pair.plant.wait(timeout_s=DEMO_TIMEOUT_S)
+        if status != 0:
+            raise RuntimeError(f"sitl-plant exited with status {status}")
+        gcs_status = gcs.wait(timeout_s=30.0)
+        if gcs_status != 0:
+            raise RuntimeError(f"gcs lissajous exited with status {gcs_status}")
+    finally:
+        if gcs is not None:
+            gcs.stop()
+        pair.stop()
+    counters = json.loads(summary.read_text())
+    trajectory = Lissajous()  # what `gcs lissajous` flies with its defaults: the seed's p_d(t)
+    samples = merge_samples(plant_npz, ap_npz, trajectory)
+    metrics = compute_metrics(samples, wall_time_s=time.monotonic() - wall_start,
+                              transport="udp", scenario=scenario.name)
+    metrics["lost_datagrams"] = counters["lost_datagrams"]
+    metrics["speed_factor"] = counters["speed_factor"]
+    if tmp is not None:
+        tmp.cleanup()
+    return metrics, samples

@@ -1,0 +1,221 @@
+"""``sitl-plant``: the simulated vehicle as a process, owner of the simulation clock.
+
+It binds a UDP port (default 4560 + instance) and waits for the flight controller's first
+datagram (its HEARTBEAT). Then, once per attitude period of the scenario, it sends the vehicle
+state stamped with simulation time — ODOMETRY (float metres: sub-millimetre feedback, SPEC §5)
+and HIL_SENSOR (IMU) in one datagram — and advances the physics only when the
+HIL_ACTUATOR_CONTROLS stamped with that same time has arrived (lockstep). Its rotor commands are
+``controls[0:4]`` as a fraction of the vehicle's ``thrust_max_N`` (unbounded for ``ideal``).
+
+A lost or late datagram never deadlocks the pair: after ``RESEND_S`` of silence the state is
+sent again (the controller answers a repeated stamp from its cache, without stepping again), and
+after ``LINK_TIMEOUT_S`` the plant reports the controller lost and exits with status 3.
+
+``--speed 0`` runs as fast as the pair can, ``--speed N`` paces simulated time at N × the wall
+clock. The flight is identical at any speed: only the waiting changes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+import time
+
+import numpy as np
+
+from autopilot.codec import Codec
+from autopilot.udp import UdpEndpoint, wait_readable
+from pymavlink.dialects.v20 import common as mavlink2
+from sitl_plant.runner import make_plant
+from sitl_plant.scenario import load_scenario
+
+PLANT_PORT_BASE = 4560
+PLANT_SYSTEM_ID = 1
+PLANT_COMPONENT_ID = mavlink2.MAV_COMP_ID_ALL  # the simulator, as PX4's simulator_mavlink
+RESEND_S = 0.05
+LINK_TIMEOUT_S = 5.0
+EXIT_LINK_LOST = 3
+
+
+class PlantProcess:
+    def __init__(self, scenario, host: str, port: int, speed: float, duration_s: float | None,
+                 link_timeout_s: float = LINK_TIMEOUT_S, resend_s: float = RESEND_S) -> None:
+        self.scenario = scenario
+        self.plant = make_plant(scenario)
+        self.codec = Codec(PLANT_SYSTEM_ID, PLANT_COMPONENT_ID)
+        self.endpoint = UdpEndpoint(host, port)
+        self.speed = speed
+        self.duration_s = duration_s
+        self.link_timeout_s = link_timeout_s
+        self.resend_s = resend_s
+        self.attitude_hz = scenario.controller.attitude_hz
+        self.substeps = scenario.physics_steps_per_attitude_step
+        self.thrust_scale_N = scenario.vehicle.thrust_max_N
+        self.peer = None
+        self.tick = 0
+        self.resends = 0
+        self.duplicates = 0
+        self.stop_requested = False
+        self.samples: list[tuple] = []
+        self.wall_start = 0.0
+
+    def time_usec(self, tick: int) -> int:
+        return tick * 1_000_000 // self.attitude_hz
+
+    def state_datagram(self) -> bytes:
+        st = self.plant.state
+        t = self.time_usec(self.tick)
+        return (self.codec.encode_odometry(t, st)
+                + self.codec.encode_hil_sensor(t, st.specific_force_m_s2, st.body_rate_rad_s))
+
+    def wait_for_controller(self) -> bool:
+        print(f"sitl-plant: waiting for the flight controller on udp "
+              f"{self.endpoint.address[0]}:{self.endpoint.address[1]}", flush=True)
+        while not self.stop_requested:
+            if not wait_readable([self.endpoint], 0.2):
+                continue
+            got = self.endpoint.recv()
+            if got is None:
+                continue
+            data, addr = got
+            if self.codec.parse(data):
+                self.peer = addr
+                print(f"sitl-plant: flight controller at {addr[0]}:{addr[1]}", flush=True)
+                return True
+        return False
+
+    def await_actuators(self, expected_usec: int, datagram: bytes) -> tuple | None:
+        """Wait for HIL_ACTUATOR_CONTROLS stamped ``expected_usec``; resend the state on
+        silence. Returns the 16 controls, or None when the link is lost or a stop was asked."""
+        last_heard = time.monotonic()
+        last_sent = last_heard
+        while not self.stop_requested:
+            now = time.monotonic()
+            wait = min(last_sent + self.resend_s, last_heard + self.link_timeout_s) - now
+            if wait_readable([self.endpoint], wait):
+                got = self.endpoint.recv()
+                while got is not None:
+                    data, addr = got
+                    for msg in self.codec.parse(data):
+                        if msg.get_msgId() != mavlink2.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS:
+                            continue
+                        stamp, controls, _armed = Codec.decode_actuators(msg)
+                        if stamp == expected_usec:
+                            return controls
+                        self.duplicates += 1
+                    got = self.endpoint.recv()
+                continue
+            now = time.monotonic()
+            if now - last_heard >= self.link_timeout_s:
+                print(f"sitl-plant: flight controller link lost: no actuator message for "
+                      f"{self.link_timeout_s:g} s at t = {expected_usec / 1e6:.3f} s",
+                      file=sys.stderr, flush=True)
+                return None
+            self.endpoint.send(datagram, self.peer)
+            if self.tick > 0:  # at t = 0 the controller may hold the clock for its first target
+                self.resends += 1
+            last_sent = now
+        return None
+
+    def record(self) -> None:
+        st = self.plant.state
+        self.samples.append((self.time_usec(self.tick), *st.position_m, *st.attitude,
+                             self.plant.last_thrust_N, *self.plant.last_torque_Nm,
+                             float(st.on_ground)))
+
+    def run(self) -> int:
+        if not self.wait_for_controller():
+            return 0
+        self.wall_start = time.monotonic()
+        last_tick = None if self.duration_s is None else round(self.duration_s * self.attitude_hz)
+        status = 0
+        while not self.stop_requested:
+            if self.speed > 0:
+                due = self.wall_start + self.tick / self.attitude_hz / self.speed
+                delay = due - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)
+            self.record()
+            datagram = self.state_datagram()
+            self.endpoint.send(datagram, self.peer)
+            if last_tick is not None and self.tick >= last_tick:
+                break
+            controls = self.await_actuators(self.time_usec(self.tick), datagram)
+            if controls is None:
+                status = 0 if self.stop_requested else EXIT_LINK_LOST
+                break
+            scale = self.thrust_scale_N
+            rotors = (controls[0] * scale, controls[1] * scale, controls[2] * scale,
+                      controls[3] * scale)
+            for _ in range(self.substeps):
+                self.plant.step(rotors)
+            self.tick += 1
+        return status
+
+    def summary(self) -> dict:
+        wall = time.monotonic() - self.wall_start if self.wall_start else 0.0
+        sim = self.tick / self.attitude_hz
+        return {"sim_time_s": sim, "wall_time_s": wall,
+                "speed_factor": sim / wall if wall > 0 else None,
+                "lost_datagrams": self.resends, "duplicate_datagrams": self.duplicates,
+                "rx_errors": self.codec.rx_errors}
+
+    def write_samples(self, path: str) -> None:
+        rows = np.asarray(self.samples, dtype=float).reshape(-1, 13)
+        np.savez(path, time_usec=rows[:, 0].astype(np.int64), position_m=rows[:, 1:4],
+                 attitude=rows[:, 4:8], thrust_N=rows[:, 8], torque_Nm=rows[:, 9:12],
+                 on_ground=rows[:, 12])
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="sitl-plant", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--scenario", default="seed", help="built-in scenario name or .toml path")
+    p.add_argument("--instance", type=int, default=0, help="shifts the port by this number")
+    p.add_argument("--bind", default="127.0.0.1", help="address to bind (default loopback)")
+    p.add_argument("--port", type=int, default=None,
+                   help=f"UDP port (default {PLANT_PORT_BASE} + instance; 0 picks a free one)")
+    p.add_argument("--speed", type=float, default=0.0,
+                   help="0: as fast as possible (default); N: N x real time")
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="stop after S simulated seconds (default: run until stopped)")
+    p.add_argument("--link-timeout", type=float, default=LINK_TIMEOUT_S, metavar="S",
+                   help="give up on a silent flight controller after S wall seconds")
+    p.add_argument("--samples", metavar="PATH.npz", help="write the true state per step here")
+    p.add_argument("--summary", metavar="PATH.json", help="write the run's counters here")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    if args.speed < 0:
+        print("sitl-plant: error: --speed must be >= 0", file=sys.stderr)
+        return 2
+    try:
+        scenario = load_scenario(args.scenario)
+    except (ValueError, FileNotFoundError) as exc:
+        print(f"sitl-plant: error: {exc}", file=sys.stderr)
+        return 2
+    port = PLANT_PORT_BASE + args.instance if args.port is None else args.port
+    proc = PlantProcess(scenario, args.bind, port, args.speed, args.duration, args.link_timeout)
+
+    def stop(_signum, _frame):
+        proc.stop_requested = True
+    signal.signal(signal.SIGTERM, stop)
+    signal.signal(signal.SIGINT, stop)
+    status = proc.run()
+    summary = proc.summary()
+    if args.samples:
+        proc.write_samples(args.samples)
+    if args.summary:
+        with open(args.summary, "w") as f:
+            json.dump(summary, f)
+    print(f"sitl-plant: stopped at t = {summary['sim_time_s']:.3f} s: "
+          f"{json.dumps(summary)}", flush=True)
+    return status
+
+
+if __name__ == "__main__":
+    sys.exit(main())

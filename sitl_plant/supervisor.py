@@ -1,0 +1,174 @@
+"""Start, watch and stop the processes of a SITL pair (and its ground-station client).
+
+Every child is started with PR_SET_PDEATHSIG, so it gets SIGTERM if the supervisor itself dies,
+even by SIGKILL: no orphan outlives ``sitl``. Each child's output is copied line by line to ours
+(prefixed lines already name the process), and the line that announces an endpoint is waited
+for with a timeout.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+import queue
+import re
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+PR_SET_PDEATHSIG = 1
+STOP_GRACE_S = 5.0
+STARTUP_TIMEOUT_S = 30.0
+
+
+def _die_with_parent() -> None:  # runs in the child between fork and exec
+    try:
+        libc = ctypes.CDLL("libc.so.6", use_errno=True)
+        libc.prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+    except OSError:
+        pass
+
+
+class Child:
+    """A child process whose output lines are echoed and searchable."""
+
+    def __init__(self, name: str, argv: list[str], echo=None) -> None:
+        self.name = name
+        self.argv = argv
+        self.proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                     stdin=subprocess.DEVNULL, text=True, bufsize=1,
+                                     preexec_fn=_die_with_parent)
+        self.lines: queue.Queue[str] = queue.Queue()
+        self.output: list[str] = []
+        self._echo = echo if echo is not None else sys.stdout
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            self.output.append(line)
+            self.lines.put(line)
+            if self._echo:
+                self._echo.write(line)
+                self._echo.flush()
+
+    def wait_for_line(self, pattern: str, timeout_s: float = STARTUP_TIMEOUT_S) -> re.Match:
+        regex = re.compile(pattern)
+        deadline = time.monotonic() + timeout_s
+        while True:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                raise TimeoutError(f"{self.name}: no line matching {pattern!r} "
+                                   f"within {timeout_s:g} s")
+            try:
+                line = self.lines.get(timeout=min(remaining, 0.2))
+            except queue.Empty:
+                if self.proc.poll() is not None and self.lines.empty():
+                    raise RuntimeError(f"{self.name} exited with status "
+                                       f"{self.proc.returncode} before announcing itself")
+                continue
+            match = regex.search(line)
+            if match:
+                return match
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def stop(self, grace_s: float = STOP_GRACE_S) -> int:
+        """SIGTERM, then SIGKILL after ``grace_s``; returns the exit status."""
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(timeout=grace_s)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        self._reader.join(timeout=2.0)
+        return self.proc.returncode
+
+    def wait(self, timeout_s: float | None = None) -> int:
+        code = self.proc.wait(timeout=timeout_s)
+        self._reader.join(timeout=2.0)
+        return code
+
+
+ENDPOINT = r"udp (\d+\.\d+\.\d+\.\d+):(\d+)"
+
+
+def python_module(module: str, *args: str) -> list[str]:
+    return [sys.executable, "-u", "-m", module, *args]
+
+
+class Pair:
+    """A plant and an autopilot, wired together. ``gcs_address`` is the autopilot's
+    ground-station port (host, port); ``sim_address`` the plant's."""
+
+    def __init__(self, scenario: str, instance: int = 0, speed: float = 0.0,
+                 plant_port: int | None = None, gcs_port: int | None = None,
+                 gcs_remote: str | None = None, duration_s: float | None = None,
+                 plant_extra: list[str] | None = None, autopilot_extra: list[str] | None = None,
+                 echo=None) -> None:
+        plant_args = ["--scenario", scenario, "--instance", str(instance), "--speed", str(speed)]
+        if plant_port is not None:
+            plant_args += ["--port", str(plant_port)]
+        if duration_s is not None:
+            plant_args += ["--duration", repr(duration_s)]
+        self.plant = Child("sitl-plant", python_module("sitl_plant", *plant_args,
+                                                       *(plant_extra or [])), echo)
+        self.autopilot: Child | None = None
+        try:
+            m = self.plant.wait_for_line(r"waiting for the flight controller on " + ENDPOINT)
+            self.sim_address = (m.group(1), int(m.group(2)))
+            ap_args = ["--scenario", scenario, "--instance", str(instance),
+                       "--sim", f"{self.sim_address[0]}:{self.sim_address[1]}"]
+            if gcs_port is not None:
+                ap_args += ["--gcs-port", str(gcs_port)]
+            if gcs_remote is not None:
+                ap_args += ["--gcs-remote", gcs_remote]
+            self.autopilot = Child("autopilot", python_module("autopilot", *ap_args,
+                                                              *(autopilot_extra or [])), echo)
+            m = self.autopilot.wait_for_line(r"ground-station link " + ENDPOINT)
+            self.gcs_address = (m.group(1), int(m.group(2)))
+        except BaseException:
+            self.stop()
+            raise
+
+    def children(self) -> list[Child]:
+        return [c for c in (self.plant, self.autopilot) if c is not None]
+
+    def watch(self, stop_event: threading.Event | None = None) -> tuple[str, int]:
+        """Block until one process exits (or ``stop_event``); stop the other. Returns the name
+        and status of the first to exit ("sitl" and 0 when asked to stop)."""
+        while True:
+            for child in self.children():
+                code = child.proc.poll()
+                if code is not None:
+                    self.stop()
+                    return child.name, code
+            if stop_event is not None and stop_event.wait(0.1):
+                self.stop()
+                return "sitl", 0
+            if stop_event is None:
+                time.sleep(0.1)
+
+    def stop(self) -> None:
+        for child in reversed(self.children()):
+            child.stop()
+
+
+def install_stop_handlers(event: threading.Event) -> None:
+    def handler(_signum, _frame):
+        event.set()
+    signal.signal(signal.SIGTERM, handler)
+    signal.signal(signal.SIGINT, handler)
+
+
+def pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    return True
