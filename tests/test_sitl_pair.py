@@ -1,0 +1,201 @@
+"""The SITL pair as real processes over real UDP sockets on loopback (ephemeral ports)."""
+
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from autopilot.codec import Codec
+from autopilot.udp import UdpEndpoint, wait_readable
+from pymavlink.dialects.v20 import common as mavlink2
+from sitl_plant.demo import run_demo
+from sitl_plant.metrics import SEED_CLAIMS
+from sitl_plant.supervisor import Child, Pair, pid_alive, python_module
+
+WAIT_S = 30.0
+
+
+@pytest.fixture(scope="module")
+def two_demos(tmp_path_factory):
+    """The seed flown twice over UDP by `gcs lissajous`, as `sitl demo` does."""
+    return [run_demo("seed", echo=False, workdir=tmp_path_factory.mktemp(f"demo{i}"))
+            for i in range(2)]
+
+
+def test_seed_over_udp_meets_the_seed_claims(two_demos):
+    for metrics, _ in two_demos:
+        assert metrics["transport"] == "udp"
+        assert metrics["max_pos_err_after_3s_m"] <= 1.0e-3
+        assert metrics["pos_err_below_1mm_from_s"] <= 3.0
+        assert metrics["eta_err_below_1e-2_from_s"] <= 1.2
+        assert metrics["tau_step_rms_after_3s_Nm"] <= 0.1
+        assert all(c.passed(metrics) for c in SEED_CLAIMS)
+        assert metrics["sim_time_s"] == pytest.approx(20.0)
+        assert metrics["speed_factor"] > 1.0
+        assert metrics["lost_datagrams"] >= 0
+
+
+def test_ground_station_streamed_runs_agree_within_a_micrometre(two_demos):
+    (a, sa), (b, sb) = two_demos
+    for key in ("max_pos_err_after_3s_m", "rms_pos_err_after_5s_m"):
+        assert abs(a[key] - b[key]) <= 1e-6
+    for key in ("pos_err_below_1mm_from_s", "eta_err_below_1e-2_from_s"):
+        assert a[key] == pytest.approx(b[key], abs=0.01)
+    n = min(len(sa["time_s"]), len(sb["time_s"]))
+    assert np.max(np.abs(sa["position_m"][:n] - sb["position_m"][:n])) <= 1e-6
+
+
+def fly_onboard(tmp_path, name, speed, duration_s=1.0):
+    """Plant + autopilot flying the scenario's trajectory onboard (a source inside the
+    lockstep); returns the plant's samples."""
+    samples = tmp_path / f"{name}.npz"
+    pair = Pair("seed", speed=speed, plant_port=0, gcs_port=0, gcs_remote="none",
+                duration_s=duration_s, plant_extra=["--samples", str(samples)],
+                autopilot_extra=["--onboard-trajectory"], echo=False)
+    try:
+        assert pair.plant.wait(timeout_s=120) == 0
+    finally:
+        pair.stop()
+    return np.load(samples)
+
+
+def test_onboard_lockstep_runs_repeat_bit_for_bit_at_any_speed(tmp_path):
+    a = fly_onboard(tmp_path, "a", speed=0)
+    b = fly_onboard(tmp_path, "b", speed=0)
+    c = fly_onboard(tmp_path, "c", speed=1)
+    assert len(a["time_usec"]) == 501
+    for other in (b, c):
+        assert np.array_equal(a["time_usec"], other["time_usec"])
+        assert np.array_equal(a["position_m"], other["position_m"])
+        assert np.array_equal(a["attitude"], other["attitude"])
+
+
+def start_sitl(*extra):
+    return Child("sitl", python_module("sitl_plant.cli", "run", "--scenario", "seed",
+                                       "--speed", "1", *extra), echo=False)
+
+
+def sitl_pids(sitl):
+    m = sitl.wait_for_line(r"sitl-plant pid (\d+), autopilot pid (\d+)", WAIT_S)
+    return int(m.group(1)), int(m.group(2))
+
+
+def wait_gone(pid, timeout_s=WAIT_S):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if not pid_alive(pid):
+            return True
+        time.sleep(0.05)
+    return False
+
+
+def reap_zombie_free(pid):
+    """True when ``pid`` is gone or a zombie (exited, waiting to be reaped by its parent)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(")")[1].split()[0] == "Z"
+    except FileNotFoundError:
+        return True
+
+
+@pytest.mark.parametrize("victim", ["plant", "autopilot"])
+def test_killing_either_process_stops_sitl_and_leaves_no_orphan(victim):
+    sitl = start_sitl("--free-ports")
+    try:
+        plant_pid, ap_pid = sitl_pids(sitl)
+        sitl.wait_for_line(r"pair running", WAIT_S)
+        os.kill(plant_pid if victim == "plant" else ap_pid, signal.SIGKILL)
+        code = sitl.wait(timeout_s=WAIT_S)
+        assert code != 0
+        assert any(re.search(r"(sitl-plant|autopilot) exited with status", line)
+                   for line in sitl.output)
+        for pid in (plant_pid, ap_pid):
+            assert wait_gone(pid) or reap_zombie_free(pid)
+    finally:
+        sitl.stop()
+
+
+def test_sigterm_to_sitl_stops_both_cleanly():
+    sitl = start_sitl("--free-ports")
+    try:
+        plant_pid, ap_pid = sitl_pids(sitl)
+        sitl.wait_for_line(r"pair running", WAIT_S)
+        sitl.proc.send_signal(signal.SIGTERM)
+        assert sitl.wait(timeout_s=WAIT_S) == 0
+        assert any("stopped both processes" in line for line in sitl.output)
+        for pid in (plant_pid, ap_pid):
+            assert wait_gone(pid) or reap_zombie_free(pid)
+    finally:
+        sitl.stop()
+
+
+def test_each_process_notices_the_other_die():
+    pair = Pair("seed", speed=1, plant_port=0, gcs_port=0, gcs_remote="none",
+                plant_extra=["--link-timeout", "1.0"], echo=False)
+    try:
+        pair.plant.wait_for_line(r"flight controller at", WAIT_S)
+        pair.autopilot.proc.kill()
+        pair.plant.wait_for_line(r"flight controller link lost", WAIT_S)
+        assert pair.plant.wait(timeout_s=WAIT_S) == 3
+    finally:
+        pair.stop()
+    pair = Pair("seed", speed=1, plant_port=0, gcs_port=0, gcs_remote="none", echo=False)
+    try:
+        pair.plant.wait_for_line(r"flight controller at", WAIT_S)
+        time.sleep(0.3)  # let the lockstep run: the autopilot must have heard the plant
+        pair.plant.proc.kill()
+        pair.autopilot.wait_for_line(r"plant link lost", WAIT_S)
+        assert pair.autopilot.alive()  # a flight controller reports; it does not crash
+    finally:
+        pair.stop()
+
+
+def listen_telemetry(endpoint, codec, seconds):
+    """System ids heard on ``endpoint`` within ``seconds``."""
+    ids = set()
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline:
+        if wait_readable([endpoint], 0.1):
+            got = endpoint.recv()
+            while got is not None:
+                for msg in codec.parse(got[0]):
+                    if msg.get_msgId() == mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+                        ids.add(msg.get_srcSystem())
+                got = endpoint.recv()
+    return ids
+
+
+def test_two_instances_side_by_side_without_crosstalk():
+    """Instances shift every port and the system id (PX4's convention): each ground-station
+    port hears only its own vehicle."""
+    base = 40 + os.getpid() % 200  # keep parallel test runs on different instances
+    listeners = []
+    pairs = []
+    try:
+        for instance in (base, base + 1):
+            listeners.append(UdpEndpoint("127.0.0.1", 14550 + instance))
+            pairs.append(Pair("seed", instance=instance, speed=1, echo=False))
+        for pair, instance in zip(pairs, (base, base + 1)):
+            assert pair.sim_address[1] == 4560 + instance
+            assert pair.gcs_address[1] == 18570 + instance
+        for listener, instance in zip(listeners, (base, base + 1)):
+            assert listen_telemetry(listener, Codec(255, 190), 1.5) == {instance + 1}
+    finally:
+        for pair in pairs:
+            pair.stop()
+        for listener in listeners:
+            listener.close()
+
+
+def test_gcs_lissajous_help_and_bad_master():
+    out = subprocess.run([sys.executable, "-m", "gcs_tools", "lissajous", "--help"],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0 and "--z-direction" in out.stdout
+    bad = subprocess.run([sys.executable, "-m", "gcs_tools", "lissajous", "--master", "tcp:x"],
+                         capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "expected udpin" in bad.stderr
