@@ -118,6 +118,7 @@ def cmd_lissajous(args) -> int:
     print(f"gcs: flying the Lissajous on system {link.system_id} from t = {t0_s:.3f} s for "
           f"{args.duration:g} s, {args.rate:g} Hz targets", flush=True)
     next_hb = 0.0
+    worst_after_3s_m = 0.0
     while True:
         now = time.monotonic()
         if now >= next_hb:
@@ -135,9 +136,18 @@ def cmd_lissajous(args) -> int:
             next_ms += period_ms
         if vehicle_ms >= end_ms:
             break
-        link.poll(0.5)
-    print(f"gcs: sent {sent} targets; vehicle at t = {link.vehicle_time_ms / 1000.0:.3f} s",
-          flush=True)
+        for msg in link.poll(0.5):
+            if msg.get_msgId() != mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+                continue
+            t_s = msg.time_boot_ms / 1000.0 - t0_s
+            if 3.0 <= t_s <= args.duration:
+                _, position, _ = Codec.decode_local_position_ned(msg)
+                target = trajectory.setpoint(t_s).position_m
+                error = math.dist(position, target)
+                worst_after_3s_m = max(worst_after_3s_m, error)
+    print(f"gcs: sent {sent} targets; vehicle at t = {link.vehicle_time_ms / 1000.0:.3f} s; "
+          f"largest tracking error after the first 3 s (from telemetry): "
+          f"{worst_after_3s_m * 1000.0:.3f} mm", flush=True)
     return 0
 
 

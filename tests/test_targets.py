@@ -1,0 +1,66 @@
+"""Position targets: NaN fields, extrapolation, the constant-jerk bridge, stamps."""
+
+import math
+
+import numpy as np
+import pytest
+
+from autopilot.control.types import PositionSetpoint
+from autopilot.targets import EXTRAPOLATION_MAX_S, TargetTracker
+from autopilot.trajectory import Lissajous
+
+NAN3 = (math.nan, math.nan, math.nan)
+
+
+def test_full_target_is_extrapolated_with_velocity_and_acceleration():
+    tr = TargetTracker()
+    tr.accept(PositionSetpoint((1.0, 2.0, 3.0), (0.5, 0.0, -1.0), (0.0, 2.0, 0.0), 0.3), 1000, 1.0)
+    sp = tr.setpoint(1.1)
+    assert np.allclose(sp.position_m, (1.05, 2.01, 2.9))
+    assert np.allclose(sp.velocity_m_s, (0.5, 0.2, -1.0))
+    assert sp.yaw_rad == 0.3
+
+
+def test_ignored_fields_follow_nan_is_not_set():
+    tr = TargetTracker()
+    tr.hold((1.0, 1.0, -2.0), 0.7, 0.0)
+    tr.accept(PositionSetpoint((5.0, 0.0, -1.0), NAN3, NAN3, math.nan), 0, 0.0)
+    sp = tr.setpoint(0.5)
+    assert sp.position_m == (5.0, 0.0, -1.0) and sp.velocity_m_s == (0.0, 0.0, 0.0)
+    assert sp.yaw_rad == 0.7  # no yaw: keep the last one
+    tr.accept(PositionSetpoint(NAN3, (1.0, 0.0, 0.0), NAN3, math.nan), 500, 0.5)
+    assert np.allclose(tr.setpoint(1.0).position_m, (5.5, 0.0, -1.0))  # velocity-only
+
+
+def test_stale_target_stops_being_extrapolated():
+    tr = TargetTracker()
+    tr.accept(PositionSetpoint((0.0, 0.0, 0.0), (1.0, 0.0, 0.0), (0.0, 0.0, 0.0)), 0, 0.0)
+    far = tr.setpoint(10.0)
+    assert far.position_m[0] == pytest.approx(EXTRAPOLATION_MAX_S)
+    assert far.velocity_m_s == (0.0, 0.0, 0.0)
+
+
+def test_foreign_clock_stamps_count_as_arrival_time():
+    tr = TargetTracker()
+    tr.accept(PositionSetpoint((0.0, 0.0, 0.0), (1.0, 0.0, 0.0)), 987_654_321, 2.0)
+    assert tr.setpoint(2.5).position_m[0] == pytest.approx(0.5)
+
+
+def test_queued_stream_bridges_with_continuous_acceleration_and_tracks_the_curve():
+    curve = Lissajous()
+    tr = TargetTracker()
+    next_ms = 0
+    acc, pos, exact, exact_acc = [], [], [], []
+    for t in np.arange(0.0, 1.9, 0.002):
+        while next_ms <= t * 1000 + 200:  # the stream runs 200 ms ahead of the clock
+            tr.accept(curve.setpoint(next_ms / 1000.0), next_ms, t)
+            next_ms += 20
+        sp = tr.setpoint(t)
+        acc.append(sp.acceleration_m_s2)
+        pos.append(sp.position_m)
+        exact.append(curve.setpoint(t).position_m)
+        exact_acc.append(curve.setpoint(t).acceleration_m_s2)
+    acc, pos, exact, exact_acc = map(np.array, (acc, pos, exact, exact_acc))
+    assert np.max(np.abs(pos - exact)) < 1e-6
+    # p̈_d changes step to step as the curve's own does: no steps at the 50 Hz targets
+    assert np.max(np.abs(np.diff(acc, axis=0) - np.diff(exact_acc, axis=0))) < 1e-5
