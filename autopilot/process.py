@@ -17,9 +17,11 @@ Two UDP links, each through the codec:
 
 The setpoint: the ground station's targets; before the first one, hold the first position
 received; with ``--onboard-trajectory``, the scenario's trajectory as a function of simulation
-time (a source inside the lockstep: runs repeat bit for bit). ``--hold-for-target`` withholds the
-first actuator message until a target has arrived, so the simulation clock starts with the
-stream (``sitl demo`` uses it so that the seed's t = 0 is the trajectory's t = 0).
+time (a source inside the lockstep: runs repeat bit for bit). ``--hold-for-target`` puts the
+ground station into the lockstep: the actuator message for time t is withheld until a target
+stamped t or later has arrived (for at most ``HOLD_MAX_S`` of wall time, then the setpoint is
+extrapolated as usual), so the clock starts with the stream and never outruns it — ``sitl demo``
+uses it, and its runs repeat bit for bit however loaded the machine is.
 
 MAVLink system id: instance + 1 (PX4's convention), component 1 (autopilot).
 """
@@ -48,6 +50,7 @@ COMPONENT_ID = mavlink2.MAV_COMP_ID_AUTOPILOT1
 HEARTBEAT_PERIOD_S = 1.0
 SIM_HELLO_PERIOD_S = 0.2
 PLANT_LINK_TIMEOUT_S = 1.0
+HOLD_MAX_S = 2.0
 PX4_CUSTOM_MAIN_MODE_OFFBOARD = 6
 MSG_ODOMETRY = mavlink2.MAVLINK_MSG_ID_ODOMETRY
 MSG_HEARTBEAT = mavlink2.MAVLINK_MSG_ID_HEARTBEAT
@@ -75,8 +78,8 @@ class AutopilotProcess:
         self.trajectory = scenario.trajectory() if onboard_trajectory else None
         self.hold_for_target = hold_for_target and not onboard_trajectory
         self.targets = TargetTracker()
-        self.have_target = False
         self.pending = None
+        self.pending_since = 0.0
         self.last_stamp_usec = -1
         self.last_reply = b""
         self.last_state_wall = None
@@ -104,12 +107,23 @@ class AutopilotProcess:
             self.cascade.reset(state)
             yaw = quat.to_euler_zyx(state.attitude)[2]
             self.targets.hold(state.position_m, yaw, self.now_s)
-        if self.hold_for_target and not self.have_target:
-            if self.pending is None:
+        if self.hold_for_target and not self.targets.covers(self.now_s):
+            if self.pending is None or self.pending[0] != stamp:
+                self.pending_since = time.monotonic()
                 self.send_telemetry(stamp, state, self.targets.setpoint(self.now_s))
             self.pending = (stamp, state)
             return
+        self.pending = None
         self.step(stamp, state)
+
+    def release_pending(self, force: bool = False) -> None:
+        """Step the held state once the stream covers its time (or when ``force``)."""
+        if self.pending is None:
+            return
+        stamp, state = self.pending
+        if force or self.targets.covers(stamp / 1e6):
+            self.pending = None
+            self.step(stamp, state)
 
     def step(self, stamp: int, state) -> None:
         tick, rem = divmod(stamp * self.attitude_hz, 1_000_000)
@@ -173,12 +187,7 @@ class AutopilotProcess:
                 self.rejected += 1
                 return
             self.targets.accept(setpoint, stamp_ms, self.now_s)
-            if not self.have_target:
-                self.have_target = True
-                if self.pending is not None:
-                    stamp, state = self.pending
-                    self.pending = None
-                    self.step(stamp, state)
+            self.release_pending()
 
     # --- main loop --------------------------------------------------------------------------
     def run(self) -> int:
@@ -200,6 +209,9 @@ class AutopilotProcess:
                 self.sim.send(self.codec.encode_heartbeat(), self.sim_address)
                 next_hello = now + SIM_HELLO_PERIOD_S
             self.check_plant_link(now)
+            if self.pending is not None and self.targets.received and \
+                    now - self.pending_since > HOLD_MAX_S:
+                self.release_pending(force=True)  # the stream stopped: fly on without it
             ready = wait_readable(endpoints, min(next_heartbeat - now, 0.2))
             if self.sim in ready:
                 self.drain_sim()

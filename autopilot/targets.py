@@ -70,6 +70,11 @@ class TargetTracker:
             return
         self._activate(Target(stamp_s, setpoint), now_s)
 
+    def covers(self, time_s: float) -> bool:
+        """True when a target valid at or after ``time_s`` has been received."""
+        latest = self._queue[-1] if self._queue else self.active
+        return latest is not None and latest.stamp_s >= time_s and self.received > 0
+
     def _activate(self, target: Target, now_s: float) -> None:
         sp = target.setpoint
         previous = self._extrapolate(target.stamp_s) if self.active is not None else None
