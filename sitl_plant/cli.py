@@ -13,17 +13,31 @@ import json
 import sys
 from pathlib import Path
 
-from sitl_plant.metrics import claims_passed, claims_table, compute_metrics
+from sitl_plant.metrics import claims_passed, claims_table, compute_metrics, format_value
 from sitl_plant.runner import run_inprocess
-from sitl_plant.scenario import builtin_scenarios, load_scenario, parse_override
+from sitl_plant.scenario import builtin_scenarios, load_scenario, merge_tables, parse_override
 
 
 def _load(args) -> object:
     overrides: dict = {}
-    from sitl_plant.scenario import _merge  # one merge rule for files and overrides
     for text in args.set or []:
-        overrides = _merge(overrides, parse_override(text))
+        overrides = merge_tables(overrides, parse_override(text))
     return load_scenario(args.scenario, overrides or None)
+
+
+def report(metrics: dict, heading: str, speed_factor: float, how: str,
+           json_path: str | None, extra_keys: tuple[str, ...] = ()) -> None:
+    """Print the claims table (plus ``extra_keys`` rows) and write the JSON file if asked."""
+    print(heading)
+    print(claims_table(metrics))
+    for key in extra_keys:
+        print(f"| `{key}` | {format_value(metrics[key])} |")
+    ok = claims_passed(metrics)
+    print(f"\nseed claims: {'all pass' if ok else 'NOT all met'}; "
+          f"speed {speed_factor:.2f}x real time ({how})")
+    if json_path:
+        Path(json_path).write_text(json.dumps(metrics, indent=2) + "\n")
+        print(f"wrote {json_path}")
 
 
 def cmd_simulate(args) -> int:
@@ -31,14 +45,8 @@ def cmd_simulate(args) -> int:
     result = run_inprocess(scenario)
     metrics = compute_metrics(result.samples, wall_time_s=result.wall_time_s,
                               transport=result.transport, scenario=scenario.name)
-    print(f"scenario {scenario.name}: {scenario.description}")
-    print(claims_table(metrics))
-    ok = claims_passed(metrics)
-    print(f"\nseed claims: {'all pass' if ok else 'NOT all met'}; "
-          f"speed {metrics['sim_time_s'] / metrics['wall_time_s']:.1f}x real time (in-process)")
-    if args.json:
-        Path(args.json).write_text(json.dumps(metrics, indent=2) + "\n")
-        print(f"wrote {args.json}")
+    report(metrics, f"scenario {scenario.name}: {scenario.description}",
+           metrics["sim_time_s"] / metrics["wall_time_s"], "in-process", args.json)
     return 0
 
 
@@ -72,17 +80,9 @@ def cmd_demo(args) -> int:
     from sitl_plant.demo import run_demo
     metrics, _ = run_demo(args.scenario, gcs_rate_hz=args.rate,
                           echo=False if args.quiet else sys.stdout)
-    print(f"scenario {metrics['scenario']} over UDP (lockstep, full speed, gcs lissajous at "
-          f"{args.rate:g} Hz)")
-    print(claims_table(metrics))
-    print(f"| `lost_datagrams` | {metrics['lost_datagrams']} |")
-    print(f"| `speed_factor` | {metrics['speed_factor']:.2f} |")
-    ok = claims_passed(metrics)
-    print(f"\nseed claims: {'all pass' if ok else 'NOT all met'}; speed "
-          f"{metrics['speed_factor']:.2f}x real time over UDP")
-    if args.json:
-        Path(args.json).write_text(json.dumps(metrics, indent=2) + "\n")
-        print(f"wrote {args.json}")
+    report(metrics, f"scenario {metrics['scenario']} over UDP (lockstep, full speed, "
+                    f"gcs lissajous at {args.rate:g} Hz)", metrics["speed_factor"], "over UDP",
+           args.json, ("lost_datagrams", "speed_factor"))
     return 0
 
 

@@ -97,11 +97,11 @@ def resolve_scenario_path(name_or_path: str | Path, relative_to: Path | None = N
     return path
 
 
-def _merge(base: dict, override: dict) -> dict:
+def merge_tables(base: dict, override: dict) -> dict:
     out = copy.deepcopy(base)
     for key, value in override.items():
         if isinstance(value, dict) and isinstance(out.get(key), dict):
-            out[key] = _merge(out[key], value)
+            out[key] = merge_tables(out[key], value)
         else:
             out[key] = copy.deepcopy(value)
     return out
@@ -127,7 +127,7 @@ def load_scenario_data(name_or_path: str | Path) -> tuple[Path, dict]:
         raise ValueError(f"scenario {path}: more than {MAX_BASE_DEPTH} levels of 'base'")
     merged: dict = {}
     for data in reversed(chain):
-        merged = _merge(merged, data)
+        merged = merge_tables(merged, data)
     return path, merged
 
 
@@ -204,7 +204,7 @@ def load_scenario(name_or_path: str | Path, overrides: dict | None = None) -> Sc
     tables, as in the file) are merged on top."""
     path, data = load_scenario_data(name_or_path)
     if overrides:
-        data = _merge(data, overrides)
+        data = merge_tables(data, overrides)
     name = path.stem if path.parent == SCENARIO_DIR else str(path)
     return scenario_from_data(name, path, data)
 

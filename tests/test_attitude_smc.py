@@ -50,6 +50,14 @@ def v2_rate_numeric(smc, state, torque, h=1e-5):
     return (smc.lyapunov(*forward[:4]) - smc.lyapunov(*backward[:4])) / (2 * h)
 
 
+def derived_v2_rate(smc, out):
+    """V̇2 as derived for the consistent law with δ_τ = 0 (SPEC erratum 3)."""
+    s2, eta = out.sliding_rad_s, out.error[:3]
+    return (-vec.dot(s2, vec.mul(smc.k_omega, s2))
+            - smc.rho2 * vec.dot(s2, s2) / (vec.norm(s2) + smc.eps2)
+            - smc.k_q * vec.dot(eta, vec.mul(smc.lam, eta)))
+
+
 def random_attitude_state():
     q = tuple(Rotation.random(random_state=RNG).as_quat())
     q_d = tuple(Rotation.random(random_state=RNG).as_quat())
@@ -68,10 +76,7 @@ def test_consistent_law_makes_v2_decrease_as_derived():
         if smc.error_quaternion(q, q_d)[3] < 0.2:
             continue  # keep away from q_e = 0, where the short-rotation choice switches
         out = smc.update(q, omega, q_d, omega_d, omega_d_dot)
-        s2, eta = out.sliding_rad_s, out.error[:3]
-        predicted = (-vec.dot(s2, vec.mul(smc.k_omega, s2))
-                     - smc.rho2 * vec.dot(s2, s2) / (vec.norm(s2) + smc.eps2)
-                     - smc.k_q * vec.dot(eta, vec.mul(smc.lam, eta)))
+        predicted = derived_v2_rate(smc, out)
         numeric = v2_rate_numeric(smc, state, out.torque_Nm)
         assert numeric < 0.0
         assert numeric == pytest.approx(predicted, rel=1e-5, abs=1e-7)
@@ -88,10 +93,7 @@ def test_printed_law_breaks_the_derived_v2_rate():
         if smc.error_quaternion(q, q_d)[3] < 0.2:
             continue
         out = smc.update(q, omega, q_d, omega_d, omega_d_dot)
-        s2, eta = out.sliding_rad_s, out.error[:3]
-        predicted = (-vec.dot(s2, vec.mul(smc.k_omega, s2))
-                     - smc.rho2 * vec.dot(s2, s2) / (vec.norm(s2) + smc.eps2)
-                     - smc.k_q * vec.dot(eta, vec.mul(smc.lam, eta)))
+        predicted = derived_v2_rate(smc, out)
         numeric = v2_rate_numeric(smc, state, out.torque_Nm)
         mismatches += abs(numeric - predicted) > 1e-3 * max(1.0, abs(predicted))
     assert mismatches >= 10
