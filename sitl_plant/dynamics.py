@@ -32,8 +32,9 @@ from sitl_plant.vehicle import VehicleParams
 class PlantState:
     """The plant's true state at ``time_s``. Frames as in ``VehicleState``.
 
-    on_ground : resting on the ground plane. specific_force_m_s2 : (3,) FRD, what an
-    accelerometer would read (non-gravitational acceleration) over the last step.
+    on_ground : resting on the ground plane. specific_force_m_s2 : (3,) FRD, the thrust's
+    acceleration over the last step, (0, 0, −u1/m): what an accelerometer reads, less the
+    disturbance force (not yet modelled in the IMU) and contact forces.
     """
 
     time_s: float

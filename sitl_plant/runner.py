@@ -8,7 +8,7 @@ step, just before the controller acts, so the same sampling serves every transpo
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
@@ -54,7 +54,6 @@ class RunResult:
     samples: dict[str, np.ndarray]
     wall_time_s: float
     transport: str = "inprocess"
-    extra: dict = field(default_factory=dict)
 
 
 def make_plant(scenario: Scenario) -> Plant:
