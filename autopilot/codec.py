@@ -331,3 +331,178 @@ class Codec:
         attitude = quat.normalize(wxyz_to_xyzw((msg.q1, msg.q2, msg.q3, msg.q4)))
         return (msg.time_boot_ms, attitude,
                 (float(msg.rollspeed), float(msg.pitchspeed), float(msg.yawspeed)))
+
+    # --- the ground-station link: identity, commands, parameters, missions ---------------------
+
+    def encode_autopilot_version(self, capabilities: int, flight_sw_version: int,
+                                 uid: int) -> bytes:
+        """AUTOPILOT_VERSION (#148): MAV_PROTOCOL_CAPABILITY bits, version word
+        (major << 24 | minor << 16 | patch << 8 | FIRMWARE_VERSION_TYPE), a unique id."""
+        zeros8 = [0] * 8
+        return self._pack(self._mav.autopilot_version_encode(
+            capabilities, flight_sw_version, 0, 0, 0, zeros8, zeros8, zeros8, 0, 0, uid,
+            [0] * 18))
+
+    def encode_command_ack(self, command: int, result: int, target_system: int,
+                           target_component: int, result_param2: int = 0) -> bytes:
+        """COMMAND_ACK (#77) for ``command`` (MAV_CMD) with ``result`` (MAV_RESULT), addressed
+        to the sender (MAVLink 2 extension fields target_system/target_component)."""
+        return self._pack(self._mav.command_ack_encode(command, result, 0, result_param2,
+                                                       target_system, target_component))
+
+    STATUSTEXT_CHUNK = 50
+
+    def encode_statustext(self, severity: int, text: str, message_id: int) -> bytes:
+        """STATUSTEXT (#253): ``text`` (ASCII) at MAV_SEVERITY ``severity``. Longer than 50
+        characters it is sent as chunks sharing ``message_id`` (1–65535), numbered 0, 1, ...;
+        a text of at most 50 characters goes in one frame with id 0, as PX4 sends it."""
+        raw = text.encode("ascii", "replace")
+        n = self.STATUSTEXT_CHUNK
+        if len(raw) <= n:
+            return self._pack(self._mav.statustext_encode(severity, raw, 0, 0))
+        chunks = [raw[i:i + n] for i in range(0, len(raw), n)]
+        if len(chunks[-1]) == n:
+            chunks.append(b"")  # a full last chunk needs an empty terminator
+        return b"".join(self._pack(self._mav.statustext_encode(severity, c, message_id, i))
+                        for i, c in enumerate(chunks))
+
+    def encode_param_value(self, name: str, wire_value: float, param_type: int, count: int,
+                           index: int) -> bytes:
+        """PARAM_VALUE (#22). ``wire_value`` already encoded (see ``autopilot.params.to_wire``:
+        INT32 bytewise, as PX4); ``index`` −1 for a value not in the list."""
+        return self._pack(self._mav.param_value_encode(name.encode("ascii"), wire_value,
+                                                       param_type, count, index))
+
+    @staticmethod
+    def param_id(msg) -> str:
+        """The param_id of PARAM_SET/PARAM_REQUEST_READ as str, NUL padding removed."""
+        raw = msg.param_id
+        if isinstance(raw, bytes):
+            raw = raw.decode("ascii", "replace")
+        return raw.split("\x00", 1)[0]
+
+    def encode_mission_count(self, target_system: int, target_component: int,
+                             mission_type: int, count: int = 0) -> bytes:
+        """MISSION_COUNT (#44): this autopilot holds no missions, so ``count`` is 0."""
+        return self._pack(self._mav.mission_count_encode(target_system, target_component, count,
+                                                         mission_type, 0))
+
+    def encode_mission_ack(self, target_system: int, target_component: int, result: int,
+                           mission_type: int) -> bytes:
+        """MISSION_ACK (#47) with MAV_MISSION_RESULT ``result``."""
+        return self._pack(self._mav.mission_ack_encode(target_system, target_component, result,
+                                                       mission_type, 0))
+
+    def encode_message_interval(self, message_id: int, interval_us: int) -> bytes:
+        """MESSAGE_INTERVAL (#244): −1 = not sent, otherwise the period in µs."""
+        return self._pack(self._mav.message_interval_encode(message_id, interval_us))
+
+    def encode_timesync(self, tc1_ns: int, ts1_ns: int, target_system: int = 0,
+                        target_component: int = 0) -> bytes:
+        """TIMESYNC (#111) reply: tc1 = our time (ns), ts1 = the request's ts1."""
+        return self._pack(self._mav.timesync_encode(tc1_ns, ts1_ns, target_system,
+                                                    target_component))
+
+    def encode_system_time(self, time_unix_usec: int, time_boot_ms: int) -> bytes:
+        """SYSTEM_TIME (#2): wall-clock Unix time (µs) and simulation time since start (ms)."""
+        return self._pack(self._mav.system_time_encode(time_unix_usec, time_boot_ms))
+
+    # --- telemetry for ground stations ---------------------------------------------------------
+
+    def encode_attitude(self, time_boot_ms: int, attitude: Sequence[float],
+                        body_rate_rad_s: Sequence[float]) -> bytes:
+        """ATTITUDE (#30): ZYX Euler angles (rad) of ``attitude`` (x, y, z, w), body rate FRD."""
+        roll, pitch, yaw = quat.to_euler_zyx(attitude)
+        return self._pack(self._mav.attitude_encode(int(time_boot_ms), roll, pitch, yaw,
+                                                    *_vec3(body_rate_rad_s)))
+
+    def encode_global_position_int(self, time_boot_ms: int, position_m: Sequence[float],
+                                   velocity_m_s: Sequence[float], attitude: Sequence[float],
+                                   home: "GeoPoint") -> bytes:
+        """GLOBAL_POSITION_INT (#33): the local NED position around ``home`` as WGS84 (1e-7
+        deg, mm AMSL, mm above home), velocity NED cm/s, heading cdeg (0–35999)."""
+        lat_deg, lon_deg, alt_m = home.to_global(position_m)
+        heading = math.degrees(quat.to_euler_zyx(attitude)[2]) % 360.0
+        v = _vec3(velocity_m_s)
+        return self._pack(self._mav.global_position_int_encode(
+            int(time_boot_ms), round(lat_deg * 1e7), round(lon_deg * 1e7), round(alt_m * 1e3),
+            round(-position_m[2] * 1e3), _clamp_i16(v[0] * 100), _clamp_i16(v[1] * 100),
+            _clamp_i16(v[2] * 100), int(round(heading * 100)) % 36000))
+
+    def encode_home_position(self, home: "GeoPoint", home_local_m: Sequence[float],
+                             time_usec: int) -> bytes:
+        """HOME_POSITION (#242): home in WGS84 and in the local NED frame; q = identity."""
+        lat_deg, lon_deg, alt_m = home.to_global(home_local_m)
+        return self._pack(self._mav.home_position_encode(
+            round(lat_deg * 1e7), round(lon_deg * 1e7), round(alt_m * 1e3),
+            *_vec3(home_local_m), [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, time_usec))
+
+    def encode_attitude_target(self, time_boot_ms: int, attitude: Sequence[float],
+                               body_rate_rad_s: Sequence[float], thrust_normalized: float) -> bytes:
+        """ATTITUDE_TARGET (#83): Q_d (x, y, z, w) sent (w, x, y, z), Ω_d FRD rad/s, and the
+        collective thrust u1 normalised by the rotors' total (0..1)."""
+        return self._pack(self._mav.attitude_target_encode(
+            int(time_boot_ms), 0, list(xyzw_to_wxyz(attitude)), *_vec3(body_rate_rad_s),
+            float(thrust_normalized)))
+
+    def encode_sys_status(self, sensors: int, load_permille: int, voltage_mv: int,
+                          battery_remaining_pct: int, drop_rate_comm: int, errors_comm: int,
+                          health: int | None = None) -> bytes:
+        """SYS_STATUS (#1): MAV_SYS_STATUS_SENSOR bits present = enabled = ``sensors``, healthy
+        = ``health`` (default: all), battery voltage mV and %, link drop rate (c%) and errors."""
+        health = sensors if health is None else health
+        return self._pack(self._mav.sys_status_encode(
+            sensors, sensors, health, load_permille, voltage_mv, -1, battery_remaining_pct,
+            drop_rate_comm, min(errors_comm, 65535), 0, 0, 0, 0))
+
+    def encode_extended_sys_state(self, landed_state: int) -> bytes:
+        """EXTENDED_SYS_STATE (#245): MAV_LANDED_STATE; not a VTOL."""
+        return self._pack(self._mav.extended_sys_state_encode(
+            mavlink2.MAV_VTOL_STATE_UNDEFINED, landed_state))
+
+    def encode_battery_status(self, voltage_v: float, remaining_pct: int) -> bytes:
+        """BATTERY_STATUS (#147): one cell entry of the pack voltage (mV), current unknown."""
+        cells = [min(65534, round(voltage_v * 1000))] + [65535] * 9
+        return self._pack(self._mav.battery_status_encode(
+            0, mavlink2.MAV_BATTERY_FUNCTION_ALL, mavlink2.MAV_BATTERY_TYPE_LIPO, 32767, cells,
+            -1, -1, -1, remaining_pct))
+
+    def encode_debug_vect(self, name: str, time_usec: int, v: Sequence[float]) -> bytes:
+        """DEBUG_VECT (#250): a named (≤ 10 characters) 3-vector at simulation time (µs)."""
+        return self._pack(self._mav.debug_vect_encode(name.encode("ascii"), int(time_usec),
+                                                      *_vec3(v)))
+
+    def encode_named_value_float(self, name: str, time_boot_ms: int, value: float) -> bytes:
+        """NAMED_VALUE_FLOAT (#251): a named (≤ 10 characters) scalar at simulation time."""
+        return self._pack(self._mav.named_value_float_encode(int(time_boot_ms),
+                                                             name.encode("ascii"), float(value)))
+
+
+def _clamp_i16(x: float) -> int:
+    return max(-32768, min(32767, int(round(x))))
+
+
+@dataclass(frozen=True, slots=True)
+class GeoPoint:
+    """The local NED frame's origin on the WGS84 ellipsoid: latitude, longitude (deg), AMSL (m).
+
+    ``to_global`` maps a local NED position to (lat deg, lon deg, alt m AMSL) with the
+    equirectangular approximation PX4's map_projection uses near its origin (error below 1 mm
+    within 100 m).
+    """
+
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+    EARTH_RADIUS_M = 6371000.0
+
+    def to_global(self, position_m: Sequence[float]) -> tuple[float, float, float]:
+        north, east, down = float(position_m[0]), float(position_m[1]), float(position_m[2])
+        r = self.EARTH_RADIUS_M
+        lat = self.lat_deg + math.degrees(north / r)
+        lon = self.lon_deg + math.degrees(east / (r * math.cos(math.radians(self.lat_deg))))
+        return lat, lon, self.alt_m - down
+
+
+# PX4 SITL's default home (Zurich airfield, PX4_HOME_LAT/LON/ALT).
+PX4_SITL_HOME = GeoPoint(47.397742, 8.545594, 488.0)

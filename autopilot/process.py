@@ -1,27 +1,30 @@
-"""``autopilot``: the flight controller as a process, on the plant's clock.
+"""``autopilot``: the flight controller as a process, on the plant's clock, presented to ground
+stations as PX4 SITL is.
 
-Two UDP links, each through the codec:
+Links (UDP, MAVLink 2, each through the codec):
 
 - the simulator link: HEARTBEAT to the plant (default 127.0.0.1:4560 + instance) until it
-  answers; then for every state it sends (ODOMETRY stamped ``time_usec``), one cascade step at
-  attitude tick ``time_usec × attitude_hz / 1e6`` and one HIL_ACTUATOR_CONTROLS with the same
-  stamp. A repeated stamp (the plant resending after a loss) is answered from a cache, so a
-  lost datagram never steps the controller twice. The controller has no clock of its own.
-- the ground-station link: bound to ``--gcs-bind``:``--gcs-port`` (default 127.0.0.1:18570 +
-  instance), sending to ``--gcs-remote`` (default 127.0.0.1:14550 + instance, where QGroundControl
-  and MAVProxy listen) and answering every address that talks to it. It receives
-  SET_POSITION_TARGET_LOCAL_NED (MAV_FRAME_LOCAL_NED; type_mask honoured; position, velocity and
-  acceleration act as feed-forward, see ``autopilot.targets``) and sends HEARTBEAT (1 Hz, wall
-  clock), and LOCAL_POSITION_NED, ATTITUDE_QUATERNION and POSITION_TARGET_LOCAL_NED at
-  ``--telemetry-hz`` of simulation time, stamped with simulation time.
+  answers; then for every state it sends (ODOMETRY stamped ``time_usec``), one controller step
+  at attitude tick ``time_usec × attitude_hz / 1e6`` and one HIL_ACTUATOR_CONTROLS with the same
+  stamp (zeros while disarmed). A repeated stamp (the plant resending after a loss) is answered
+  from a cache, so a lost datagram never steps the controller twice. The controller has no
+  clock of its own.
+- the ground-station links (``autopilot.gcs_server``): ``gcs`` bound to ``--gcs-bind``:
+  ``--gcs-port`` (default 127.0.0.1:18570 + instance) sending to ``--gcs-remote`` (default
+  127.0.0.1:14550 + instance: QGroundControl, MAVProxy), and ``api`` bound to ``--api-port``
+  (14580 + instance) sending to ``--api-remote`` (14540 + instance: MAVSDK). Both answer every
+  address that talks to them. Modes, arming and failsafes: ``autopilot.commander``;
+  parameters: ``autopilot.params``, saved in ``--data-dir``; every flight's telemetry log
+  (.tlog) goes to ``--data-dir``/logs unless ``--log`` says otherwise.
 
-The setpoint: the ground station's targets; before the first one, hold the first position
-received; with ``--onboard-trajectory``, the scenario's trajectory as a function of simulation
-time (a source inside the lockstep: runs repeat bit for bit). ``--hold-for-target`` puts the
-ground station into the lockstep: the actuator message for time t is withheld until a target
-stamped t or later has arrived (for at most ``HOLD_MAX_S`` of wall time, then the setpoint is
-extrapolated as usual), so the clock starts with the stream and never outruns it — ``sitl demo``
-uses it, and its runs repeat bit for bit however loaded the machine is.
+The setpoint comes from the commander's mode. In OFFBOARD it is the ground station's targets
+(before the first one, hold the position at start); with ``--onboard-trajectory``, the
+scenario's trajectory as a function of simulation time (a source inside the lockstep: runs
+repeat bit for bit). ``--hold-for-target`` puts the ground station into the lockstep: in
+OFFBOARD, the actuator message for time t is withheld until a target stamped t or later has
+arrived (for at most ``HOLD_MAX_S`` of wall time, then the setpoint is extrapolated as usual), so
+the clock starts with the stream and never outruns it — ``sitl demo`` uses it, and its runs
+repeat bit for bit however loaded the machine is.
 
 MAVLink system id: instance + 1 (PX4's convention), component 1 (autopilot).
 """
@@ -29,68 +32,102 @@ MAVLink system id: instance + 1 (PX4's convention), component 1 (autopilot).
 from __future__ import annotations
 
 import argparse
+import datetime
+import os
 import signal
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
-from autopilot import quaternion as quat
-from autopilot.codec import Codec
+from autopilot.codec import PX4_SITL_HOME, Codec
+from autopilot.commander import Commander
 from autopilot.control.cascade import Cascade
-from autopilot.targets import TargetTracker
+from autopilot.gcs_server import GroundStationServer, Link
+from autopilot.params import Parameters, build_table
+from autopilot.px4_modes import parse_mode_name
+from autopilot.tlog import TlogWriter
 from autopilot.udp import UdpEndpoint, parse_address, wait_readable
 from sitl_plant.scenario import load_scenario
 
 SIM_PORT_BASE = 4560
 GCS_LOCAL_PORT_BASE = 18570
 GCS_REMOTE_PORT_BASE = 14550
+API_LOCAL_PORT_BASE = 14580
+API_REMOTE_PORT_BASE = 14540
 COMPONENT_ID = mavlink2.MAV_COMP_ID_AUTOPILOT1
 HEARTBEAT_PERIOD_S = 1.0
 SIM_HELLO_PERIOD_S = 0.2
 PLANT_LINK_TIMEOUT_S = 1.0
 HOLD_MAX_S = 2.0
-PX4_CUSTOM_MAIN_MODE_OFFBOARD = 6
 MSG_ODOMETRY = mavlink2.MAVLINK_MSG_ID_ODOMETRY
-MSG_HEARTBEAT = mavlink2.MAVLINK_MSG_ID_HEARTBEAT
-MSG_SET_POSITION_TARGET_LOCAL_NED = mavlink2.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED
+PREVIEW = (mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+           mavlink2.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
+           mavlink2.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED)
+
+
+def default_data_dir(instance: int) -> Path:
+    """Where parameters and logs live: $XDG_STATE_HOME (or ~/.local/state)/smc-quad-sitl/
+    instance_I, one directory per instance as PX4 SITL keeps one rootfs per instance."""
+    base = os.environ.get("XDG_STATE_HOME") or os.path.join(os.path.expanduser("~"), ".local",
+                                                            "state")
+    return Path(base) / "smc-quad-sitl" / f"instance_{instance}"
 
 
 class AutopilotProcess:
-    def __init__(self, scenario, instance: int, sim_address, gcs_bind, gcs_remote,
-                 telemetry_hz: int, onboard_trajectory: bool, hold_for_target: bool) -> None:
+    def __init__(self, scenario, instance: int, sim_address, gcs_bind, gcs_remote, api_bind,
+                 api_remote, telemetry_hz: int, onboard_trajectory: bool, hold_for_target: bool,
+                 data_dir: Path, log_path: Path | None) -> None:
         self.scenario = scenario
         self.system_id = instance + 1
         self.codec = Codec(self.system_id, COMPONENT_ID)
-        self.cascade = Cascade(scenario.controller)
+        self.base_config = scenario.controller
         self.attitude_hz = scenario.controller.attitude_hz
         self.thrust_scale_N = scenario.vehicle.thrust_max_N
         if telemetry_hz <= 0 or self.attitude_hz % telemetry_hz:
             raise ValueError(f"--telemetry-hz {telemetry_hz} must divide attitude_hz "
                              f"{self.attitude_hz}")
-        self.telemetry_divider = self.attitude_hz // telemetry_hz
+        self.params = Parameters(build_table(self.base_config, self.system_id),
+                                 data_dir / "params.json")
+        self.param_warnings = self.params.load()
+        self.applied_params = self.params.version
+        self.cascade = Cascade(self.params.controller_config(self.base_config))
+        trajectory = scenario.trajectory() if onboard_trajectory else None
+        self.commander = Commander(self.params, self.base_config.mass_kg *
+                                   self.base_config.gravity_m_s2,
+                                   parse_mode_name(scenario.initial.mode),
+                                   scenario.initial.armed, trajectory)
         self.sim = UdpEndpoint("127.0.0.1" if sim_address[0] in ("127.0.0.1", "localhost")
                                else "0.0.0.0", 0)
         self.sim_address = sim_address
-        self.gcs = UdpEndpoint(*gcs_bind)
-        self.gcs_peers: list = [gcs_remote] if gcs_remote is not None else []
-        self.trajectory = scenario.trajectory() if onboard_trajectory else None
+        self.links = [Link("gcs", UdpEndpoint(*gcs_bind), [gcs_remote] if gcs_remote else []),
+                      Link("api", UdpEndpoint(*api_bind), [api_remote] if api_remote else [])]
+        self.log_path = log_path
+        self.log = TlogWriter(log_path) if log_path is not None else None
+        self.server = GroundStationServer(
+            self.codec, self.commander, self.params, self.links, self.attitude_hz, telemetry_hz,
+            PX4_SITL_HOME, self.log, self.plant_link_ok,
+            thrust_total_N=4 * self.thrust_scale_N)
+        self.server.on_target = self.release_pending
+        self.server.on_new_peer = self.preview_pending
         self.hold_for_target = hold_for_target and not onboard_trajectory
-        self.targets = TargetTracker()
         self.pending = None
         self.pending_since = 0.0
         self.last_stamp_usec = -1
         self.last_reply = b""
         self.last_state_wall = None
+        self.last_thrust_N = 0.0
+        self.was_armed = False
         self.plant_link_lost = False
         self.started = False
         self.now_s = 0.0
-        self.state = None
-        self.setpoint = None
         self.stop_requested = False
-        self.rejected = 0
         self.samples: list[tuple] = []
+
+    def plant_link_ok(self) -> bool:
+        return self.last_state_wall is not None and not self.plant_link_lost
 
     # --- simulator link -------------------------------------------------------------------
     def on_state(self, msg) -> None:
@@ -101,27 +138,36 @@ class AutopilotProcess:
         if stamp < self.last_stamp_usec:
             return
         self.now_s = stamp / 1e6
-        self.state = state
-        if not self.started:
-            self.started = True
-            self.cascade.reset(state)
-            yaw = quat.to_euler_zyx(state.attitude)[2]
-            self.targets.hold(state.position_m, yaw, self.now_s)
-        if self.hold_for_target and not self.targets.covers(self.now_s):
+        self.started = True
+        cmd = self.commander
+        waiting = (self.hold_for_target and cmd.armed and cmd.mode.name == "OFFBOARD"
+                   and not cmd.targets.covers(self.now_s))
+        if waiting:
             if self.pending is None or self.pending[0] != stamp:
                 self.pending_since = time.monotonic()
-                self.send_telemetry(stamp, state, self.targets.setpoint(self.now_s))
+                if cmd.state is None:
+                    cmd.update(self.now_s, state, 0.0)  # take the state: hold it until targets
+                self.server.on_step(0, stamp, state, cmd.targets.setpoint(self.now_s),
+                                    only=PREVIEW)  # show the clock to the waiting stream
             self.pending = (stamp, state)
             return
         self.pending = None
         self.step(stamp, state)
+
+    def preview_pending(self) -> None:
+        """Show a held state's clock to a ground station that has just joined (it waits for
+        the vehicle's time before it streams)."""
+        if self.pending is not None:
+            stamp, state = self.pending
+            self.server.on_step(0, stamp, state, self.commander.targets.setpoint(stamp / 1e6),
+                                only=PREVIEW)
 
     def release_pending(self, force: bool = False) -> None:
         """Step the held state once the stream covers its time (or when ``force``)."""
         if self.pending is None:
             return
         stamp, state = self.pending
-        if force or self.targets.covers(stamp / 1e6):
+        if force or self.commander.targets.covers(stamp / 1e6):
             self.pending = None
             self.step(stamp, state)
 
@@ -131,92 +177,80 @@ class AutopilotProcess:
             raise ValueError(f"state stamp {stamp} us is not on the attitude grid of "
                              f"{self.attitude_hz} Hz: plant and controller scenarios disagree")
         time_s = tick / self.attitude_hz
-        if self.trajectory is not None:
-            setpoint = self.trajectory.setpoint(time_s)
+        if self.params.version != self.applied_params:
+            self.applied_params = self.params.version
+            self.cascade.configure(self.params.controller_config(self.base_config))
+        cmd = self.commander
+        setpoint = cmd.update(time_s, state, self.last_thrust_N)
+        out = None
+        if setpoint is None:
+            controls = (0.0, 0.0, 0.0, 0.0)
+            self.last_thrust_N = 0.0
+            telemetry_setpoint = cmd.hold_setpoint()
         else:
-            setpoint = self.targets.setpoint(time_s)
-        self.setpoint = setpoint
-        out = self.cascade.step(tick, state, setpoint)
-        scale = 1.0 / self.thrust_scale_N
-        r = out.rotor_thrust_N
-        reply = self.codec.encode_actuators(stamp, (r[0] * scale, r[1] * scale, r[2] * scale,
-                                                    r[3] * scale), True, lockstep=True)
+            if not self.was_armed:
+                self.cascade.reset(state)
+            out = self.cascade.step(tick, state, setpoint)
+            scale = 1.0 / self.thrust_scale_N
+            r = out.rotor_thrust_N
+            controls = (r[0] * scale, r[1] * scale, r[2] * scale, r[3] * scale)
+            self.last_thrust_N = out.thrust_N
+            telemetry_setpoint = setpoint
+            err = out.attitude.error
+            self.samples.append((stamp, *err, out.thrust_N, *out.torque_Nm,
+                                 *setpoint.position_m))
+        self.was_armed = setpoint is not None
+        reply = self.codec.encode_actuators(stamp, controls, setpoint is not None, lockstep=True)
         self.sim.send(reply, self.sim_address)
         self.last_stamp_usec = stamp
         self.last_reply = reply
-        err = out.attitude.error
-        self.samples.append((stamp, *err, out.thrust_N, *out.torque_Nm, *setpoint.position_m))
-        if tick % self.telemetry_divider == 0:
-            self.send_telemetry(stamp, state, setpoint)
+        self.server.on_step(tick, stamp, state, telemetry_setpoint, out)
+        if cmd.events:
+            self.announce(self.server.flush_events())
 
-    # --- ground-station link --------------------------------------------------------------
-    def send_telemetry(self, stamp_usec: int, state, setpoint) -> None:
-        if not self.gcs_peers:
-            return
-        ms = stamp_usec // 1000
-        c = self.codec
-        data = (c.encode_local_position_ned(ms, state.position_m, state.velocity_m_s)
-                + c.encode_attitude_quaternion(ms, state.attitude, state.body_rate_rad_s)
-                + c.encode_position_target_local_ned(ms, setpoint))
-        for peer in self.gcs_peers:
-            self.gcs.send(data, peer)
-
-    def send_heartbeat(self) -> None:
-        hb = self.codec.encode_heartbeat(
-            type=mavlink2.MAV_TYPE_QUADROTOR, autopilot=mavlink2.MAV_AUTOPILOT_PX4,
-            base_mode=(mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-                       | mavlink2.MAV_MODE_FLAG_SAFETY_ARMED),
-            custom_mode=PX4_CUSTOM_MAIN_MODE_OFFBOARD << 16,
-            system_status=mavlink2.MAV_STATE_ACTIVE)
-        for peer in self.gcs_peers:
-            self.gcs.send(hb, peer)
-
-    def on_gcs(self, msg, addr) -> None:
-        if addr not in self.gcs_peers:
-            self.gcs_peers.append(addr)
-            self.send_heartbeat()
-            if self.state is not None:
-                self.send_telemetry(int(self.now_s * 1e6), self.state,
-                                    self.setpoint or self.targets.setpoint(self.now_s))
-        msg_id = msg.get_msgId()
-        if msg_id == MSG_SET_POSITION_TARGET_LOCAL_NED:
-            if msg.target_system not in (0, self.system_id):
-                return
-            stamp_ms, setpoint, _mask, frame = Codec.decode_position_target(msg)
-            if frame != mavlink2.MAV_FRAME_LOCAL_NED:
-                self.rejected += 1
-                return
-            self.targets.accept(setpoint, stamp_ms, self.now_s)
-            self.release_pending()
+    def announce(self, events) -> None:
+        for _severity, text in events:
+            print(f"autopilot: t = {self.now_s:.3f} s: {text}", flush=True)
 
     # --- main loop --------------------------------------------------------------------------
     def run(self) -> int:
+        gcs, api = (link.endpoint.address for link in self.links)
+        sends = ", ".join(f"{link.name} -> {link.peers[0][0]}:{link.peers[0][1]}"
+                          for link in self.links if link.peers)
         print(f"autopilot: system {self.system_id}; simulator link udp "
               f"{self.sim.address[0]}:{self.sim.address[1]} -> "
-              f"{self.sim_address[0]}:{self.sim_address[1]}; ground-station link udp "
-              f"{self.gcs.address[0]}:{self.gcs.address[1]}"
-              + (f" (sending to {self.gcs_peers[0][0]}:{self.gcs_peers[0][1]})"
-                 if self.gcs_peers else ""), flush=True)
+              f"{self.sim_address[0]}:{self.sim_address[1]}; offboard-API link udp "
+              f"{api[0]}:{api[1]}; ground-station link udp {gcs[0]}:{gcs[1]}"
+              + (f" (sending {sends})" if sends else ""), flush=True)
+        print(f"autopilot: parameters {self.params.path} ({len(self.params)}); log "
+              f"{self.log_path or 'off'}", flush=True)
+        for warning in self.param_warnings:
+            print(f"autopilot: parameters: {warning}", file=sys.stderr, flush=True)
         next_heartbeat = 0.0
         next_hello = 0.0
-        endpoints = [self.sim, self.gcs]
-        while not self.stop_requested:
-            now = time.monotonic()
-            if now >= next_heartbeat:
-                self.send_heartbeat()
-                next_heartbeat = now + HEARTBEAT_PERIOD_S
-            if not self.started and now >= next_hello:
-                self.sim.send(self.codec.encode_heartbeat(), self.sim_address)
-                next_hello = now + SIM_HELLO_PERIOD_S
-            self.check_plant_link(now)
-            if self.pending is not None and self.targets.received and \
-                    now - self.pending_since > HOLD_MAX_S:
-                self.release_pending(force=True)  # the stream stopped: fly on without it
-            ready = wait_readable(endpoints, min(next_heartbeat - now, 0.2))
-            if self.sim in ready:
-                self.drain_sim()
-            if self.gcs in ready:
-                self.drain_gcs()
+        endpoints = [self.sim] + [link.endpoint for link in self.links]
+        try:
+            while not self.stop_requested:
+                now = time.monotonic()
+                if now >= next_heartbeat:
+                    self.server.heartbeat(self.plant_link_ok())
+                    next_heartbeat = now + HEARTBEAT_PERIOD_S
+                if not self.started and now >= next_hello:
+                    self.sim.send(self.codec.encode_heartbeat(), self.sim_address)
+                    next_hello = now + SIM_HELLO_PERIOD_S
+                self.check_plant_link(now)
+                if self.pending is not None and self.commander.targets.received and \
+                        now - self.pending_since > HOLD_MAX_S:
+                    self.release_pending(force=True)  # the stream stopped: fly on without it
+                ready = wait_readable(endpoints, min(next_heartbeat - now, 0.2))
+                if self.sim in ready:
+                    self.drain_sim()
+                for link in self.links:
+                    if link.endpoint in ready:
+                        self.drain_link(link)
+        finally:
+            if self.log is not None:
+                self.log.close()
         return 0
 
     def drain_sim(self) -> None:
@@ -228,13 +262,15 @@ class AutopilotProcess:
                     self.on_state(msg)
             got = self.sim.recv()
 
-    def drain_gcs(self) -> None:
-        got = self.gcs.recv()
+    def drain_link(self, link: Link) -> None:
+        got = link.endpoint.recv()
         while got is not None:
             data, addr = got
             for msg in self.codec.parse(data):
-                self.on_gcs(msg, addr)
-            got = self.gcs.recv()
+                self.server.handle(link, msg, addr)
+            if self.commander.events:
+                self.announce(self.server.flush_events())
+            got = link.endpoint.recv()
 
     def check_plant_link(self, now: float) -> None:
         if self.last_state_wall is None:
@@ -256,28 +292,51 @@ class AutopilotProcess:
                  setpoint_m=rows[:, 9:12])
 
 
+def _remote(text: str | None, base: int, instance: int):
+    if text is None:
+        return ("127.0.0.1", base + instance)
+    if text == "none":
+        return None
+    return parse_address(text)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="autopilot", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--scenario", default="seed",
-                   help="scenario whose controller section (gains, rates) to fly")
+    p.add_argument("--scenario", default="ground",
+                   help="scenario whose controller section (gains, rates) and initial mode to "
+                        "fly (default ground: landed, disarmed)")
     p.add_argument("--instance", type=int, default=0,
                    help="shifts every port by this number; system id = instance + 1")
     p.add_argument("--sim", metavar="HOST:PORT", default=None,
                    help=f"the plant (default 127.0.0.1:{SIM_PORT_BASE} + instance)")
-    p.add_argument("--gcs-bind", default="127.0.0.1", help="ground-station link bind address")
+    p.add_argument("--gcs-bind", default="127.0.0.1",
+                   help="bind address of both ground-station links (default loopback)")
     p.add_argument("--gcs-port", type=int, default=None,
                    help=f"ground-station link local port (default {GCS_LOCAL_PORT_BASE} + "
                         "instance; 0 picks a free one)")
     p.add_argument("--gcs-remote", default=None, metavar="HOST:PORT|none",
                    help=f"where to send telemetry unasked (default 127.0.0.1:"
-                        f"{GCS_REMOTE_PORT_BASE} + instance)")
+                        f"{GCS_REMOTE_PORT_BASE} + instance: QGroundControl, MAVProxy)")
+    p.add_argument("--api-port", type=int, default=None,
+                   help=f"offboard-API link local port (default {API_LOCAL_PORT_BASE} + "
+                        "instance; 0 picks a free one)")
+    p.add_argument("--api-remote", default=None, metavar="HOST:PORT|none",
+                   help=f"where the offboard-API link sends unasked (default 127.0.0.1:"
+                        f"{API_REMOTE_PORT_BASE} + instance: MAVSDK)")
     p.add_argument("--telemetry-hz", type=int, default=50,
-                   help="telemetry rate in simulation time (must divide the attitude rate)")
+                   help="rate of the fast streams (position, attitude, target, SMC internals) "
+                        "in simulation time; must divide the attitude rate")
     p.add_argument("--onboard-trajectory", action="store_true",
-                   help="fly the scenario's trajectory onboard instead of ground-station targets")
+                   help="in OFFBOARD, fly the scenario's trajectory instead of ground-station "
+                        "targets")
     p.add_argument("--hold-for-target", action="store_true",
-                   help="hold the lockstep clock at its first step until a target arrives")
+                   help="in OFFBOARD, hold the lockstep clock until the target stream covers it")
+    p.add_argument("--data-dir", metavar="DIR", default=None,
+                   help="parameters and logs (default $XDG_STATE_HOME/smc-quad-sitl/instance_I)")
+    p.add_argument("--log", metavar="PATH.tlog", default=None,
+                   help="telemetry log path (default DATA_DIR/logs/<UTC time>.tlog)")
+    p.add_argument("--no-log", action="store_true", help="write no telemetry log")
     p.add_argument("--samples", metavar="PATH.npz", help="write per-step controller samples")
     return p
 
@@ -286,16 +345,21 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         scenario = load_scenario(args.scenario)
-        sim = parse_address(args.sim) if args.sim else ("127.0.0.1", SIM_PORT_BASE + args.instance)
-        gcs_port = GCS_LOCAL_PORT_BASE + args.instance if args.gcs_port is None else args.gcs_port
-        if args.gcs_remote is None:
-            remote = ("127.0.0.1", GCS_REMOTE_PORT_BASE + args.instance)
-        elif args.gcs_remote == "none":
-            remote = None
-        else:
-            remote = parse_address(args.gcs_remote)
-        proc = AutopilotProcess(scenario, args.instance, sim, (args.gcs_bind, gcs_port), remote,
-                                args.telemetry_hz, args.onboard_trajectory, args.hold_for_target)
+        i = args.instance
+        sim = parse_address(args.sim) if args.sim else ("127.0.0.1", SIM_PORT_BASE + i)
+        gcs_port = GCS_LOCAL_PORT_BASE + i if args.gcs_port is None else args.gcs_port
+        api_port = API_LOCAL_PORT_BASE + i if args.api_port is None else args.api_port
+        data_dir = Path(args.data_dir) if args.data_dir else default_data_dir(i)
+        log_path = None
+        if not args.no_log:
+            stamp = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d_%H-%M-%S")
+            log_path = Path(args.log) if args.log else data_dir / "logs" / f"{stamp}.tlog"
+        proc = AutopilotProcess(scenario, i, sim, (args.gcs_bind, gcs_port),
+                                _remote(args.gcs_remote, GCS_REMOTE_PORT_BASE, i),
+                                (args.gcs_bind, api_port),
+                                _remote(args.api_remote, API_REMOTE_PORT_BASE, i),
+                                args.telemetry_hz, args.onboard_trajectory, args.hold_for_target,
+                                data_dir, log_path)
     except (ValueError, FileNotFoundError, OSError) as exc:
         print(f"autopilot: error: {exc}", file=sys.stderr)
         return 2

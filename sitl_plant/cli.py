@@ -1,6 +1,7 @@
 """``sitl``: run the simulation.
 
-    sitl --scenario seed --speed 1            # the SITL pair: plant + autopilot over UDP
+    sitl                                      # the SITL pair, landed at the origin, as PX4 SITL
+    sitl --scenario seed --speed 1            # the seed's start: in the air, flying OFFBOARD
     sitl demo --json out.json                 # the seed flown over UDP by `gcs lissajous`
     sitl simulate --scenario seed --json out.json   # in one process, no sockets
     sitl simulate --scenario my.toml --set controller.eps2_rad_s=0.7
@@ -56,18 +57,33 @@ def cmd_run(args) -> int:
     from sitl_plant.supervisor import Pair, install_stop_handlers
     stop = threading.Event()
     install_stop_handlers(stop)
+    extra = ["--gcs-bind", args.bind] if args.bind else []
+    scratch = None
+    if args.free_ports and args.data_dir is None:
+        import tempfile
+        scratch = tempfile.TemporaryDirectory(prefix="sitl-data-")  # fresh parameters, no clutter
+        args.data_dir = scratch.name
     if args.free_ports:
         pair = Pair(args.scenario, instance=args.instance, speed=args.speed, plant_port=0,
-                    gcs_port=0, gcs_remote="none")
+                    gcs_port=0, gcs_remote="none", api_port=0, api_remote="none",
+                    data_dir=args.data_dir, autopilot_extra=extra)
     else:
-        pair = Pair(args.scenario, instance=args.instance, speed=args.speed)
+        pair = Pair(args.scenario, instance=args.instance, speed=args.speed,
+                    data_dir=args.data_dir, autopilot_extra=extra)
     i = args.instance
     print(f"sitl: sitl-plant pid {pair.plant.proc.pid}, autopilot pid "
           f"{pair.autopilot.proc.pid}", flush=True)
-    print(f"sitl: pair running (system id {i + 1}). Ground stations: the autopilot sends to "
-          f"udp 127.0.0.1:{14550 + i} (QGroundControl, MAVProxy --master=udp:127.0.0.1:"
-          f"{14550 + i}, gcs lissajous --instance {i}) and answers on udp "
-          f"{pair.gcs_address[0]}:{pair.gcs_address[1]}. Ctrl-C stops both.", flush=True)
+    if args.free_ports:
+        print(f"sitl: pair running (system id {i + 1}); ground-station link udp "
+              f"{pair.gcs_address[0]}:{pair.gcs_address[1]}, offboard-API link udp "
+              f"{pair.api_address[0]}:{pair.api_address[1]} (nothing sent unasked)", flush=True)
+    else:
+        print(f"sitl: pair running (system id {i + 1}). Ground stations: the autopilot sends to "
+              f"udp 127.0.0.1:{14550 + i} (QGroundControl; MAVProxy --master=udp:127.0.0.1:"
+              f"{14550 + i}; gcs watch --instance {i}) and to udp 127.0.0.1:{14540 + i} (MAVSDK "
+              f"udpin://0.0.0.0:{14540 + i}); it answers on udp {pair.gcs_address[0]}:"
+              f"{pair.gcs_address[1]} and {pair.api_address[0]}:{pair.api_address[1]}. "
+              "Ctrl-C stops both.", flush=True)
     name, code = pair.watch(stop)
     if name == "sitl":
         print("sitl: stopped both processes", flush=True)
@@ -104,7 +120,14 @@ def build_parser() -> argparse.ArgumentParser:
     sim.set_defaults(func=cmd_simulate)
     run = sub.add_parser("run", help="the SITL pair (the default command): plant and autopilot "
                                      "over UDP MAVLink, until Ctrl-C")
-    run.add_argument("--scenario", default="seed")
+    run.add_argument("--scenario", default="ground",
+                     help="default ground: the seed's vehicle landed and disarmed at the origin, "
+                          "waiting for a ground station; seed: in the air, flying OFFBOARD")
+    run.add_argument("--data-dir", metavar="DIR", default=None,
+                     help="the autopilot's parameters and logs (default per instance, "
+                          "$XDG_STATE_HOME/smc-quad-sitl/instance_I)")
+    run.add_argument("--bind", metavar="ADDRESS", default=None,
+                     help="bind the ground-station links here (default 127.0.0.1)")
     run.add_argument("--speed", type=float, default=1.0,
                      help="N x real time (default 1); 0 runs as fast as possible")
     run.add_argument("--instance", type=int, default=0,

@@ -37,17 +37,22 @@ def merge_samples(plant_npz: Path, autopilot_npz: Path, trajectory) -> dict[str,
 
 
 def run_demo(scenario_name: str = "seed", gcs_rate_hz: float = 50.0, echo=None,
-             workdir: Path | None = None) -> tuple[dict, dict[str, np.ndarray]]:
-    """Fly the demo; return (figures, merged samples)."""
+             workdir: Path | None = None,
+             log_path: Path | None = None) -> tuple[dict, dict[str, np.ndarray]]:
+    """Fly the demo; return (figures, merged samples). ``log_path``: the autopilot's telemetry
+    log (None: none). The autopilot's parameters start from the scenario's (a fresh data
+    directory), so a gain tuned in an earlier session never changes the demo."""
     scenario = load_scenario(scenario_name)
     duration = scenario.duration_s
     tmp = tempfile.TemporaryDirectory(prefix="sitl-demo-") if workdir is None else None
     work = Path(tmp.name) if tmp is not None else Path(workdir)
     plant_npz, ap_npz, summary = work / "plant.npz", work / "autopilot.npz", work / "plant.json"
     wall_start = time.monotonic()
+    log_args = ["--no-log"] if log_path is None else ["--log", str(log_path)]
     pair = Pair(scenario_name, plant_port=0, gcs_port=0, gcs_remote="none", duration_s=duration,
                 plant_extra=["--samples", str(plant_npz), "--summary", str(summary)],
-                autopilot_extra=["--hold-for-target", "--samples", str(ap_npz)], echo=echo)
+                autopilot_extra=["--hold-for-target", "--samples", str(ap_npz), *log_args],
+                echo=echo, api_port=0, api_remote="none", data_dir=str(work / "data"))
     gcs = None
     try:
         host, port = pair.gcs_address

@@ -33,6 +33,7 @@ from autopilot import quaternion as quat
 from autopilot import trajectory as trajectories
 from autopilot.control.cascade import ControllerConfig, check_rate_ratio
 from autopilot.control.types import AttitudeLaw
+from autopilot.px4_modes import parse_mode_name
 from autopilot.quaternion import Quat
 from autopilot.vec import Vec3, as_vec3
 from sitl_plant import disturbances
@@ -49,6 +50,10 @@ class InitialState:
     attitude: Quat
     body_rate_rad_s: Vec3
     attitude_rpy_deg: Vec3
+    armed: bool = True
+    """The autopilot starts armed (a flight that starts in the air, as the seed's does)."""
+    mode: str = "OFFBOARD"
+    """The autopilot's flight mode at start (PX4 name; see autopilot.px4_modes)."""
 
 
 @dataclass(frozen=True)
@@ -182,7 +187,13 @@ def scenario_from_data(name: str, path: Path, data: dict) -> Scenario:
         attitude=quat.from_euler_zyx(*(math.radians(a) for a in rpy)),
         body_rate_rad_s=as_vec3(initial.get("body_rate_rad_s", (0.0, 0.0, 0.0)), "body_rate"),
         attitude_rpy_deg=rpy,
+        armed=bool(initial.get("armed", True)),
+        mode=str(initial.get("mode", "OFFBOARD" if initial.get("armed", True) else "POSCTL")),
     )
+    try:
+        parse_mode_name(init.mode)
+    except ValueError as exc:
+        raise ValueError(f"scenario {name}: initial.mode: {exc}") from None
     duration = float(_require(data, "duration_s", "top level"))
     if not duration > 0.0:
         raise ValueError(f"scenario {name}: duration_s must be > 0")

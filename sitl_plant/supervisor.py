@@ -103,14 +103,16 @@ def python_module(module: str, *args: str) -> list[str]:
 
 
 class Pair:
-    """A plant and an autopilot, wired together. ``gcs_address`` is the autopilot's
-    ground-station port (host, port); ``sim_address`` the plant's."""
+    """A plant and an autopilot, wired together. ``gcs_address`` and ``api_address`` are the
+    autopilot's ground-station and offboard-API ports (host, port); ``sim_address`` the plant's.
+    ``data_dir``: the autopilot's parameters and logs (None: its per-instance default)."""
 
     def __init__(self, scenario: str, instance: int = 0, speed: float = 0.0,
                  plant_port: int | None = None, gcs_port: int | None = None,
                  gcs_remote: str | None = None, duration_s: float | None = None,
                  plant_extra: list[str] | None = None, autopilot_extra: list[str] | None = None,
-                 echo=None) -> None:
+                 echo=None, api_port: int | None = None, api_remote: str | None = None,
+                 data_dir: str | None = None) -> None:
         plant_args = ["--scenario", scenario, "--instance", str(instance), "--speed", str(speed)]
         if plant_port is not None:
             plant_args += ["--port", str(plant_port)]
@@ -128,10 +130,18 @@ class Pair:
                 ap_args += ["--gcs-port", str(gcs_port)]
             if gcs_remote is not None:
                 ap_args += ["--gcs-remote", gcs_remote]
+            if api_port is not None:
+                ap_args += ["--api-port", str(api_port)]
+            if api_remote is not None:
+                ap_args += ["--api-remote", api_remote]
+            if data_dir is not None:
+                ap_args += ["--data-dir", str(data_dir)]
             self.autopilot = Child("autopilot", python_module("autopilot", *ap_args,
                                                               *(autopilot_extra or [])), echo)
-            m = self.autopilot.wait_for_line(r"ground-station link " + ENDPOINT)
-            self.gcs_address = (m.group(1), int(m.group(2)))
+            m = self.autopilot.wait_for_line(r"offboard-API link " + ENDPOINT
+                                             + r"; ground-station link " + ENDPOINT)
+            self.api_address = (m.group(1), int(m.group(2)))
+            self.gcs_address = (m.group(3), int(m.group(4)))
         except BaseException:
             self.stop()
             raise

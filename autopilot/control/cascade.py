@@ -98,6 +98,23 @@ class Cascade:
         self._reference: AttitudeReference | None = None
         self._position_out: PositionSMCOutput | None = None
 
+    def configure(self, config: ControllerConfig) -> None:
+        """Take new gains (a PARAM_SET) from the next step on, keeping the references and the
+        differencing state: the flight goes on without a reset. Rates and the vehicle model
+        cannot change in flight (ValueError)."""
+        fixed = ("position_hz", "attitude_hz", "mass_kg", "gravity_m_s2", "inertia_kg_m2",
+                 "arm_length_m", "yaw_moment_coeff_m")
+        changed = [name for name in fixed if getattr(config, name) != getattr(self.config, name)]
+        if changed:
+            raise ValueError(f"cannot change {', '.join(changed)} in flight")
+        position = PositionSMC(config.mass_kg, config.gravity_m_s2, config.k1, config.k2,
+                               config.rho1, config.eps1)
+        attitude = AttitudeSMC(config.inertia_kg_m2, config.lambda_1_s, config.k_omega_Nms,
+                               config.rho2_Nm, config.eps2_rad_s, config.k_q_Nm,
+                               config.attitude_law)
+        self.position, self.attitude, self.config = position, attitude, config
+        self.rates.feedforward = config.rate_feedforward
+
     def reset(self, state: VehicleState) -> None:
         """Forget the past (references, differencing): start as if switched on in ``state``."""
         self.extraction.reset(state.attitude)

@@ -1,0 +1,365 @@
+"""The commander: flight modes, arming, the land detector and the offboard failsafe, as PX4 has
+them — a pure state machine (no sockets, no MAVLink objects, no clock of its own).
+
+Every call carries the simulation time ``now_s``; ``update(now_s, state, thrust_N)`` is called
+once per attitude step and returns the position setpoint the cascade flies, or ``None`` while
+disarmed (motors off). Commands return a ``CommandResult`` with a MAV_RESULT and, when refused,
+the reason a ground station shows (STATUSTEXT). Messages for the operator (mode changes,
+failsafes, detections) collect in ``events`` as (MAV_SEVERITY, text); the process sends them.
+
+Modes (``autopilot.px4_modes.FlightMode``), frames NED, z down, metres:
+
+- POSCTL, AUTO.LOITER: hold the position and yaw the vehicle had when the mode was entered.
+- AUTO.TAKEOFF: from where it stands, climb at ``MPC_TKO_SPEED`` to ``MIS_TAKEOFF_ALT`` above
+  home (or the command's altitude), position ramp plus velocity feed-forward; then AUTO.LOITER.
+- AUTO.LAND: hold x, y and yaw; descend at ``MPC_LAND_SPEED`` (velocity feed-forward with the
+  position setpoint on the vehicle's own height, so the push on the ground stays bounded); the
+  land detector ends it and ``COM_DISARM_LAND`` later disarms.
+- OFFBOARD: the ground station's position targets (``autopilot.targets``), or the scenario's
+  trajectory when the process flies one onboard. Entering it (and arming in it) needs a live
+  stream: at least ``OFFBOARD_MIN_RATE_HZ`` targets over the last second, the last within
+  ``COM_OF_LOSS_T``. When the stream stops for longer than ``COM_OF_LOSS_T`` the vehicle holds
+  (AUTO.LOITER) for ``COM_FAIL_ACT_T`` and then does ``COM_OBL_RC_ACT`` (0 POSCTL, 4 AUTO.LAND,
+  5 stay in AUTO.LOITER), each step announced.
+
+Land detector (PX4's idea, simplified for a vehicle with no ground sensor): airborne -> landed
+when for ``LAND_DETECT_S`` the speed stays below ``LAND_SPEED_MAX_M_S`` while the commanded
+thrust is below ``LAND_THRUST_FRACTION`` of the hover thrust (a vehicle in the air with so little
+thrust would be falling); landed -> airborne when it rises ``TAKEOFF_RISE_M`` above where it
+landed.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+
+from pymavlink.dialects.v20 import common as mavlink2
+
+from autopilot import quaternion as quat
+from autopilot import vec
+from autopilot.control.types import PositionSetpoint, VehicleState
+from autopilot.params import Parameters
+from autopilot.px4_modes import FlightMode
+from autopilot.targets import TargetTracker
+from autopilot.vec import Vec3
+
+ACCEPTED = mavlink2.MAV_RESULT_ACCEPTED
+DENIED = mavlink2.MAV_RESULT_DENIED
+FAILED = mavlink2.MAV_RESULT_FAILED
+TEMPORARILY_REJECTED = mavlink2.MAV_RESULT_TEMPORARILY_REJECTED
+
+INFO = mavlink2.MAV_SEVERITY_INFO
+NOTICE = mavlink2.MAV_SEVERITY_NOTICE
+WARNING = mavlink2.MAV_SEVERITY_WARNING
+CRITICAL = mavlink2.MAV_SEVERITY_CRITICAL
+
+OFFBOARD_MIN_RATE_HZ = 2.0
+LAND_DETECT_S = 0.5
+LAND_SPEED_MAX_M_S = 0.1
+LAND_THRUST_FRACTION = 0.7
+TAKEOFF_RISE_M = 0.1
+TAKEOFF_DONE_TOLERANCE_M = 0.2
+FORCE_MAGIC = 21196  # MAV_CMD_COMPONENT_ARM_DISARM param2: skip the checks, as PX4
+
+
+@dataclass(frozen=True, slots=True)
+class CommandResult:
+    """result : MAV_RESULT; reason : why, when not ACCEPTED (for STATUSTEXT)."""
+
+    result: int
+    reason: str = ""
+
+    @property
+    def accepted(self) -> bool:
+        return self.result == ACCEPTED
+
+
+def _yaw(state: VehicleState) -> float:
+    return quat.to_euler_zyx(state.attitude)[2]
+
+
+def _state_valid(state: VehicleState | None) -> bool:
+    if state is None:
+        return False
+    values = state.position_m + state.velocity_m_s + state.attitude + state.body_rate_rad_s
+    return all(math.isfinite(v) for v in values) and abs(vec.norm(state.attitude[:3]) ** 2
+                                                         + state.attitude[3] ** 2 - 1.0) < 1e-3
+
+
+class Commander:
+    """Modes, arming and failsafes for one vehicle.
+
+    params : the live parameter table (read on every call, so a PARAM_SET acts at once).
+    hover_thrust_N : m g of the controller's model (for the land detector).
+    mode, armed : the state at start (a scenario starting in the air starts armed).
+    onboard_trajectory : an object with ``setpoint(t)`` flown in OFFBOARD instead of targets.
+    """
+
+    def __init__(self, params: Parameters, hover_thrust_N: float,
+                 mode: FlightMode = FlightMode.POSCTL, armed: bool = False,
+                 onboard_trajectory=None) -> None:
+        self.params = params
+        self.hover_thrust_N = hover_thrust_N
+        self.mode = mode
+        self.armed = armed
+        self.trajectory = onboard_trajectory
+        self.targets = TargetTracker()
+        self.events: list[tuple[int, str]] = []
+        self.state: VehicleState | None = None
+        self.now_s = 0.0
+        self.landed = not armed
+        self.home_m: Vec3 = (0.0, 0.0, 0.0)
+        self.home_set = False
+        self._landed_z_m = 0.0
+        self._maybe_landed_since: float | None = None
+        self._landed_since: float | None = 0.0 if self.landed else None
+        self._armed_at = 0.0
+        self._flew_since_arming = armed
+        self._hold: PositionSetpoint | None = None   # POSCTL / LOITER / LAND anchor
+        self._takeoff: tuple[float, Vec3, float, float] | None = None  # t0, start, z goal, yaw
+        self._takeoff_alt_m: float | None = None
+        self._target_times: deque[float] = deque(maxlen=64)
+        self._failsafe_at: float | None = None
+        self._offboard_lost = False
+
+    # --- inputs --------------------------------------------------------------------------------
+
+    def on_target(self, setpoint: PositionSetpoint, stamp_ms: int | None, now_s: float) -> None:
+        """A position target (NED, already in the local frame) from a ground station."""
+        self._target_times.append(now_s)
+        self.targets.accept(setpoint, stamp_ms, now_s)
+
+    def stream_alive(self, now_s: float) -> bool:
+        """The target stream is live: ≥ OFFBOARD_MIN_RATE_HZ over the last second, last one
+        within COM_OF_LOSS_T (simulation time)."""
+        if self.trajectory is not None:
+            return True
+        times = self._target_times
+        if not times or now_s - times[-1] > max(self.params.get("COM_OF_LOSS_T"), 1e-9):
+            return False
+        recent = sum(1 for t in times if now_s - t <= 1.0)
+        return recent >= OFFBOARD_MIN_RATE_HZ
+
+    # --- commands ------------------------------------------------------------------------------
+
+    def arm(self, link_ok: bool, force: bool = False) -> CommandResult:
+        if self.armed:
+            return CommandResult(ACCEPTED)
+        if not force:
+            if not link_ok:
+                return CommandResult(DENIED, "Arming denied: no simulator link")
+            if not _state_valid(self.state):
+                return CommandResult(DENIED, "Arming denied: no valid vehicle state")
+            if not self.landed:
+                return CommandResult(DENIED, "Arming denied: vehicle not landed")
+            if self.mode is FlightMode.OFFBOARD and not self.stream_alive(self.now_s):
+                return CommandResult(DENIED, "Arming denied: no offboard signal")
+        self.armed = True
+        self._armed_at = self.now_s
+        self._flew_since_arming = False
+        if self.state is not None:
+            self.home_m = self.state.position_m
+            self.home_set = True
+        self._enter(self.mode)
+        self.events.append((INFO, "Armed by external command"))
+        return CommandResult(ACCEPTED)
+
+    def disarm(self, force: bool = False, reason: str = "external command") -> CommandResult:
+        if not self.armed:
+            return CommandResult(ACCEPTED)
+        if not force and not self.landed:
+            return CommandResult(DENIED, "Disarming denied: not landed")
+        self.armed = False
+        self._takeoff = None
+        self.events.append((INFO, f"Disarmed by {reason}"))
+        return CommandResult(ACCEPTED)
+
+    def set_mode(self, mode: FlightMode) -> CommandResult:
+        if mode is FlightMode.OFFBOARD and not self.stream_alive(self.now_s):
+            return CommandResult(DENIED, "Switching to Offboard denied: no offboard signal")
+        self._cancel_failsafe()
+        if mode is not self.mode:
+            self.mode = mode
+            self.events.append((INFO, f"Mode {mode.px4_name}"))
+        self._enter(mode)
+        return CommandResult(ACCEPTED)
+
+    def takeoff(self, altitude_m: float | None = None) -> CommandResult:
+        """AUTO.TAKEOFF to ``altitude_m`` above home (None: MIS_TAKEOFF_ALT)."""
+        if altitude_m is not None and not (math.isfinite(altitude_m) and altitude_m > 0.0):
+            return CommandResult(DENIED, f"Takeoff denied: altitude {altitude_m:g} m")
+        if not self.armed:
+            return CommandResult(DENIED, "Takeoff denied: arm first")
+        self._takeoff_alt_m = altitude_m
+        return self.set_mode(FlightMode.TAKEOFF)
+
+    def land(self) -> CommandResult:
+        return self.set_mode(FlightMode.LAND)
+
+    # --- the step ------------------------------------------------------------------------------
+
+    def update(self, now_s: float, state: VehicleState, thrust_N: float) -> PositionSetpoint | None:
+        """Advance to ``now_s`` with the measured ``state`` and the last commanded u1 (N);
+        return the setpoint to fly, or None (disarmed)."""
+        first = self.state is None
+        self.now_s = now_s
+        self.state = state
+        if first:
+            self.home_m = (state.position_m if not self.home_set else self.home_m)
+            self.home_set = True
+            self._landed_z_m = state.position_m[2]
+            self.targets.hold(state.position_m, _yaw(state), now_s)
+            self._enter(self.mode)
+        self._detect_landing(now_s, state, thrust_N)
+        if self.armed:
+            self._auto_disarm(now_s)
+        if self.armed:
+            self._offboard_failsafe(now_s)
+        if not self.armed:
+            return None
+        return self._setpoint(now_s, state)
+
+    def hold_setpoint(self) -> PositionSetpoint:
+        """Where the vehicle is (for telemetry while disarmed)."""
+        if self.state is None:
+            return PositionSetpoint()
+        return PositionSetpoint(position_m=self.state.position_m, yaw_rad=_yaw(self.state))
+
+    @property
+    def landed_state(self) -> int:
+        """MAV_LANDED_STATE for EXTENDED_SYS_STATE."""
+        if self.landed and not (self.armed and self._takeoff is not None):
+            return mavlink2.MAV_LANDED_STATE_ON_GROUND
+        if self.mode is FlightMode.TAKEOFF and self._takeoff is not None:
+            return mavlink2.MAV_LANDED_STATE_TAKEOFF
+        if self.mode is FlightMode.LAND:
+            return mavlink2.MAV_LANDED_STATE_LANDING
+        return mavlink2.MAV_LANDED_STATE_IN_AIR
+
+    # --- internals -----------------------------------------------------------------------------
+
+    def _enter(self, mode: FlightMode) -> None:
+        """Capture what the mode holds on to, from the latest state."""
+        state = self.state
+        if state is None:
+            return
+        self._hold = PositionSetpoint(position_m=state.position_m, yaw_rad=_yaw(state))
+        if mode is FlightMode.TAKEOFF and self.armed:
+            alt = self._takeoff_alt_m
+            if alt is None:
+                alt = float(self.params.get("MIS_TAKEOFF_ALT"))
+            self._takeoff_alt_m = None
+            z_goal = self.home_m[2] - alt
+            self._takeoff = (self.now_s, state.position_m, z_goal, _yaw(state))
+            self.events.append((INFO, f"Takeoff to {alt:.1f} m above home"))
+        elif mode is not FlightMode.TAKEOFF:
+            self._takeoff = None
+        if mode is FlightMode.OFFBOARD and self.trajectory is None:
+            # Before the first target, or when they stopped: stay put rather than jump.
+            if not self.stream_alive(self.now_s):
+                self.targets.hold(state.position_m, _yaw(state), self.now_s)
+
+    def _setpoint(self, now_s: float, state: VehicleState) -> PositionSetpoint:
+        mode = self.mode
+        if mode is FlightMode.OFFBOARD:
+            if self.trajectory is not None:
+                return self.trajectory.setpoint(now_s)
+            return self.targets.setpoint(now_s)
+        if mode is FlightMode.TAKEOFF and self._takeoff is not None:
+            return self._takeoff_setpoint(now_s, state)
+        hold = self._hold or self.hold_setpoint()
+        if mode is FlightMode.LAND:
+            speed = float(self.params.get("MPC_LAND_SPEED"))
+            p = hold.position_m
+            return PositionSetpoint(position_m=(p[0], p[1], state.position_m[2]),
+                                    velocity_m_s=(0.0, 0.0, speed), yaw_rad=hold.yaw_rad)
+        return hold
+
+    def _takeoff_setpoint(self, now_s: float, state: VehicleState) -> PositionSetpoint:
+        t0, start, z_goal, yaw = self._takeoff  # type: ignore[misc]
+        speed = float(self.params.get("MPC_TKO_SPEED"))
+        dz = z_goal - start[2]
+        duration = abs(dz) / speed
+        t = now_s - t0
+        if t < duration:
+            direction = math.copysign(1.0, dz)
+            z, vz = start[2] + direction * speed * t, direction * speed
+        else:
+            z, vz = z_goal, 0.0
+            if abs(state.position_m[2] - z_goal) < TAKEOFF_DONE_TOLERANCE_M:
+                self._takeoff = None
+                self.mode = FlightMode.LOITER
+                self._hold = PositionSetpoint(position_m=(start[0], start[1], z_goal),
+                                              yaw_rad=yaw)
+                self.events.append((INFO, "Takeoff done: Mode AUTO.LOITER"))
+                return self._hold
+        return PositionSetpoint(position_m=(start[0], start[1], z), velocity_m_s=(0.0, 0.0, vz),
+                                yaw_rad=yaw)
+
+    def _detect_landing(self, now_s: float, state: VehicleState, thrust_N: float) -> None:
+        if self.landed:
+            if state.position_m[2] < self._landed_z_m - TAKEOFF_RISE_M:
+                self.landed = False
+                self._landed_since = None
+                self._maybe_landed_since = None
+                self._flew_since_arming = True
+            return
+        slow = vec.norm(state.velocity_m_s) < LAND_SPEED_MAX_M_S
+        low_thrust = (not self.armed) or thrust_N < LAND_THRUST_FRACTION * self.hover_thrust_N
+        if slow and low_thrust:
+            if self._maybe_landed_since is None:
+                self._maybe_landed_since = now_s
+            elif now_s - self._maybe_landed_since >= LAND_DETECT_S:
+                self.landed = True
+                self._landed_since = now_s
+                self._landed_z_m = state.position_m[2]
+                self.events.append((INFO, "Landing detected"))
+        else:
+            self._maybe_landed_since = None
+
+    def _auto_disarm(self, now_s: float) -> None:
+        if not self.landed or self._landed_since is None:
+            return
+        if self._flew_since_arming:
+            limit, why = float(self.params.get("COM_DISARM_LAND")), "auto disarm after landing"
+            since = self._landed_since
+        else:
+            limit, why = float(self.params.get("COM_DISARM_PRFLT")), "auto preflight disarming"
+            since = max(self._landed_since, self._armed_at)
+        if limit > 0.0 and now_s - since >= limit and self._takeoff is None:
+            self.disarm(reason=why)
+
+    def _offboard_failsafe(self, now_s: float) -> None:
+        if self.mode is FlightMode.OFFBOARD and self.trajectory is None:
+            times = self._target_times
+            if not times:
+                return  # a scenario that starts in OFFBOARD: no stream yet, so none lost
+            timeout = float(self.params.get("COM_OF_LOSS_T"))
+            if now_s - times[-1] > timeout and not self._offboard_lost:
+                self._offboard_lost = True
+                delay = float(self.params.get("COM_FAIL_ACT_T"))
+                action = self._failsafe_mode()
+                self.mode = FlightMode.LOITER
+                self._enter(FlightMode.LOITER)
+                self._failsafe_at = now_s + delay
+                self.events.append((WARNING, f"Offboard signal lost: hold {delay:g} s, then "
+                                             f"{action.px4_name}"))
+            return
+        if self._failsafe_at is not None and now_s >= self._failsafe_at:
+            action = self._failsafe_mode()
+            self._failsafe_at = None
+            self._offboard_lost = False
+            if action is not self.mode:
+                self.mode = action
+                self._enter(action)
+                self.events.append((WARNING, f"Failsafe: Mode {action.px4_name}"))
+
+    def _failsafe_mode(self) -> FlightMode:
+        action = int(self.params.get("COM_OBL_RC_ACT"))
+        return {0: FlightMode.POSCTL, 4: FlightMode.LAND}.get(action, FlightMode.LOITER)
+
+    def _cancel_failsafe(self) -> None:
+        self._failsafe_at = None
+        self._offboard_lost = False

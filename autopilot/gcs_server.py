@@ -1,0 +1,509 @@
+"""The autopilot's side of the ground-station links, as PX4 SITL presents it.
+
+Links (UDP, each bound to a local port of its own, sending unasked to a configured remote and
+answering every address that talks to it — several ground stations at once):
+
+- ``gcs``: local 18570 + instance -> 14550 + instance (QGroundControl, MAVProxy);
+- ``api``: local 14580 + instance -> 14540 + instance (MAVSDK, offboard programs).
+
+This module turns received messages into commander and parameter calls and answers them
+through the codec; it schedules the telemetry. It has no loop and no clock of its own: the
+process calls ``handle`` for every message, ``on_step`` at every controller step (simulation
+time) and ``heartbeat`` once a second of wall time (so a ground station sees the vehicle even
+while the simulation is paused).
+
+Protocol, as PX4 (the MAVLink common set is the reference):
+
+- every COMMAND_LONG / COMMAND_INT addressed to us (target system 0 or ours, component 0 or 1)
+  gets exactly one COMMAND_ACK, addressed to its sender; a result other than ACCEPTED comes
+  with a STATUSTEXT saying why. Messages for other systems or components are counted in
+  ``ignored`` and left alone.
+- parameters: PARAM_REQUEST_LIST, PARAM_REQUEST_READ (by name or index), PARAM_SET answered by
+  PARAM_VALUE (INT32 values bytewise, as PX4); a refused set answers the unchanged value plus a
+  STATUSTEXT; every accepted set is echoed to every link.
+- missions: none held; MISSION_REQUEST_LIST -> MISSION_COUNT 0 of the same mission type.
+- telemetry at per-link rates (MAV_CMD_SET_MESSAGE_INTERVAL), stamped in simulation time.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+from pymavlink.dialects.v20 import common as mavlink2
+
+from autopilot import params as params_mod
+from autopilot import px4_modes
+from autopilot import quaternion as quat
+from autopilot.codec import Codec, GeoPoint
+from autopilot.commander import (ACCEPTED, DENIED, FAILED, FORCE_MAGIC, CommandResult,
+                                 Commander)
+from autopilot.control.types import PositionSetpoint
+from autopilot.px4_modes import FlightMode
+from autopilot.udp import Address, UdpEndpoint
+
+M = mavlink2
+UNSUPPORTED = M.MAV_RESULT_UNSUPPORTED
+VERSION = (0, 1, 0)
+CAPABILITIES = (M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+                | M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+                | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED)
+"""What this autopilot implements: MAVLink 2, COMMAND_INT, bytewise parameters, local position
+targets. Not claimed: missions, FTP, attitude targets, global targets, terrain, signing."""
+
+SENSORS = (M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+           | M.MAV_SYS_STATUS_SENSOR_3D_MAG | M.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+           | M.MAV_SYS_STATUS_SENSOR_GPS | M.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+           | M.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION | M.MAV_SYS_STATUS_SENSOR_YAW_POSITION
+           | M.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+           | M.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL | M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+           | M.MAV_SYS_STATUS_AHRS | M.MAV_SYS_STATUS_PREARM_CHECK)
+"""SYS_STATUS sensor bits: the simulator's state stands in for every sensor; all healthy while
+the plant link is alive. PREARM_CHECK healthy = the vehicle would arm now."""
+
+BATTERY_VOLTAGE_V = 16.2   # no battery model: a full 4S pack, documented as such
+BATTERY_REMAINING_PCT = 100
+
+SMC_MESSAGES = (M.MAVLINK_MSG_ID_DEBUG_VECT, M.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT)
+FAST = (M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
+        M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED)
+
+
+def default_rates_hz(telemetry_hz: float, smc_internals: bool) -> dict[int, float]:
+    """The streams a link starts with (Hz of simulation time)."""
+    rates = {msg_id: telemetry_hz for msg_id in FAST}
+    rates.update({M.MAVLINK_MSG_ID_ATTITUDE: 10.0, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 10.0,
+                  M.MAVLINK_MSG_ID_ATTITUDE_TARGET: 10.0, M.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
+                  M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 2.0, M.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0,
+                  M.MAVLINK_MSG_ID_SYSTEM_TIME: 1.0, M.MAVLINK_MSG_ID_HOME_POSITION: 0.5})
+    for msg_id in SMC_MESSAGES:
+        rates[msg_id] = telemetry_hz if smc_internals else 0.0
+    return rates
+
+
+STREAMABLE = frozenset(default_rates_hz(1.0, True))
+MAX_PEERS_PER_LINK = 16
+
+
+@dataclass
+class Link:
+    """One ground-station link: its socket, who to send to, and its stream periods (ticks)."""
+
+    name: str
+    endpoint: UdpEndpoint | None
+    peers: list[Address] = field(default_factory=list)
+    periods: dict[int, int] = field(default_factory=dict)
+    defaults: dict[int, int] = field(default_factory=dict)
+
+    def add_peer(self, addr: Address) -> bool:
+        if addr in self.peers or len(self.peers) >= MAX_PEERS_PER_LINK:
+            return False
+        self.peers.append(addr)
+        return True
+
+
+class GroundStationServer:
+    """MAVLink handling for the ground-station links. See the module docstring.
+
+    codec : the autopilot's codec (system id, component 1). commander, params : the flight
+    state it commands. links : the ``Link``s (``endpoint`` None for the log, which only
+    collects). attitude_hz : the step rate that ``on_step`` is called at. home : the local
+    frame's origin on the globe. log : a ``TlogWriter`` or None (everything sent to the first
+    link and everything received goes into it). link_ok : callable -> plant link alive.
+    """
+
+    def __init__(self, codec: Codec, commander: Commander, params: params_mod.Parameters,
+                 links: list[Link], attitude_hz: int, telemetry_hz: float, home: GeoPoint,
+                 log=None, link_ok=lambda: True, thrust_total_N: float = 1.0) -> None:
+        self.codec = codec
+        self.commander = commander
+        self.params = params
+        self.links = links
+        self.attitude_hz = attitude_hz
+        self.home = home
+        self.log = log
+        self.link_ok = link_ok
+        self.thrust_total_N = thrust_total_N
+        self.system_id = codec.system_id
+        self.received = 0
+        self.ignored = 0
+        self.rejected: dict[str, int] = {}
+        self.now_s = 0.0
+        self._statustext_id = 0
+        for link in links:
+            smc = link.name != "api"
+            link.defaults = {msg_id: self._period_ticks(hz) for msg_id, hz in
+                             default_rates_hz(telemetry_hz, smc).items()}
+            link.periods = dict(link.defaults)
+        self._handlers = {
+            M.MAVLINK_MSG_ID_COMMAND_LONG: self._on_command_long,
+            M.MAVLINK_MSG_ID_COMMAND_INT: self._on_command_int,
+            M.MAVLINK_MSG_ID_PARAM_REQUEST_LIST: self._on_param_request_list,
+            M.MAVLINK_MSG_ID_PARAM_REQUEST_READ: self._on_param_request_read,
+            M.MAVLINK_MSG_ID_PARAM_SET: self._on_param_set,
+            M.MAVLINK_MSG_ID_MISSION_REQUEST_LIST: self._on_mission_request_list,
+            M.MAVLINK_MSG_ID_MISSION_COUNT: self._on_mission_count,
+            M.MAVLINK_MSG_ID_MISSION_CLEAR_ALL: self._on_mission_clear_all,
+            M.MAVLINK_MSG_ID_TIMESYNC: self._on_timesync,
+            M.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED: self._on_position_target,
+        }
+        self.on_target = None  # the process's hook: called after every accepted target
+        self.on_new_peer = None  # the process's hook: called when a new address talks to us
+
+    # --- sending -------------------------------------------------------------------------------
+
+    def _period_ticks(self, hz: float) -> int:
+        return 0 if hz <= 0.0 else max(1, round(self.attitude_hz / hz))
+
+    def send_to(self, link: Link, addr: Address, data: bytes) -> None:
+        if link.endpoint is not None:
+            link.endpoint.send(data, addr)
+        self._log(data)
+
+    def broadcast(self, data: bytes) -> None:
+        """To every peer of every link (and the log)."""
+        for link in self.links:
+            if link.endpoint is not None:
+                for peer in link.peers:
+                    link.endpoint.send(data, peer)
+        self._log(data)
+
+    def _log(self, data: bytes) -> None:
+        if self.log is not None:
+            self.log.write(data)
+
+    def statustext(self, severity: int, text: str) -> None:
+        self._statustext_id = self._statustext_id % 65535 + 1
+        self.broadcast(self.codec.encode_statustext(severity, text, self._statustext_id))
+
+    def flush_events(self) -> list[tuple[int, str]]:
+        """Send the commander's pending operator messages; return them (the process prints)."""
+        events, self.commander.events = self.commander.events, []
+        for severity, text in events:
+            self.statustext(severity, text)
+        return events
+
+    def heartbeat(self, plant_link_ok: bool = True) -> None:
+        cmd = self.commander
+        base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED
+        base |= M.MAV_MODE_FLAG_GUIDED_ENABLED
+        if cmd.mode is FlightMode.POSCTL:
+            base |= M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+        else:
+            base |= M.MAV_MODE_FLAG_AUTO_ENABLED
+        if cmd.armed:
+            base |= M.MAV_MODE_FLAG_SAFETY_ARMED
+        if not plant_link_ok:
+            status = M.MAV_STATE_CRITICAL
+        else:
+            status = M.MAV_STATE_ACTIVE if cmd.armed else M.MAV_STATE_STANDBY
+        self.broadcast(self.codec.encode_heartbeat(
+            type=M.MAV_TYPE_QUADROTOR, autopilot=M.MAV_AUTOPILOT_PX4, base_mode=base,
+            custom_mode=cmd.mode.custom_mode, system_status=status))
+
+    # --- telemetry -----------------------------------------------------------------------------
+
+    def on_step(self, tick: int, stamp_usec: int, state, setpoint: PositionSetpoint,
+                out=None, only=None) -> None:
+        """Send every stream due at attitude tick ``tick`` (simulation time ``stamp_usec``).
+
+        out : the cascade's output this step (None while disarmed: no SMC internals, no
+        attitude target). only : restrict to these message ids (the hold-for-target preview).
+        """
+        self.now_s = stamp_usec / 1e6
+        cache: dict[int, bytes] = {}
+        for link in self.links:
+            data = []
+            for msg_id, period in link.periods.items():
+                if period <= 0 or tick % period or (only is not None and msg_id not in only):
+                    continue
+                if msg_id not in cache:
+                    cache[msg_id] = self._encode(msg_id, stamp_usec, state, setpoint, out)
+                data.append(cache[msg_id])
+            if not data:
+                continue
+            payload = b"".join(data)
+            if link.endpoint is not None:
+                for peer in link.peers:
+                    link.endpoint.send(payload, peer)
+            if link is self.links[0]:
+                self._log(payload)
+
+    def _encode(self, msg_id: int, stamp_usec: int, state, setpoint, out) -> bytes:
+        c = self.codec
+        ms = stamp_usec // 1000
+        if msg_id == M.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+            return c.encode_local_position_ned(ms, state.position_m, state.velocity_m_s)
+        if msg_id == M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
+            return c.encode_attitude_quaternion(ms, state.attitude, state.body_rate_rad_s)
+        if msg_id == M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED:
+            return c.encode_position_target_local_ned(ms, setpoint)
+        if msg_id == M.MAVLINK_MSG_ID_ATTITUDE:
+            return c.encode_attitude(ms, state.attitude, state.body_rate_rad_s)
+        if msg_id == M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
+            return c.encode_global_position_int(ms, state.position_m, state.velocity_m_s,
+                                                state.attitude, self.home)
+        if msg_id == M.MAVLINK_MSG_ID_ATTITUDE_TARGET:
+            if out is None:
+                return c.encode_attitude_target(ms, state.attitude, (0.0, 0.0, 0.0), 0.0)
+            return c.encode_attitude_target(ms, out.desired_attitude,
+                                            out.reference.body_rate_rad_s,
+                                            out.thrust_N / self.thrust_total_N)
+        if msg_id == M.MAVLINK_MSG_ID_SYS_STATUS:
+            health = SENSORS
+            if not self.link_ok():
+                health = 0
+            elif self.commander.armed or not self._armable():
+                health &= ~M.MAV_SYS_STATUS_PREARM_CHECK
+            return c.encode_sys_status(SENSORS, 0, round(BATTERY_VOLTAGE_V * 1000),
+                                       BATTERY_REMAINING_PCT, 0, c.rx_errors, health)
+        if msg_id == M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
+            return c.encode_extended_sys_state(self.commander.landed_state)
+        if msg_id == M.MAVLINK_MSG_ID_BATTERY_STATUS:
+            return c.encode_battery_status(BATTERY_VOLTAGE_V, BATTERY_REMAINING_PCT)
+        if msg_id == M.MAVLINK_MSG_ID_SYSTEM_TIME:
+            return c.encode_system_time(int(time.time() * 1e6), ms)
+        if msg_id == M.MAVLINK_MSG_ID_HOME_POSITION:
+            return c.encode_home_position(self.home, self.commander.home_m, stamp_usec)
+        if msg_id == M.MAVLINK_MSG_ID_DEBUG_VECT:
+            if out is None:
+                return b""
+            return (c.encode_debug_vect("SMC_S1", stamp_usec, out.position.sliding_m_s)
+                    + c.encode_debug_vect("SMC_S2", stamp_usec, out.attitude.sliding_rad_s)
+                    + c.encode_debug_vect("SMC_ETA_E", stamp_usec, out.attitude.error[:3])
+                    + c.encode_debug_vect("SMC_TAU", stamp_usec, out.torque_Nm))
+        if msg_id == M.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT:
+            if out is None:
+                return b""
+            return (c.encode_named_value_float("SMC_QE", ms, out.attitude.error[3])
+                    + c.encode_named_value_float("SMC_U1", ms, out.thrust_N))
+        raise KeyError(msg_id)
+
+    def _armable(self) -> bool:
+        cmd = self.commander
+        return self.link_ok() and cmd.landed and cmd.state is not None
+
+    # --- receiving -----------------------------------------------------------------------------
+
+    def handle(self, link: Link, msg, addr: Address) -> None:
+        """One message from ``addr`` on ``link``. Never raises."""
+        self.received += 1
+        if link.add_peer(addr):
+            self.heartbeat(self.link_ok())
+            if self.on_new_peer is not None:
+                self.on_new_peer()
+        self._log(bytes(msg.get_msgbuf()))
+        handler = self._handlers.get(msg.get_msgId())
+        if handler is None:
+            return
+        target_system = getattr(msg, "target_system", 0)
+        target_component = getattr(msg, "target_component", 0)
+        if target_system not in (0, self.system_id) or target_component not in (0, 1):
+            self.ignored += 1
+            return
+        try:
+            handler(link, msg, addr)
+        except Exception as exc:  # noqa: BLE001 - a bad message must never stop the autopilot
+            self._reject("handler error", f"{msg.get_type()} refused: {exc}")
+
+    def _reject(self, kind: str, text: str) -> None:
+        self.rejected[kind] = self.rejected.get(kind, 0) + 1
+        self.statustext(M.MAV_SEVERITY_WARNING, text)
+
+    def _ack(self, link: Link, msg, addr: Address, command: int, res: CommandResult) -> None:
+        self.send_to(link, addr, self.codec.encode_command_ack(
+            command, res.result, msg.get_srcSystem(), msg.get_srcComponent()))
+        if not res.accepted:
+            self.rejected["command"] = self.rejected.get("command", 0) + 1
+            self.statustext(M.MAV_SEVERITY_WARNING if res.result != UNSUPPORTED
+                            else M.MAV_SEVERITY_INFO, res.reason or "Command refused")
+
+    def _on_command_long(self, link, msg, addr) -> None:
+        p = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
+        res = self._command(link, addr, msg.command, p, None)
+        self._ack(link, msg, addr, msg.command, res)
+
+    def _on_command_int(self, link, msg, addr) -> None:
+        p = (msg.param1, msg.param2, msg.param3, msg.param4, msg.x, msg.y, msg.z)
+        res = self._command(link, addr, msg.command, p, msg.frame)
+        self._ack(link, msg, addr, msg.command, res)
+
+    def _command(self, link: Link, addr: Address, command: int, p: tuple, frame) -> CommandResult:
+        """Run one command; ``frame`` is COMMAND_INT's (None for COMMAND_LONG)."""
+        cmd = self.commander
+        name = M.enums["MAV_CMD"][command].name if command in M.enums["MAV_CMD"] else str(command)
+        if command == M.MAV_CMD_COMPONENT_ARM_DISARM:
+            force = round(p[1]) == FORCE_MAGIC
+            if p[0] == 1.0:
+                return cmd.arm(self.link_ok(), force)
+            if p[0] == 0.0:
+                return cmd.disarm(force)
+            return CommandResult(DENIED, f"Arm/disarm: param1 {p[0]!r} is neither 0 nor 1")
+        if command == M.MAV_CMD_DO_SET_MODE:
+            if not int(p[0]) & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+                return CommandResult(UNSUPPORTED, "Set mode: only PX4 custom modes")
+            main, sub = int(p[1]), int(p[2])
+            mode = px4_modes.flight_mode(main, sub)
+            if mode is None:
+                return CommandResult(UNSUPPORTED, f"Mode {px4_modes.mode_name(main, sub)} not "
+                                                  "supported")
+            return cmd.set_mode(mode)
+        if command == M.MAV_CMD_NAV_TAKEOFF:
+            return cmd.takeoff(self._takeoff_altitude(p[6], frame))
+        if command == M.MAV_CMD_NAV_LAND:
+            return cmd.land()
+        if command == M.MAV_CMD_NAV_LOITER_UNLIM:
+            return cmd.set_mode(FlightMode.LOITER)
+        if command in (M.MAV_CMD_REQUEST_MESSAGE, M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES,
+                       M.MAV_CMD_GET_HOME_POSITION):
+            msg_id = {M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: M.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
+                      M.MAV_CMD_GET_HOME_POSITION: M.MAVLINK_MSG_ID_HOME_POSITION}.get(
+                          command, int(p[0]) if math.isfinite(p[0]) else -1)
+            data = self._one_message(msg_id)
+            if data is None:
+                return CommandResult(UNSUPPORTED, f"Request message: {msg_id} not available")
+            self.send_to(link, addr, data)
+            return CommandResult(ACCEPTED)
+        if command == M.MAV_CMD_SET_MESSAGE_INTERVAL:
+            msg_id, interval_us = int(p[0]), p[1]
+            if msg_id not in STREAMABLE:
+                return CommandResult(UNSUPPORTED, f"Message interval: {msg_id} not streamed")
+            if interval_us == -1:
+                link.periods[msg_id] = 0
+            elif interval_us == 0:
+                link.periods[msg_id] = link.defaults.get(msg_id, 0)
+            elif interval_us > 0 and math.isfinite(interval_us):
+                link.periods[msg_id] = max(1, round(interval_us * self.attitude_hz / 1e6))
+            else:
+                return CommandResult(DENIED, f"Message interval: {interval_us!r} us")
+            return CommandResult(ACCEPTED)
+        if command == M.MAV_CMD_GET_MESSAGE_INTERVAL:
+            msg_id = int(p[0])
+            period = link.periods.get(msg_id, 0)
+            interval = -1 if period <= 0 else round(period * 1e6 / self.attitude_hz)
+            self.send_to(link, addr, self.codec.encode_message_interval(msg_id, interval))
+            return CommandResult(ACCEPTED)
+        return CommandResult(UNSUPPORTED, f"Command {name} unsupported")
+
+    def _takeoff_altitude(self, z: float, frame) -> float | None:
+        """NAV_TAKEOFF's altitude above home: COMMAND_LONG's param7 is AMSL (NaN: unset);
+        COMMAND_INT's z follows its frame."""
+        if not math.isfinite(z):
+            return None
+        relative = (M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
+        if frame in relative:
+            return float(z)
+        return float(z) - self.home.alt_m
+
+    def _one_message(self, msg_id: int) -> bytes | None:
+        c = self.codec
+        if msg_id == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            major, minor, patch = VERSION
+            version = (major << 24 | minor << 16 | patch << 8
+                       | M.FIRMWARE_VERSION_TYPE_DEV)
+            return c.encode_autopilot_version(CAPABILITIES, version, 0x534D4300 + self.system_id)
+        if msg_id == M.MAVLINK_MSG_ID_HEARTBEAT:
+            return None if self.commander.state is None else b""
+        cmd = self.commander
+        if msg_id in STREAMABLE and cmd.state is not None:
+            stamp = round(cmd.now_s * 1e6)
+            return self._encode(msg_id, stamp, cmd.state, cmd.hold_setpoint(), None) or None
+        return None
+
+    # --- parameters ----------------------------------------------------------------------------
+
+    def _param_value(self, name: str) -> bytes:
+        params = self.params
+        spec = params.spec(name)
+        return self.codec.encode_param_value(name, params_mod.to_wire(spec, params.get(name)),
+                                             spec.mav_type, len(params), params.index(name))
+
+    def _on_param_request_list(self, link, msg, addr) -> None:
+        self.send_to(link, addr, b"".join(self._param_value(n) for n in self.params.names()))
+
+    def _on_param_request_read(self, link, msg, addr) -> None:
+        params = self.params
+        if msg.param_index >= 0:
+            if msg.param_index >= len(params):
+                self._reject("param", f"Parameter index {msg.param_index} out of range")
+                return
+            name = params.spec(msg.param_index).name
+        else:
+            name = Codec.param_id(msg)
+            if name not in params.names():
+                self._reject("param", f"Unknown parameter {name}")
+                return
+        self.send_to(link, addr, self._param_value(name))
+
+    def _on_param_set(self, link, msg, addr) -> None:
+        params = self.params
+        name = Codec.param_id(msg)
+        if name not in params.names():
+            self._reject("param", f"Unknown parameter {name}")
+            return
+        spec = params.spec(name)
+        if spec.kind == "int" and msg.param_type == M.MAV_PARAM_TYPE_REAL32:
+            value = msg.param_value  # a client that casts (MAVProxy): take the number as sent
+        else:
+            value = params_mod.from_wire(spec, msg.param_value)
+        result = params.set(name, value)
+        self.broadcast(self._param_value(name))
+        if not result.ok:
+            self._reject("param", result.reason)
+
+    # --- missions (none), time ------------------------------------------------------------------
+
+    def _on_mission_request_list(self, link, msg, addr) -> None:
+        self.send_to(link, addr, self.codec.encode_mission_count(
+            msg.get_srcSystem(), msg.get_srcComponent(), msg.mission_type, 0))
+
+    def _on_mission_count(self, link, msg, addr) -> None:
+        result = M.MAV_MISSION_ACCEPTED if msg.count == 0 else M.MAV_MISSION_UNSUPPORTED
+        self.send_to(link, addr, self.codec.encode_mission_ack(
+            msg.get_srcSystem(), msg.get_srcComponent(), result, msg.mission_type))
+        if msg.count:
+            self._reject("mission", "Missions are not supported")
+
+    def _on_mission_clear_all(self, link, msg, addr) -> None:
+        self.send_to(link, addr, self.codec.encode_mission_ack(
+            msg.get_srcSystem(), msg.get_srcComponent(), M.MAV_MISSION_ACCEPTED,
+            msg.mission_type))
+
+    def _on_timesync(self, link, msg, addr) -> None:
+        if msg.tc1 == 0:  # a request: answer with our (simulation) time
+            self.send_to(link, addr, self.codec.encode_timesync(
+                round(self.commander.now_s * 1e9), msg.ts1, msg.get_srcSystem(),
+                msg.get_srcComponent()))
+
+    # --- position targets -------------------------------------------------------------------------
+
+    def _on_position_target(self, link, msg, addr) -> None:
+        stamp_ms, setpoint, _mask, frame = Codec.decode_position_target(msg)
+        if frame == M.MAV_FRAME_BODY_NED:
+            setpoint = self._body_ned_to_local(setpoint)
+        elif frame != M.MAV_FRAME_LOCAL_NED:
+            self.rejected["frame"] = self.rejected.get("frame", 0) + 1
+            if self.rejected["frame"] == 1 or self.rejected["frame"] % 100 == 0:
+                self.statustext(M.MAV_SEVERITY_WARNING,
+                                f"Position target frame {frame} unsupported: use "
+                                "LOCAL_NED (1) or BODY_NED (8)")
+            return
+        self.commander.on_target(setpoint, stamp_ms, self.commander.now_s)
+        if self.on_target is not None:
+            self.on_target()
+
+    def _body_ned_to_local(self, sp: PositionSetpoint) -> PositionSetpoint:
+        """MAV_FRAME_BODY_NED as PX4 reads it: positions as in LOCAL_NED, velocity and
+        acceleration in the vehicle's heading frame, rotated about z by its current yaw."""
+        state = self.commander.state
+        yaw = quat.to_euler_zyx(state.attitude)[2] if state is not None else 0.0
+        c, s = math.cos(yaw), math.sin(yaw)
+
+        def rotate(v):
+            return (c * v[0] - s * v[1], s * v[0] + c * v[1], v[2])
+        return PositionSetpoint(sp.position_m, rotate(sp.velocity_m_s),
+                                rotate(sp.acceleration_m_s2), sp.yaw_rad)
+
+
+__all__ = ["GroundStationServer", "Link", "CAPABILITIES", "FAILED"]

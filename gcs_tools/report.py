@@ -1,0 +1,723 @@
+"""A flight's telemetry log (``.tlog``): record it, read it back, draw the seed's figures.
+
+    gcs record flight.tlog --duration 30                 # listen on udp 14550, as QGroundControl
+    gcs report flight.tlog --out report/                 # PNGs + claims.md, table on stdout
+
+The log
+-------
+``.tlog`` records (see ``autopilot.tlog``): 8-byte big-endian wall-clock µs, then one MAVLink
+frame. Every message the vehicle sends is stamped with SIMULATION time; the record's wall-clock
+stamp is used only for the log's wall-time span. What ``load_tlog`` reads, all in the local NED
+frame (x north, y east, z down, metres) unless said otherwise:
+
+=============================  =================================================================
+LOCAL_POSITION_NED             time_boot_ms; position (m), velocity (m/s)
+POSITION_TARGET_LOCAL_NED      time_boot_ms; the target position (m) being tracked
+ATTITUDE_QUATERNION            time_boot_ms; q1..q4 = (w, x, y, z), stored (x, y, z, w)
+ATTITUDE_TARGET                time_boot_ms; q = (w, x, y, z), stored (x, y, z, w); thrust 0..1
+HEARTBEAT                      PX4 custom_mode -> mode name; MAV_MODE_FLAG_SAFETY_ARMED
+DEBUG_VECT "SMC_S1"            time_usec; s1 (m/s), the position sliding variable
+DEBUG_VECT "SMC_S2"            time_usec; s2 (rad/s), the attitude sliding variable
+DEBUG_VECT "SMC_ETA_E"         time_usec; η_e, vector part of the error quaternion
+DEBUG_VECT "SMC_TAU"           time_usec; τ (N·m), body FRD
+NAMED_VALUE_FLOAT "SMC_QE"     time_boot_ms; q_e, scalar part of the error quaternion
+NAMED_VALUE_FLOAT "SMC_U1"     time_boot_ms; u1 (N), total thrust
+=============================  =================================================================
+
+Only the vehicle's system id is read (the log also holds the ground station's own messages):
+the ``system_id`` given, else the first system that sent a HEARTBEAT of type QUADROTOR, else the
+first system that sent LOCAL_POSITION_NED. A stamp repeated within one stream (a resend) keeps
+the last message; each stream is sorted by its stamp. Values are float32 on the wire and are
+kept as the float64 of that float32.
+
+The figures
+-----------
+``log_metrics`` feeds ``sitl_plant.metrics.compute_metrics`` with the telemetry: one sample per
+position message that has a target, the target matched by stamp (the latest at or before it),
+η_e, q_e, u1 and τ the latest at or before it. They are the same figures as ``sitl simulate``'s
+with the same definitions, but at the telemetry's rate: the step figures (``*_step_rms_*``)
+compare consecutive position messages (50 Hz from this autopilot), not consecutive attitude
+steps (500 Hz), so they are not comparable to the in-process runner's. Times count from the
+first position sample with a target ("after 3 s" = 3 s after it).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import re
+import signal
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink2
+
+from autopilot.codec import Codec, wxyz_to_xyzw
+from autopilot.px4_modes import decode_custom_mode, mode_name
+from autopilot.tlog import TlogWriter
+from autopilot.udp import UdpEndpoint, parse_address, wait_readable
+from sitl_plant.metrics import claims_table, compute_metrics, format_value
+
+GCS_SYSTEM_ID = 255
+GCS_COMPONENT_ID = mavlink2.MAV_COMP_ID_MISSIONPLANNER
+GCS_PORT_BASE = 14550
+HEARTBEAT_PERIOD_S = 1.0
+POLL_PERIOD_S = 0.2
+PROGRESS_EVERY_MESSAGES = 2000
+
+DEBUG_VECT_NAMES = {"SMC_S1": "s1_m_s", "SMC_S2": "s2_rad_s", "SMC_ETA_E": "eta_e",
+                    "SMC_TAU": "tau_Nm"}
+NAMED_VALUE_NAMES = {"SMC_QE": "q_e", "SMC_U1": "u1_N"}
+REPORT_INSTALL_HINT = "pip install 'smc-quad-sitl[report]'"
+
+# metrics that need a series beyond positions and targets
+_METRICS_OF_SERIES = {
+    "eta_e": ("eta_err_below_1e-2_from_s",),
+    "q_e": ("q_e_final",),
+    "u1_N": ("u1_min_N", "u1_max_N", "u1_step_rms_after_3s_N"),
+    "tau_Nm": ("tau_max_after_3s_Nm", "tau_step_rms_after_3s_Nm"),
+}
+
+
+# --- reading ------------------------------------------------------------------------------------
+
+@dataclass
+class FlightLog:
+    """One vehicle's telemetry from a ``.tlog``. Times are vehicle (simulation) seconds.
+
+    time_s (N,), position_m (N,3), velocity_m_s (N,3): LOCAL_POSITION_NED, NED.
+    target_time_s (M,), target_position_m (M,3): POSITION_TARGET_LOCAL_NED, NED (NaN = not set).
+    matched_target_m (N,3): the latest target at or before each position sample (NaN before the
+        first target).
+    attitude_time_s (K,), attitude (K,4): ATTITUDE_QUATERNION, (x, y, z, w) body FRD -> NED.
+    attitude_target_time_s (L,), attitude_target (L,4) (x, y, z, w), thrust_setpoint (L,) 0..1.
+    smc_time_s (S,), s1_m_s, s2_rad_s, eta_e, tau_Nm (S,3): DEBUG_VECT SMC_*, one row per stamp
+        (NaN where a vector was not sent at that stamp).
+    q_e_time_s, q_e; u1_time_s, u1_N: NAMED_VALUE_FLOAT SMC_QE, SMC_U1.
+    mode_changes: (time_s, PX4 mode name, armed) at the first HEARTBEAT and at every change.
+    message_counts: messages of the vehicle per type. wall_start_s, wall_end_s: record stamps
+        (Unix s) of its first and last message.
+    """
+
+    path: str
+    system_id: int
+    time_s: np.ndarray
+    position_m: np.ndarray
+    velocity_m_s: np.ndarray
+    target_time_s: np.ndarray
+    target_position_m: np.ndarray
+    matched_target_m: np.ndarray
+    attitude_time_s: np.ndarray
+    attitude: np.ndarray
+    attitude_target_time_s: np.ndarray
+    attitude_target: np.ndarray
+    thrust_setpoint: np.ndarray
+    smc_time_s: np.ndarray
+    s1_m_s: np.ndarray
+    s2_rad_s: np.ndarray
+    eta_e: np.ndarray
+    tau_Nm: np.ndarray
+    q_e_time_s: np.ndarray
+    q_e: np.ndarray
+    u1_time_s: np.ndarray
+    u1_N: np.ndarray
+    mode_changes: list[tuple[float, str, bool]] = field(default_factory=list)
+    message_counts: dict[str, int] = field(default_factory=dict)
+    wall_start_s: float = math.nan
+    wall_end_s: float = math.nan
+
+    @property
+    def tracking_error_m(self) -> np.ndarray:
+        """‖p − p_target‖ (N,) per position sample, m (NaN before the first target)."""
+        return np.linalg.norm(self.position_m - self.matched_target_m, axis=1)
+
+    @property
+    def duration_s(self) -> float:
+        """Vehicle time from the first to the last position sample (0 with fewer than two)."""
+        return float(self.time_s[-1] - self.time_s[0]) if self.time_s.size > 1 else 0.0
+
+
+class _SystemAccumulator:
+    """Everything one system id sent, keyed by stamp (a repeated stamp keeps the last)."""
+
+    def __init__(self) -> None:
+        self.position: dict[int, tuple] = {}
+        self.target: dict[int, tuple] = {}
+        self.attitude: dict[int, tuple] = {}
+        self.attitude_target: dict[int, tuple] = {}
+        self.debug: dict[str, dict[int, tuple]] = {k: {} for k in DEBUG_VECT_NAMES}
+        self.named: dict[str, dict[int, float]] = {k: {} for k in NAMED_VALUE_NAMES}
+        self.heartbeats: list[list] = []  # [time_s or None, mode name, armed]
+        self.last_time_s: float | None = None
+        self.counts: dict[str, int] = {}
+        self.wall_start_s = math.nan
+        self.wall_end_s = math.nan
+
+    def stamp(self, time_s: float) -> None:
+        self.last_time_s = time_s
+        for hb in self.heartbeats:  # heartbeats heard before any stamp take the first one
+            if hb[0] is None:
+                hb[0] = time_s
+
+    def add(self, msg) -> None:
+        kind = msg.get_type()
+        self.counts[kind] = self.counts.get(kind, 0) + 1
+        wall = getattr(msg, "_timestamp", math.nan)
+        if math.isnan(self.wall_start_s):
+            self.wall_start_s = wall
+        self.wall_end_s = wall
+        if kind == "LOCAL_POSITION_NED":
+            ms, p, v = Codec.decode_local_position_ned(msg)
+            self.position[ms] = p + v
+            self.stamp(ms / 1000.0)
+        elif kind == "POSITION_TARGET_LOCAL_NED":
+            ms, setpoint, _, _ = Codec.decode_position_target(msg)
+            self.target[ms] = setpoint.position_m
+            self.stamp(ms / 1000.0)
+        elif kind == "ATTITUDE_QUATERNION":
+            try:
+                ms, q, _ = Codec.decode_attitude_quaternion(msg)
+            except ValueError:  # an invalid (zero) quaternion: not an attitude
+                return
+            self.attitude[ms] = q
+            self.stamp(ms / 1000.0)
+        elif kind == "ATTITUDE_TARGET":
+            self.attitude_target[msg.time_boot_ms] = (wxyz_to_xyzw(msg.q)
+                                                      + (float(msg.thrust),))
+            self.stamp(msg.time_boot_ms / 1000.0)
+        elif kind == "DEBUG_VECT":
+            series = self.debug.get(msg.name)
+            if series is not None:
+                series[msg.time_usec] = (float(msg.x), float(msg.y), float(msg.z))
+                self.stamp(msg.time_usec / 1e6)
+        elif kind == "NAMED_VALUE_FLOAT":
+            series = self.named.get(msg.name)
+            if series is not None:
+                series[msg.time_boot_ms] = float(msg.value)
+                self.stamp(msg.time_boot_ms / 1000.0)
+        elif kind == "HEARTBEAT":
+            name = mode_name(*decode_custom_mode(msg.custom_mode))
+            armed = bool(msg.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
+            last = self.heartbeats[-1] if self.heartbeats else None
+            if last is None or (last[1], last[2]) != (name, armed):
+                self.heartbeats.append([self.last_time_s, name, armed])
+
+
+def _series(table: dict[int, tuple], scale: float, width: int) -> tuple[np.ndarray, np.ndarray]:
+    """(times (n,) s, values (n, width)) sorted by stamp; ``scale`` turns a stamp into s."""
+    stamps = np.array(sorted(table), dtype=np.int64)
+    values = np.array([table[s] for s in stamps], dtype=float).reshape(-1, width)
+    return stamps / scale, values
+
+
+def _hold(src_time_s: np.ndarray, src: np.ndarray, time_s: np.ndarray) -> np.ndarray:
+    """The latest ``src`` row at or before each of ``time_s`` (NaN before the first).
+
+    Stamps are compared as whole microseconds, so ms and µs stamps of one instant match.
+    """
+    shape = (time_s.size,) + src.shape[1:]
+    out = np.full(shape, np.nan)
+    if src_time_s.size == 0 or time_s.size == 0:
+        return out
+    idx = np.searchsorted(np.rint(src_time_s * 1e6), np.rint(time_s * 1e6), side="right") - 1
+    ok = idx >= 0
+    out[ok] = src[idx[ok]]
+    return out
+
+
+def _progress_bar(total_bytes: int):
+    """A tqdm bar on stderr when tqdm is installed and stderr is a terminal, else None."""
+    if total_bytes <= 0 or not sys.stderr.isatty():
+        return None
+    try:
+        from tqdm import tqdm
+    except ImportError:
+        return None
+    return tqdm(total=total_bytes, unit="B", unit_scale=True, desc="reading tlog", leave=False)
+
+
+def _choose_system(systems: dict[int, _SystemAccumulator], quad_order: list[int],
+                   system_id: int | None, path: str) -> int:
+    if system_id is not None:
+        if system_id not in systems:
+            seen = ", ".join(str(s) for s in sorted(systems)) or "none"
+            raise ValueError(f"{path}: no messages from system {system_id} (systems: {seen})")
+        return system_id
+    if quad_order:
+        return quad_order[0]
+    for sid, acc in systems.items():  # dicts keep first-seen order
+        if acc.position:
+            return sid
+    raise ValueError(f"{path}: no vehicle in the log (no QUADROTOR heartbeat, no "
+                     f"LOCAL_POSITION_NED)")
+
+
+def load_tlog(path: str | os.PathLike, system_id: int | None = None) -> FlightLog:
+    """Read a ``.tlog`` and return the telemetry of one vehicle (see the module docstring).
+
+    Raises FileNotFoundError for a missing file, ValueError when no vehicle is found.
+    """
+    from pymavlink import mavutil
+
+    path = str(path)
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"no such log: {path}")
+    conn = mavutil.mavlink_connection(path, robust_parsing=True)
+    systems: dict[int, _SystemAccumulator] = {}
+    quad_order: list[int] = []
+    bar = _progress_bar(os.path.getsize(path))
+    done_bytes = 0
+    count = 0
+    try:
+        while True:
+            msg = conn.recv_match(blocking=False)
+            if msg is None:
+                break
+            count += 1
+            if bar is not None and count % PROGRESS_EVERY_MESSAGES == 0:
+                pos = conn.f.tell()
+                bar.update(pos - done_bytes)
+                done_bytes = pos
+            if msg.get_type() == "BAD_DATA":
+                continue
+            sid = msg.get_srcSystem()
+            acc = systems.get(sid)
+            if acc is None:
+                acc = systems[sid] = _SystemAccumulator()
+            if (msg.get_type() == "HEARTBEAT" and msg.type == mavlink2.MAV_TYPE_QUADROTOR
+                    and sid not in quad_order):
+                quad_order.append(sid)
+            acc.add(msg)
+    finally:
+        conn.close()
+        if bar is not None:
+            bar.close()
+    sid = _choose_system(systems, quad_order, system_id, path)
+    acc = systems[sid]
+
+    t, pv = _series(acc.position, 1000.0, 6)
+    tt, target = _series(acc.target, 1000.0, 3)
+    # match targets to positions on the integer ms stamps (exact, no float comparison)
+    pos_ms = np.array(sorted(acc.position), dtype=np.int64)
+    tgt_ms = np.array(sorted(acc.target), dtype=np.int64)
+    matched = np.full((t.size, 3), np.nan)
+    if tgt_ms.size:
+        idx = np.searchsorted(tgt_ms, pos_ms, side="right") - 1
+        ok = idx >= 0
+        matched[ok] = target[idx[ok]]
+    at_t, att = _series(acc.attitude, 1000.0, 4)
+    att_t_t, att_t = _series(acc.attitude_target, 1000.0, 5)
+
+    smc_us = sorted(set().union(*(acc.debug[name] for name in DEBUG_VECT_NAMES)))
+    smc = {}
+    for name, key in DEBUG_VECT_NAMES.items():
+        table = acc.debug[name]
+        smc[key] = np.array([table.get(us, (math.nan,) * 3) for us in smc_us],
+                            dtype=float).reshape(-1, 3)
+    qe_t, qe = _series(acc.named["SMC_QE"], 1000.0, 1)
+    u1_t, u1 = _series(acc.named["SMC_U1"], 1000.0, 1)
+
+    modes = [(float(hb[0]) if hb[0] is not None else math.nan, hb[1], hb[2])
+             for hb in acc.heartbeats]
+    return FlightLog(
+        path=path, system_id=sid, time_s=t, position_m=pv[:, :3], velocity_m_s=pv[:, 3:],
+        target_time_s=tt, target_position_m=target, matched_target_m=matched,
+        attitude_time_s=at_t, attitude=att, attitude_target_time_s=att_t_t,
+        attitude_target=att_t[:, :4], thrust_setpoint=att_t[:, 4],
+        smc_time_s=np.array(smc_us, dtype=np.int64) / 1e6, s1_m_s=smc["s1_m_s"],
+        s2_rad_s=smc["s2_rad_s"], eta_e=smc["eta_e"], tau_Nm=smc["tau_Nm"],
+        q_e_time_s=qe_t, q_e=qe[:, 0], u1_time_s=u1_t, u1_N=u1[:, 0],
+        mode_changes=modes, message_counts=dict(sorted(acc.counts.items())),
+        wall_start_s=acc.wall_start_s, wall_end_s=acc.wall_end_s)
+
+
+# --- figures ------------------------------------------------------------------------------------
+
+def _present_series(log: FlightLog) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """The SMC series the log holds: name -> (times s, values), rows with NaN dropped."""
+    out = {}
+    for key, t, v in (("eta_e", log.smc_time_s, log.eta_e), ("tau_Nm", log.smc_time_s, log.tau_Nm),
+                      ("q_e", log.q_e_time_s, log.q_e), ("u1_N", log.u1_time_s, log.u1_N)):
+        ok = ~np.isnan(v.reshape(len(v), -1)).any(axis=1) if len(v) else np.zeros(0, bool)
+        if ok.any():
+            out[key] = (t[ok], v[ok])
+    return out
+
+
+def telemetry_samples(log: FlightLog) -> tuple[dict[str, np.ndarray], float]:
+    """The log as ``compute_metrics`` samples, and t0 (vehicle s) the sample times count from.
+
+    One sample per position message with a target and at or after the first message of every
+    SMC series the log holds; eta_e, q_e, thrust_N (u1) and torque_Nm (τ) are the latest at or
+    before it, NaN for a series the log lacks. Raises ValueError with no such sample.
+    """
+    has_target = ~np.isnan(log.matched_target_m).any(axis=1)
+    if not has_target.any():
+        raise ValueError(f"{log.path}: no position sample with a position target")
+    t0 = float(log.time_s[has_target][0])
+    series = _present_series(log)
+    start = max([t0] + [float(t[0]) for t, _ in series.values()])
+    keep = has_target & (log.time_s >= start)
+    if not keep.any():
+        raise ValueError(f"{log.path}: no position sample after the first SMC telemetry")
+    t = log.time_s[keep]
+    none = {"eta_e": np.zeros((0, 3)), "tau_Nm": np.zeros((0, 3)), "q_e": np.zeros(0),
+            "u1_N": np.zeros(0)}
+    held = {key: _hold(*series.get(key, (np.zeros(0), empty)), t)
+            for key, empty in none.items()}
+    samples = {"time_s": t - t0, "position_m": log.position_m[keep],
+               "target_m": log.matched_target_m[keep], "eta_e": held["eta_e"],
+               "q_e": held["q_e"], "thrust_N": held["u1_N"], "torque_Nm": held["tau_Nm"]}
+    return samples, t0
+
+
+def log_metrics(log: FlightLog, scenario: str = "") -> dict:
+    """The run's figures (``sitl_plant.metrics.METRIC_KEYS``) from the log's telemetry.
+
+    transport is "tlog", wall_time_s the log's wall-clock span; a figure of a series the log
+    lacks is None.
+    """
+    samples, _ = telemetry_samples(log)
+    wall = log.wall_end_s - log.wall_start_s
+    metrics = compute_metrics(samples, wall_time_s=wall if wall == wall else 0.0,
+                              transport="tlog", scenario=scenario or Path(log.path).name)
+    present = _present_series(log)
+    for key, names in _METRICS_OF_SERIES.items():
+        if key not in present:
+            for name in names:
+                metrics[name] = None
+    for name, value in metrics.items():
+        if isinstance(value, float) and math.isnan(value):
+            metrics[name] = None
+    return metrics
+
+
+def _rate_hz(time_s: np.ndarray) -> float | None:
+    """Median message rate of a stream, Hz (None with fewer than two samples)."""
+    if time_s.size < 2:
+        return None
+    step = float(np.median(np.diff(time_s)))
+    return 1.0 / step if step > 0 else None
+
+
+def _rate_text(hz: float | None) -> str:
+    return "none in the log" if hz is None else f"{hz:.4g} Hz"
+
+
+def claims_markdown(log: FlightLog, metrics: dict | None, title: str = "") -> str:
+    """claims.md: the seed-claims table from the log (``metrics`` from ``log_metrics``; None
+    when the log has no position sample with a target), the log's duration, samples, modes."""
+    present = _present_series(log)
+    pos_hz = _rate_hz(log.time_s)
+    smc_hz = _rate_hz(log.smc_time_s)
+    missing = [k for k in _METRICS_OF_SERIES if k not in present]
+    lines = [f"# Flight report{': ' + title if title else ''}", "",
+             f"Log `{log.path}`, vehicle system id {log.system_id}.", "",
+             "Figures from the telemetry at its rate (positions "
+             f"{_rate_text(pos_hz)}, SMC internals {_rate_text(smc_hz)}), with "
+             "`sitl_plant.metrics` definitions: the step figures compare consecutive position "
+             "messages, not consecutive attitude steps, so they are not comparable with "
+             "`sitl simulate`'s."]
+    if metrics is None:
+        lines += ["", "No position sample with a position target: no figures."]
+    else:
+        t0 = telemetry_samples(log)[1]
+        lines[-1] += (f" Times count from t0 = {t0:.3f} s of vehicle time (the first position "
+                      "sample with a target).")
+        if missing:
+            lines += ["", "Not in the log (their figures show as never): "
+                      + ", ".join(missing) + "."]
+        lines += ["", claims_table(metrics)]
+    lines += ["", "## The log", "",
+              "| item | value |", "|---|---|",
+              f"| duration (vehicle time, positions) | {log.duration_s:.3f} s |",
+              f"| wall-clock span | {format_value(log.wall_end_s - log.wall_start_s)} s |",
+              f"| position samples | {log.time_s.size} |",
+              f"| position targets | {log.target_time_s.size} |",
+              f"| attitude samples | {log.attitude_time_s.size} |",
+              f"| SMC samples (DEBUG_VECT stamps) | {log.smc_time_s.size} |",
+              f"| q_e samples | {log.q_e_time_s.size} |",
+              f"| u1 samples | {log.u1_time_s.size} |"]
+    lines += ["", "| message | count |", "|---|---|"]
+    lines += [f"| {k} | {v} |" for k, v in log.message_counts.items()]
+    lines += ["", "## Mode changes", ""]
+    if log.mode_changes:
+        lines += ["| vehicle time (s) | mode | armed |", "|---|---|---|"]
+        lines += [f"| {t:.3f} | {name} | {'yes' if armed else 'no'} |"
+                  for t, name, armed in log.mode_changes]
+    else:
+        lines.append("No HEARTBEAT from the vehicle.")
+    return "\n".join(lines) + "\n"
+
+
+def _matplotlib():
+    """(Figure, FigureCanvasAgg) without touching pyplot's global backend."""
+    try:
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+        from matplotlib.figure import Figure
+        import mpl_toolkits.mplot3d  # noqa: F401 - registers the "3d" projection
+    except ImportError as exc:
+        raise RuntimeError(f"the report's figures need matplotlib: {REPORT_INSTALL_HINT}"
+                           ) from exc
+    return Figure, FigureCanvasAgg
+
+
+def _no_data(ax, what: str) -> None:
+    ax.text(0.5, 0.5, f"no {what} in the log", ha="center", va="center",
+            transform=ax.transAxes)
+
+
+def write_report(log: FlightLog, out_dir: str | os.PathLike, title: str = "") -> list[Path]:
+    """Write path_3d.png, tracking_error.png, attitude_error.png, inputs.png and claims.md
+    into ``out_dir`` (created); return their paths. Needs matplotlib (RuntimeError if absent)."""
+    Figure, FigureCanvasAgg = _matplotlib()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    suffix = f" — {title}" if title else ""
+    written: list[Path] = []
+
+    def save(fig, name: str) -> None:
+        FigureCanvasAgg(fig)
+        fig.tight_layout()
+        path = out / name
+        fig.savefig(path, dpi=110)
+        written.append(path)
+
+    # 3-D path: north, east, altitude (= −z NED)
+    fig = Figure(figsize=(7, 6))
+    ax = fig.add_subplot(projection="3d")
+    p, tg = log.position_m, log.target_position_m
+    ax.plot(p[:, 0], p[:, 1], -p[:, 2], label="vehicle", lw=1.5)
+    if tg.size:
+        ax.plot(tg[:, 0], tg[:, 1], -tg[:, 2], "--", label="target", lw=1.0)
+    ax.set_xlabel("x north (m)")
+    ax.set_ylabel("y east (m)")
+    ax.set_zlabel("altitude = −z NED (m)")
+    ax.set_title("3-D path against the target" + suffix)
+    ax.legend()
+    save(fig, "path_3d.png")
+
+    # tracking error
+    fig = Figure(figsize=(8, 4))
+    ax = fig.add_subplot()
+    err = log.tracking_error_m
+    ok = np.isfinite(err) & (err > 0)
+    if ok.any():
+        ax.semilogy(log.time_s[ok], err[ok], lw=1.0, label="‖p − p_target‖")
+        ax.axhline(1e-3, color="k", ls=":", lw=0.8, label="1 mm (seed's claim)")
+        ax.legend()
+    else:
+        _no_data(ax, "position sample with a target")
+    ax.set_xlabel("vehicle time (s)")
+    ax.set_ylabel("tracking error ‖e_p‖ (m)")
+    ax.set_title("Tracking error from telemetry" + suffix)
+    ax.grid(True, which="both", alpha=0.3)
+    save(fig, "tracking_error.png")
+
+    # attitude error
+    series = _present_series(log)
+    fig = Figure(figsize=(8, 6))
+    ax1, ax2 = fig.add_subplot(2, 1, 1), fig.add_subplot(2, 1, 2, sharex=None)
+    if "eta_e" in series:
+        t, eta = series["eta_e"]
+        for i, axis in enumerate("xyz"):
+            ax1.plot(t, eta[:, i], lw=1.0, label=f"η_e,{axis}")
+        ax1.legend()
+    else:
+        _no_data(ax1, "SMC_ETA_E")
+    ax1.set_ylabel("η_e (vector part)")
+    ax1.set_title("Attitude error quaternion" + suffix)
+    if "q_e" in series:
+        ax2.plot(*series["q_e"], lw=1.0, color="C3", label="q_e")
+        ax2.legend()
+    else:
+        _no_data(ax2, "SMC_QE")
+    ax2.set_ylabel("q_e (scalar part)")
+    ax2.set_xlabel("vehicle time (s)")
+    for ax in (ax1, ax2):
+        ax.grid(True, alpha=0.3)
+    save(fig, "attitude_error.png")
+
+    # inputs
+    fig = Figure(figsize=(8, 6))
+    ax1, ax2 = fig.add_subplot(2, 1, 1), fig.add_subplot(2, 1, 2)
+    if "u1_N" in series:
+        ax1.plot(*series["u1_N"], lw=1.0, label="u1")
+        ax1.legend()
+    else:
+        _no_data(ax1, "SMC_U1")
+    ax1.set_ylabel("u1 thrust (N)")
+    ax1.set_title("Control inputs" + suffix)
+    if "tau_Nm" in series:
+        t, tau = series["tau_Nm"]
+        for i, axis in enumerate("xyz"):
+            ax2.plot(t, tau[:, i], lw=1.0, label=f"τ_{axis}")
+        ax2.legend()
+    else:
+        _no_data(ax2, "SMC_TAU")
+    ax2.set_ylabel("τ body FRD (N·m)")
+    ax2.set_xlabel("vehicle time (s)")
+    for ax in (ax1, ax2):
+        ax.grid(True, alpha=0.3)
+    save(fig, "inputs.png")
+
+    claims = out / "claims.md"
+    try:
+        metrics = log_metrics(log, title)
+    except ValueError:  # no position sample with a target: the pictures, no figures
+        metrics = None
+    claims.write_text(claims_markdown(log, metrics, title), encoding="utf-8")
+    written.append(claims)
+    return written
+
+
+# --- the gcs subcommands ------------------------------------------------------------------------
+
+def _open_link(master: str) -> tuple[UdpEndpoint, tuple[str, int] | None, bool]:
+    """(endpoint, peer or None, learn_peer) from ``udpin:HOST:PORT`` / ``udpout:HOST:PORT``."""
+    kind, _, rest = master.partition(":")
+    if kind not in ("udpin", "udpout") or not rest:
+        raise ValueError(f"--master {master!r}: expected udpin:HOST:PORT or udpout:HOST:PORT")
+    address = parse_address(rest)
+    if kind == "udpin":
+        return UdpEndpoint(address[0], address[1]), None, True
+    local = "127.0.0.1" if address[0].startswith("127.") else "0.0.0.0"
+    return UdpEndpoint(local, 0), address, False
+
+
+def cmd_record(args) -> int:
+    """``gcs record``: write every datagram's frames to a .tlog until --duration or a signal."""
+    if args.duration is not None and not args.duration > 0:
+        raise ValueError("--duration must be > 0")
+    master = args.master or f"udpin:127.0.0.1:{GCS_PORT_BASE + args.instance}"
+    try:
+        endpoint, peer, learn_peer = _open_link(master)
+    except OSError as exc:
+        print(f"gcs record: error: cannot bind for {master}: {exc}", file=sys.stderr)
+        return 1
+    codec = Codec(GCS_SYSTEM_ID, GCS_COMPONENT_ID)
+    stop: list[int] = []
+    old_handlers = {}
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            old_handlers[sig] = signal.signal(sig, lambda signum, _frame: stop.append(signum))
+    received = datagrams = heartbeats = 0
+    host, port = endpoint.address
+    try:
+        with TlogWriter(args.file) as writer:
+            target = f"; sending to {peer[0]}:{peer[1]}" if peer else ""
+            print(f"gcs record: bound udp {host}:{port}{target}; writing {args.file}", flush=True)
+            now = time.monotonic()
+            deadline = None if args.duration is None else now + args.duration
+            next_hb = now
+            while not stop:
+                now = time.monotonic()
+                if deadline is not None and now >= deadline:
+                    break
+                if peer is not None and now >= next_hb:
+                    hb = codec.encode_heartbeat(type=mavlink2.MAV_TYPE_GCS,
+                                                autopilot=mavlink2.MAV_AUTOPILOT_INVALID)
+                    if endpoint.send(hb, peer):
+                        writer.write(hb)  # a ground station logs what it sends, as MAVProxy
+                        heartbeats += 1
+                    next_hb = now + HEARTBEAT_PERIOD_S
+                timeout = POLL_PERIOD_S if deadline is None else min(POLL_PERIOD_S,
+                                                                     deadline - now)
+                if not wait_readable([endpoint], timeout):
+                    continue
+                got = endpoint.recv()
+                while got is not None:
+                    data, addr = got
+                    if learn_peer:
+                        peer = addr
+                    datagrams += 1
+                    received += writer.write(data)
+                    got = endpoint.recv()
+            dropped = writer.dropped_bytes
+            total = writer.frames_written
+    finally:
+        endpoint.close()
+        for sig, handler in old_handlers.items():
+            signal.signal(sig, handler)
+    why = f"signal {stop[0]}" if stop else "duration reached"
+    print(f"gcs record: recorded {total} messages ({received} received in {datagrams} "
+          f"datagrams, {heartbeats} GCS heartbeats sent), {dropped} bytes dropped; "
+          f"stopped: {why}", flush=True)
+    return 0
+
+
+def cmd_report(args) -> int:
+    """``gcs report``: load a .tlog, write the figures and claims.md, print the table."""
+    try:
+        log = load_tlog(args.file, system_id=args.system_id)
+        paths = write_report(log, args.out, title=Path(args.file).name)
+    except (FileNotFoundError, RuntimeError) as exc:
+        print(f"gcs report: error: {exc}", file=sys.stderr)
+        return 1
+    try:
+        print(claims_table(log_metrics(log, Path(args.file).name)))
+    except ValueError as exc:
+        print(f"gcs report: no figures: {exc}")
+    print()
+    for path in paths:
+        print(path)
+    return 0
+
+
+RECORD_HELP = """\
+Record a flight's telemetry to a .tlog (MAVProxy/QGroundControl format: 8-byte big-endian
+wall-clock µs, then one MAVLink frame, per record), as a ground station does. Listens on udp
+127.0.0.1:14550 + instance by default (the autopilot sends there unasked); with
+--master udpout:HOST:PORT it sends a HEARTBEAT first so the autopilot answers. A GCS HEARTBEAT
+(system 255, component MISSIONPLANNER) goes out once a second to whoever it talks to, so the
+vehicle keeps streaming; the heartbeats are logged too. Stops after --duration seconds of wall
+time, or on Ctrl-C / SIGTERM, and prints how many messages it recorded. The first line printed
+names the UDP address bound ("bound udp HOST:PORT"), useful with port 0.
+"""
+
+REPORT_HELP = """\
+Read a .tlog (from `gcs record`, MAVProxy or QGroundControl) and draw the seed's figures into
+--out: path_3d.png (3-D path against the target), tracking_error.png (‖p − p_target‖, log
+scale), attitude_error.png (η_e and q_e), inputs.png (u1 and τ) and claims.md (the seed's
+claims from the telemetry, the log's duration, samples and mode changes). Prints the claims
+table and the paths written. Only the vehicle's messages are read: --system-id, else the first
+system with a QUADROTOR heartbeat. Figures come from telemetry at its rate (see claims.md).
+Needs matplotlib: pip install 'smc-quad-sitl[report]'.
+"""
+
+
+def register(subparsers) -> None:
+    """Add the ``record`` and ``report`` subcommands to a ``gcs`` parser's subparsers; each
+    sets ``func`` (``args.func(args) -> int``)."""
+    rec = subparsers.add_parser("record", help="record the vehicle's telemetry to a .tlog",
+                                description=RECORD_HELP,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    rec.add_argument("file", metavar="FILE.tlog", help="the log to write (replaced if present)")
+    rec.add_argument("--master", help="udpin:HOST:PORT (listen) or udpout:HOST:PORT (call the "
+                                      f"autopilot); default udpin:127.0.0.1:{GCS_PORT_BASE} + "
+                                      "instance")
+    rec.add_argument("--instance", type=int, default=0,
+                     help="SITL instance I: the default port is 14550 + I (default 0)")
+    rec.add_argument("--duration", type=float, default=None, metavar="S",
+                     help="stop after S seconds of wall time (default: until Ctrl-C/SIGTERM)")
+    rec.set_defaults(func=cmd_record)
+
+    rep = subparsers.add_parser("report", help="draw a .tlog's figures and the seed's claims",
+                                description=REPORT_HELP,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    rep.add_argument("file", metavar="FILE.tlog", help="the log to read")
+    rep.add_argument("--out", required=True, metavar="DIR",
+                     help="directory for the PNGs and claims.md (created)")
+    rep.add_argument("--system-id", type=int, default=None, metavar="N",
+                     help="the vehicle's MAVLink system id (default: the first QUADROTOR "
+                          "heartbeat's)")
+    rep.set_defaults(func=cmd_report)
+
+
+BOUND_LINE = re.compile(r"bound udp (?P<host>[\d.]+):(?P<port>\d+)")
+"""Matches the first line ``gcs record`` prints (for scripts and tests)."""
