@@ -17,8 +17,7 @@ Modes (``autopilot.px4_modes.FlightMode``), frames NED, z down, metres:
   land detector ends it and ``COM_DISARM_LAND`` later disarms.
 - OFFBOARD: the ground station's position targets (``autopilot.targets``), or the scenario's
   trajectory when the process flies one onboard. Entering it (and arming in it) needs a live
-  stream: at least ``OFFBOARD_MIN_RATE_HZ`` targets over the last second, the last within
-  ``COM_OF_LOSS_T``. When the stream stops for longer than ``COM_OF_LOSS_T`` the vehicle holds
+  stream: a target within the last ``1 / OFFBOARD_MIN_RATE_HZ`` and ``COM_OF_LOSS_T``. When the stream stops for longer than ``COM_OF_LOSS_T`` the vehicle holds
   (AUTO.LOITER) for ``COM_FAIL_ACT_T`` and then does ``COM_OBL_RC_ACT`` (0 POSCTL, 4 AUTO.LAND,
   5 stay in AUTO.LOITER), each step announced.
 
@@ -132,15 +131,17 @@ class Commander:
         self.targets.accept(setpoint, stamp_ms, now_s)
 
     def stream_alive(self, now_s: float) -> bool:
-        """The target stream is live: ≥ OFFBOARD_MIN_RATE_HZ over the last second, last one
-        within COM_OF_LOSS_T (simulation time)."""
+        """The target stream is live: the last target came within COM_OF_LOSS_T and within
+        1 / OFFBOARD_MIN_RATE_HZ (simulation time) — what a stream of at least 2 Hz always
+        satisfies. As PX4's offboard check, one fresh target suffices, so a client that sends
+        its first setpoint just before the switch (MAVSDK's Offboard.start) gets in."""
         if self.trajectory is not None:
             return True
         times = self._target_times
-        if not times or now_s - times[-1] > max(self.params.get("COM_OF_LOSS_T"), 1e-9):
+        if not times:
             return False
-        recent = sum(1 for t in times if now_s - t <= 1.0)
-        return recent >= OFFBOARD_MIN_RATE_HZ
+        window = min(float(self.params.get("COM_OF_LOSS_T")), 1.0 / OFFBOARD_MIN_RATE_HZ)
+        return now_s - times[-1] <= window
 
     # --- commands ------------------------------------------------------------------------------
 

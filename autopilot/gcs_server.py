@@ -70,6 +70,11 @@ FAST = (M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_ATTITUDE_QUATERNIO
         M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED)
 
 
+def _whole(x: float) -> int | None:
+    """A command parameter as an integer; None for NaN/inf (MAVLink's "unset")."""
+    return int(round(x)) if math.isfinite(x) else None
+
+
 def default_rates_hz(telemetry_hz: float, smc_internals: bool) -> dict[int, float]:
     """The streams a link starts with (Hz of simulation time)."""
     rates = {msg_id: telemetry_hz for msg_id in FAST}
@@ -305,6 +310,9 @@ class GroundStationServer:
         try:
             handler(link, msg, addr)
         except Exception as exc:  # noqa: BLE001 - a bad message must never stop the autopilot
+            if msg.get_msgId() in (M.MAVLINK_MSG_ID_COMMAND_LONG, M.MAVLINK_MSG_ID_COMMAND_INT):
+                self.send_to(link, addr, self.codec.encode_command_ack(
+                    msg.command, FAILED, msg.get_srcSystem(), msg.get_srcComponent()))
             self._reject("handler error", f"{msg.get_type()} refused: {exc}")
 
     def _reject(self, kind: str, text: str) -> None:
@@ -334,16 +342,18 @@ class GroundStationServer:
         cmd = self.commander
         name = M.enums["MAV_CMD"][command].name if command in M.enums["MAV_CMD"] else str(command)
         if command == M.MAV_CMD_COMPONENT_ARM_DISARM:
-            force = round(p[1]) == FORCE_MAGIC
+            force = _whole(p[1]) == FORCE_MAGIC  # NaN (MAVSDK's "unset") is no force
             if p[0] == 1.0:
                 return cmd.arm(self.link_ok(), force)
             if p[0] == 0.0:
                 return cmd.disarm(force)
             return CommandResult(DENIED, f"Arm/disarm: param1 {p[0]!r} is neither 0 nor 1")
         if command == M.MAV_CMD_DO_SET_MODE:
-            if not int(p[0]) & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            if not (_whole(p[0]) or 0) & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
                 return CommandResult(UNSUPPORTED, "Set mode: only PX4 custom modes")
-            main, sub = int(p[1]), int(p[2])
+            main, sub = _whole(p[1]), _whole(p[2]) or 0
+            if main is None:
+                return CommandResult(DENIED, f"Set mode: main mode {p[1]!r}")
             mode = px4_modes.flight_mode(main, sub)
             if mode is None:
                 return CommandResult(UNSUPPORTED, f"Mode {px4_modes.mode_name(main, sub)} not "
@@ -359,15 +369,15 @@ class GroundStationServer:
                        M.MAV_CMD_GET_HOME_POSITION):
             msg_id = {M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: M.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
                       M.MAV_CMD_GET_HOME_POSITION: M.MAVLINK_MSG_ID_HOME_POSITION}.get(
-                          command, int(p[0]) if math.isfinite(p[0]) else -1)
+                          command, _whole(p[0]) if _whole(p[0]) is not None else -1)
             data = self._one_message(msg_id)
             if data is None:
                 return CommandResult(UNSUPPORTED, f"Request message: {msg_id} not available")
             self.send_to(link, addr, data)
             return CommandResult(ACCEPTED)
         if command == M.MAV_CMD_SET_MESSAGE_INTERVAL:
-            msg_id, interval_us = int(p[0]), p[1]
-            if msg_id not in STREAMABLE:
+            msg_id, interval_us = _whole(p[0]), p[1]
+            if msg_id not in STREAMABLE or not math.isfinite(interval_us):
                 return CommandResult(UNSUPPORTED, f"Message interval: {msg_id} not streamed")
             if interval_us == -1:
                 link.periods[msg_id] = 0
@@ -379,7 +389,7 @@ class GroundStationServer:
                 return CommandResult(DENIED, f"Message interval: {interval_us!r} us")
             return CommandResult(ACCEPTED)
         if command == M.MAV_CMD_GET_MESSAGE_INTERVAL:
-            msg_id = int(p[0])
+            msg_id = _whole(p[0])
             period = link.periods.get(msg_id, 0)
             interval = -1 if period <= 0 else round(period * 1e6 / self.attitude_hz)
             self.send_to(link, addr, self.codec.encode_message_interval(msg_id, interval))
@@ -406,6 +416,8 @@ class GroundStationServer:
         if msg_id == M.MAVLINK_MSG_ID_HEARTBEAT:
             return None if self.commander.state is None else b""
         cmd = self.commander
+        if msg_id == M.MAVLINK_MSG_ID_HOME_POSITION:
+            return c.encode_home_position(self.home, cmd.home_m, round(cmd.now_s * 1e6))
         if msg_id in STREAMABLE and cmd.state is not None:
             stamp = round(cmd.now_s * 1e6)
             return self._encode(msg_id, stamp, cmd.state, cmd.hold_setpoint(), None) or None

@@ -15,6 +15,7 @@ import re
 import signal
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 
@@ -105,7 +106,8 @@ def python_module(module: str, *args: str) -> list[str]:
 class Pair:
     """A plant and an autopilot, wired together. ``gcs_address`` and ``api_address`` are the
     autopilot's ground-station and offboard-API ports (host, port); ``sim_address`` the plant's.
-    ``data_dir``: the autopilot's parameters and logs (None: its per-instance default)."""
+    ``data_dir``: the autopilot's parameters and logs (None: its per-instance default; with
+    ``gcs_port=0`` a fresh temporary directory, and the offboard-API link on a free port too)."""
 
     def __init__(self, scenario: str, instance: int = 0, speed: float = 0.0,
                  plant_port: int | None = None, gcs_port: int | None = None,
@@ -113,6 +115,13 @@ class Pair:
                  plant_extra: list[str] | None = None, autopilot_extra: list[str] | None = None,
                  echo=None, api_port: int | None = None, api_remote: str | None = None,
                  data_dir: str | None = None) -> None:
+        self._scratch = None
+        if gcs_port == 0:  # free ports (tests, demos): nothing fixed, nothing shared
+            api_port = 0 if api_port is None else api_port
+            api_remote = "none" if api_remote is None else api_remote
+            if data_dir is None:
+                self._scratch = tempfile.TemporaryDirectory(prefix="sitl-pair-")
+                data_dir = self._scratch.name
         plant_args = ["--scenario", scenario, "--instance", str(instance), "--speed", str(speed)]
         if plant_port is not None:
             plant_args += ["--port", str(plant_port)]
@@ -167,6 +176,9 @@ class Pair:
     def stop(self) -> None:
         for child in reversed(self.children()):
             child.stop()
+        if self._scratch is not None:
+            self._scratch.cleanup()
+            self._scratch = None
 
 
 def install_stop_handlers(event: threading.Event) -> None:

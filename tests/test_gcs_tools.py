@@ -1,0 +1,343 @@
+"""The ``gcs`` subcommands as real processes against a real SITL pair (ground start).
+
+Each pair runs the ``ground`` scenario (landed, disarmed, at the origin) on ephemeral ports at
+4× real time; every ``gcs`` call is ``udpout`` to the autopilot's bound ground-station port, so
+no fixed port is used. Every wait is bounded (subprocess timeouts, ``--timeout``), nothing
+sleeps for a fixed time, and every process is stopped in a ``finally``.
+"""
+
+import json
+import re
+import struct
+import subprocess
+import sys
+import threading
+
+import pytest
+from pymavlink.dialects.v20 import common as mavlink2
+
+from autopilot.codec import Codec
+from autopilot.udp import UdpEndpoint, wait_readable
+from gcs_tools.client import (Vehicle, decode_param_value, encode_param_value, enum_name,
+                              format_param)
+from sitl_plant.supervisor import Pair
+
+SCENARIO = "ground"
+SPEED = 4.0
+RUN_TIMEOUT_S = 90.0      # wall-clock bound on one gcs process
+GCS_TIMEOUT_S = "20"      # the gcs --timeout: bound on each of its waits
+INT32 = mavlink2.MAV_PARAM_TYPE_INT32
+REAL32 = mavlink2.MAV_PARAM_TYPE_REAL32
+
+SUBCOMMANDS = [["watch"], ["arm"], ["disarm"], ["mode"], ["takeoff"], ["land"], ["param"],
+               ["param", "list"], ["param", "get"], ["param", "set"], ["lissajous"]]
+
+
+def start_pair(data_dir) -> Pair:
+    """A ground-start pair on free ports, its parameters in ``data_dir`` (so a set never
+    outlives the test), no telemetry log."""
+    return Pair(SCENARIO, speed=SPEED, plant_port=0, gcs_port=0, gcs_remote="none",
+                api_port=0, api_remote="none", data_dir=str(data_dir),
+                autopilot_extra=["--no-log"], echo=False)
+
+
+@pytest.fixture
+def pair(tmp_path):
+    p = start_pair(tmp_path)
+    try:
+        yield p
+    finally:
+        p.stop()
+
+
+@pytest.fixture(scope="module")
+def shared_pair(tmp_path_factory):
+    """For tests that only look (watch, param list/get): one pair for the module."""
+    p = start_pair(tmp_path_factory.mktemp("shared_pair"))
+    try:
+        yield p
+    finally:
+        p.stop()
+
+
+def master(p: Pair) -> str:
+    host, port = p.gcs_address
+    return f"udpout:{host}:{port}"
+
+
+def gcs(*args: str, timeout_s: float = RUN_TIMEOUT_S) -> subprocess.CompletedProcess:
+    """``python -m gcs_tools ARGS`` to completion; a hang fails the test (and kills it)."""
+    return subprocess.run([sys.executable, "-m", "gcs_tools", *args], capture_output=True,
+                          text=True, timeout=timeout_s, stdin=subprocess.DEVNULL)
+
+
+def gcs_at(p: Pair, *args: str) -> subprocess.CompletedProcess:
+    """A subcommand (``args[0]``, with ``param`` taking its action too) against pair ``p``."""
+    n = 2 if args[0] == "param" else 1
+    return gcs(*args[:n], "--master", master(p), "--timeout", GCS_TIMEOUT_S, *args[n:])
+
+
+def explain(out: subprocess.CompletedProcess) -> str:
+    return f"status {out.returncode}\nstdout:\n{out.stdout}\nstderr:\n{out.stderr}"
+
+
+def param_value(p: Pair, name: str) -> str:
+    out = gcs_at(p, "param", "get", name)
+    assert out.returncode == 0, explain(out)
+    m = re.search(rf"^{name} = (\S+)$", out.stdout, re.M)
+    assert m, explain(out)
+    return m.group(1)
+
+
+# --- without a vehicle -------------------------------------------------------------------------
+
+@pytest.mark.parametrize("sub", SUBCOMMANDS, ids=" ".join)
+def test_every_subcommand_has_help_with_examples(sub):
+    out = gcs(*sub, "--help", timeout_s=60)
+    assert out.returncode == 0, explain(out)
+    assert "examples:" in out.stdout
+    if sub != ["param"]:
+        assert "--master" in out.stdout and "--timeout" in out.stdout
+
+
+def test_top_level_help_lists_the_subcommands():
+    out = gcs("--help", timeout_s=60)
+    assert out.returncode == 0, explain(out)
+    for name in ("watch", "arm", "disarm", "mode", "takeoff", "land", "param", "lissajous"):
+        assert name in out.stdout
+
+
+@pytest.mark.parametrize("args", [
+    ["arm", "--master", "tcp:127.0.0.1:5760"],
+    ["mode", "SPORT", "--master", "udpout:127.0.0.1:9"],
+    ["param", "get", "A_NAME_LONGER_THAN_16", "--master", "udpout:127.0.0.1:9"],
+    ["param", "set", "SMC_K1", "three", "--master", "udpout:127.0.0.1:9"],
+    ["takeoff", "--alt", "-1", "--master", "udpout:127.0.0.1:9"],
+    ["watch", "--count", "0", "--master", "udpout:127.0.0.1:9"],
+    ["arm", "--bogus"],
+], ids=lambda a: " ".join(a[:3]))
+def test_usage_errors_exit_2(args):
+    out = gcs(*args, timeout_s=60)
+    assert out.returncode == 2, explain(out)
+    assert "error" in out.stderr
+
+
+def test_a_silent_vehicle_times_out_with_status_1():
+    mute = UdpEndpoint("127.0.0.1", 0)  # bound, never answers
+    try:
+        host, port = mute.address
+        out = gcs("arm", "--master", f"udpout:{host}:{port}", "--timeout", "1", timeout_s=60)
+    finally:
+        mute.close()
+    assert out.returncode == 1, explain(out)
+    assert "no vehicle heartbeat heard within 1 s" in out.stderr
+
+
+def test_integer_params_travel_bytewise_as_px4_sends_them():
+    raw = encode_param_value(4, INT32)
+    assert struct.pack("<f", raw) == struct.pack("<i", 4)
+    assert decode_param_value(raw, INT32) == 4
+    assert decode_param_value(encode_param_value(-7, INT32), INT32) == -7
+    assert decode_param_value(encode_param_value(3.0, INT32), INT32) == 3
+    assert decode_param_value(2.5, REAL32) == 2.5
+    assert format_param(decode_param_value(0.1, REAL32), REAL32) == "0.1"
+    assert format_param(2.0, REAL32) == "2.0"
+    with pytest.raises(ValueError):
+        encode_param_value(2.5, INT32)
+    with pytest.raises(ValueError):
+        encode_param_value(2**31, INT32)
+    assert enum_name("MAV_RESULT", mavlink2.MAV_RESULT_DENIED) == "DENIED"
+
+
+class LossyParamVehicle:
+    """A stand-in vehicle whose PARAM_REQUEST_LIST answer loses one PARAM_VALUE: only a
+    re-request by index completes the list. Answers every message with a HEARTBEAT."""
+
+    PARAMS = [("A_GAIN", 1.5, REAL32), ("B_COUNT", 7, INT32), ("C_GAIN", 0.25, REAL32)]
+    LOST = 1
+
+    def __init__(self) -> None:
+        self.endpoint = UdpEndpoint("127.0.0.1", 0)
+        self.codec = Codec(1, mavlink2.MAV_COMP_ID_AUTOPILOT1)
+        self.mav = self.codec._mav
+        self.read_by_index: list[int] = []
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+
+    def _value(self, index: int) -> bytes:
+        name, value, kind = self.PARAMS[index]
+        return self.codec._pack(self.mav.param_value_encode(
+            name.encode(), encode_param_value(value, kind), kind, len(self.PARAMS), index))
+
+    def _run(self) -> None:
+        while not self.stop.is_set():
+            if not wait_readable([self.endpoint], 0.05):
+                continue
+            got = self.endpoint.recv()
+            while got is not None:
+                data, addr = got
+                for msg in self.codec.parse(data):
+                    out = self.codec.encode_heartbeat(autopilot=mavlink2.MAV_AUTOPILOT_PX4)
+                    if msg.get_type() == "PARAM_REQUEST_LIST":
+                        out += b"".join(self._value(i) for i in range(len(self.PARAMS))
+                                        if i != self.LOST)
+                    elif msg.get_type() == "PARAM_REQUEST_READ" and msg.param_index >= 0:
+                        self.read_by_index.append(msg.param_index)
+                        out += self._value(msg.param_index)
+                    self.endpoint.send(out, addr)
+                got = self.endpoint.recv()
+
+    def close(self) -> None:
+        self.stop.set()
+        self.thread.join(timeout=5)
+        self.endpoint.close()
+
+
+def test_param_list_re_requests_a_lost_value_by_index():
+    fake = LossyParamVehicle()
+    try:
+        host, port = fake.endpoint.address
+        out = gcs("param", "list", "--json", "--master", f"udpout:{host}:{port}",
+                  "--timeout", "10", timeout_s=60)
+    finally:
+        fake.close()
+    assert out.returncode == 0, explain(out)
+    assert json.loads(out.stdout) == {"A_GAIN": 1.5, "B_COUNT": 7, "C_GAIN": 0.25}
+    assert fake.read_by_index and set(fake.read_by_index) == {LossyParamVehicle.LOST}
+
+
+# --- against a pair: looking --------------------------------------------------------------------
+
+def test_watch_prints_count_lines(shared_pair):
+    out = gcs_at(shared_pair, "watch", "--count", "3", "--rate", "10")
+    assert out.returncode == 0, explain(out)
+    lines = [line for line in out.stdout.splitlines() if line.startswith("t ")]
+    assert len(lines) == 3, explain(out)
+    for line in lines:
+        assert "disarmed" in line and "ON_GROUND" in line, line
+        assert re.search(r"pos \[(\s*[+-]\d+\.\d{3}){3}\] m", line), line
+    times = [float(line.split()[1]) for line in lines]
+    assert times == sorted(times) and times[-1] > times[0], lines  # the clock runs
+
+
+def test_param_list_has_the_gains_and_px4_params(shared_pair):
+    out = gcs_at(shared_pair, "param", "list")
+    assert out.returncode == 0, explain(out)
+    names = {line.split()[0] for line in out.stdout.splitlines() if line.strip()}
+    assert {"SMC_K1", "MIS_TAKEOFF_ALT", "COM_OBL_RC_ACT"} <= names
+    m = re.search(r"^(\d+) parameters$", out.stdout, re.M)
+    assert m and int(m.group(1)) == len(out.stdout.splitlines()) - 1, explain(out)
+
+    out = gcs_at(shared_pair, "param", "list", "--json")
+    assert out.returncode == 0, explain(out)
+    table = json.loads(out.stdout)
+    assert "SMC_K1" in table and "MIS_TAKEOFF_ALT" in table
+    assert table["COM_OBL_RC_ACT"] == 4 and isinstance(table["COM_OBL_RC_ACT"], int)  # bytewise
+    assert table["MIS_TAKEOFF_ALT"] == pytest.approx(2.5)
+
+
+def test_param_get_of_an_integer_and_of_an_unknown_name(shared_pair):
+    assert param_value(shared_pair, "COM_OBL_RC_ACT") == "4"
+    out = gcs_at(shared_pair, "param", "get", "NO_SUCH_PARAM")
+    assert out.returncode == 1, explain(out)
+    assert "no PARAM_VALUE for NO_SUCH_PARAM" in out.stderr
+    assert re.search(r"^vehicle: .*NO_SUCH_PARAM", out.stdout, re.M), explain(out)
+    out = gcs_at(shared_pair, "param", "set", "NO_SUCH_PARAM", "1")
+    assert out.returncode == 1 and "no PARAM_VALUE for NO_SUCH_PARAM" in out.stderr, explain(out)
+
+
+# --- against a pair: changing it -----------------------------------------------------------------
+
+def test_param_set_round_trip_and_a_refused_set(pair):
+    before = param_value(pair, "SMC_K1")
+    out = gcs_at(pair, "param", "set", "SMC_K1", "3.0")
+    assert out.returncode == 0, explain(out)
+    assert "SMC_K1 = 3.0" in out.stdout
+    assert param_value(pair, "SMC_K1") == "3.0"
+    assert before != "3.0"
+
+    out = gcs_at(pair, "param", "set", "SMC_K1", "1e9")
+    assert out.returncode == 1, explain(out)
+    assert "refused: SMC_K1 stays 3.0" in out.stdout
+    assert param_value(pair, "SMC_K1") == "3.0"
+
+
+def wait_disarmed(p: Pair, timeout_s: float) -> None:
+    with Vehicle(master(p), echo=None) as vehicle:
+        vehicle.wait_heartbeat(timeout_s)
+        vehicle.wait_until(lambda: not vehicle.armed, timeout_s, "still armed")
+
+
+def allow_slow_takeoff(p: Pair) -> None:
+    """At 4× real time PX4's preflight auto-disarm (COM_DISARM_PRFLT, 10 s) is 2.5 s of wall
+    clock, which a loaded machine can spend starting the next gcs process."""
+    out = gcs_at(p, "param", "set", "COM_DISARM_PRFLT", "60")
+    assert out.returncode == 0, explain(out)
+
+
+def test_arm_takeoff_offboard_refused_land_disarmed(pair):
+    allow_slow_takeoff(pair)
+    out = gcs_at(pair, "mode", "POSCTL")
+    assert out.returncode == 0 and "mode POSCTL: ACCEPTED" in out.stdout, explain(out)
+
+    out = gcs_at(pair, "arm")
+    assert out.returncode == 0 and "arm: ACCEPTED" in out.stdout, explain(out)
+
+    out = gcs_at(pair, "takeoff", "--alt", "1.5", "--wait")
+    assert out.returncode == 0, explain(out)
+    assert "takeoff: ACCEPTED" in out.stdout
+    m = re.search(r"takeoff: at (\d+\.\d+) m", out.stdout)  # printed to 0.01 m
+    assert m and abs(float(m.group(1)) - 1.5) <= 0.21, explain(out)
+
+    out = gcs_at(pair, "watch", "--count", "1")
+    assert out.returncode == 0 and " armed" in out.stdout and "IN_AIR" in out.stdout, \
+        explain(out)
+
+    out = gcs_at(pair, "mode", "OFFBOARD")  # no setpoint stream: PX4 refuses
+    assert out.returncode == 1, explain(out)
+    assert "mode OFFBOARD: DENIED" in out.stdout
+    assert re.search(r"^vehicle: .*[Oo]ffboard", out.stdout, re.M), explain(out)
+
+    out = gcs_at(pair, "disarm")  # in the air, not forced: refused
+    assert out.returncode == 1 and "disarm: DENIED" in out.stdout, explain(out)
+
+    out = gcs_at(pair, "land", "--wait")
+    assert out.returncode == 0, explain(out)
+    assert "land: ACCEPTED" in out.stdout
+    assert re.search(r"land: (disarmed|on the ground)", out.stdout), explain(out)
+    wait_disarmed(pair, 30.0)  # COM_DISARM_LAND after the landing is detected
+
+    out = gcs_at(pair, "watch", "--count", "1")
+    assert out.returncode == 0 and "disarmed" in out.stdout and "ON_GROUND" in out.stdout, \
+        explain(out)
+
+
+def test_takeoff_without_altitude_climbs_to_mis_takeoff_alt_and_force_disarm(pair):
+    allow_slow_takeoff(pair)
+    out = gcs_at(pair, "arm", "--force")
+    assert out.returncode == 0 and "arm: ACCEPTED" in out.stdout, explain(out)
+    out = gcs_at(pair, "takeoff", "--wait")
+    assert out.returncode == 0, explain(out)
+    m = re.search(r"takeoff: at (\d+\.\d+) m", out.stdout)
+    assert m and abs(float(m.group(1)) - 2.5) <= 0.21, explain(out)  # MIS_TAKEOFF_ALT
+    out = gcs_at(pair, "land")
+    assert out.returncode == 0 and "land: ACCEPTED" in out.stdout, explain(out)
+    out = gcs_at(pair, "disarm", "--force")
+    assert out.returncode == 0 and "disarm: ACCEPTED" in out.stdout, explain(out)
+
+
+def test_takeoff_while_disarmed_is_refused_with_a_reason(pair):
+    out = gcs_at(pair, "takeoff", "--alt", "1.0")
+    assert out.returncode == 1, explain(out)
+    assert "takeoff: DENIED" in out.stdout
+    assert re.search(r"^vehicle: ", out.stdout, re.M), explain(out)
+
+
+def test_lissajous_takeover_switches_to_offboard_arms_and_flies(pair):
+    out = gcs_at(pair, "lissajous", "--takeover", "--duration", "4", "--z-direction", "up",
+                 "--origin", "0,0,-2")
+    assert out.returncode == 0, explain(out)
+    assert "lissajous: mode OFFBOARD: ACCEPTED" in out.stdout
+    assert "lissajous: arm: ACCEPTED" in out.stdout
+    assert re.search(r"gcs: sent \d+ targets", out.stdout), explain(out)
