@@ -155,6 +155,7 @@ class GroundStationServer:
         }
         self.on_target = None  # the process's hook: called after every accepted target
         self.on_new_peer = None  # the process's hook: called when a new address talks to us
+        self.check_params = None  # the process's hook: -> warnings about the accepted gains
 
     # --- sending -------------------------------------------------------------------------------
 
@@ -463,6 +464,9 @@ class GroundStationServer:
         self.broadcast(self._param_value(name))
         if not result.ok:
             self._reject("param", result.reason)
+        elif self.check_params is not None:
+            for warning in self.check_params():
+                self.statustext(M.MAV_SEVERITY_WARNING, warning)
 
     # --- missions (none), time ------------------------------------------------------------------
 

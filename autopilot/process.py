@@ -112,6 +112,7 @@ class AutopilotProcess:
             thrust_total_N=4 * self.thrust_scale_N)
         self.server.on_target = self.release_pending
         self.server.on_new_peer = self.preview_pending
+        self.server.check_params = self.check_gains
         self.hold_for_target = hold_for_target and not onboard_trajectory
         self.pending = None
         self.pending_since = 0.0
@@ -153,6 +154,20 @@ class AutopilotProcess:
             return
         self.pending = None
         self.step(stamp, state)
+
+    def check_gains(self) -> list[str]:
+        """Warnings for gains that make a sampled loop chatter (SPEC §4: the boundary layer's
+        loop gain times the period must stay below 2). Accepted anyway: tuning may want it."""
+        config = self.params.controller_config(self.base_config)
+        trial = Cascade(config)
+        out = []
+        for stage, period_s in ((trial.position, 1.0 / config.position_hz),
+                                (trial.attitude, 1.0 / config.attitude_hz)):
+            value = stage.loop_gain_times_period(period_s)
+            if value >= 2.0:
+                kind = "position" if stage is trial.position else "attitude"
+                out.append(f"SMC {kind} loop gain x T = {value:.2f} >= 2: it will chatter")
+        return out
 
     def preview_pending(self) -> None:
         """Show a held state's clock to a ground station that has just joined (it waits for

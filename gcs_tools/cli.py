@@ -134,6 +134,9 @@ def build_parser() -> argparse.ArgumentParser:
     lis.add_argument("--lead", type=float, default=10.0,
                      help="send each target this many periods before it is due (default 10): "
                           "the autopilot queues them, so a late delivery changes nothing")
+    lis.add_argument("--progress", action="store_true",
+                     help="print 'gcs: progress N / DURATION s' lines (for a parent process); "
+                          "on a terminal a progress bar is drawn anyway")
     lis.add_argument("--takeover", action="store_true",
                      help="stream the start point, after 0.5 s switch the vehicle to OFFBOARD "
                           "and arm it if disarmed, then fly")

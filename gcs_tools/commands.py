@@ -18,6 +18,7 @@ from autopilot.control.types import PositionSetpoint
 from autopilot.px4_modes import FlightMode, parse_mode_name
 from autopilot.trajectory import Lissajous
 from gcs_tools.client import CommandAck, Vehicle, check_param_name
+from gcs_tools.progress import Progress
 
 LINK_TIMEOUT_S = 5.0
 REASON_LINGER_S = 0.3      # after a refusal, how long to listen for its STATUSTEXT reason
@@ -296,11 +297,13 @@ def cmd_lissajous(args, vehicle: Vehicle) -> int:
     print(f"gcs: flying the Lissajous on system {vehicle.system_id} from t = {t0_s:.3f} s for "
           f"{args.duration:g} s, {args.rate:g} Hz targets", flush=True)
     worst_after_3s_m = 0.0
+    progress = Progress("gcs", args.duration, "s", lines=args.progress)
     while True:
         if time.monotonic() - vehicle.last_heard > LINK_TIMEOUT_S:
             print(f"gcs: error: vehicle silent for {LINK_TIMEOUT_S:g} s", file=sys.stderr)
             return 1
         stream()
+        progress.update_to(vehicle.vehicle_time_ms / 1000.0 - t0_s)
         if vehicle.vehicle_time_ms >= stream.end_ms:
             break
         for msg in vehicle.pump(0.5):
@@ -311,6 +314,7 @@ def cmd_lissajous(args, vehicle: Vehicle) -> int:
                 _, position, _ = Codec.decode_local_position_ned(msg)
                 target = trajectory.setpoint(t_s).position_m
                 worst_after_3s_m = max(worst_after_3s_m, math.dist(position, target))
+    progress.close()
     print(f"gcs: sent {stream.sent} targets; vehicle at t = {vehicle.vehicle_time_ms / 1000.0:.3f}"
           f" s; largest tracking error after the first 3 s (from telemetry): "
           f"{worst_after_3s_m * 1000.0:.3f} mm", flush=True)

@@ -94,11 +94,24 @@ def cmd_run(args) -> int:
 
 def cmd_demo(args) -> int:
     from sitl_plant.demo import run_demo
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    log_path = out / "flight.tlog"
     metrics, _ = run_demo(args.scenario, gcs_rate_hz=args.rate,
-                          echo=False if args.quiet else sys.stdout)
+                          echo=False if args.quiet else sys.stdout, log_path=log_path)
     report(metrics, f"scenario {metrics['scenario']} over UDP (lockstep, full speed, "
                     f"gcs lissajous at {args.rate:g} Hz)", metrics["speed_factor"], "over UDP",
            args.json, ("lost_datagrams", "speed_factor"))
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+    print(f"telemetry log {log_path}")
+    from gcs_tools.report import load_tlog, write_report
+    try:
+        paths = write_report(load_tlog(log_path), out,
+                             title=f"sitl demo: scenario {metrics['scenario']}")
+    except RuntimeError as exc:  # matplotlib missing: the figures above stand
+        print(f"sitl: no report pictures: {exc}", file=sys.stderr)
+        return 0
+    print("report " + ", ".join(str(p) for p in paths))
     return 0
 
 
@@ -142,6 +155,9 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--json", metavar="PATH", help="write the figures to this JSON file")
     demo.add_argument("--rate", type=float, default=50.0, help="ground-station target rate")
     demo.add_argument("--quiet", action="store_true", help="do not echo the processes' output")
+    demo.add_argument("--out", metavar="DIR", default="sitl-demo",
+                      help="where the telemetry log (flight.tlog), the report's pictures and "
+                           "claims.md, and metrics.json go (default ./sitl-demo)")
     demo.set_defaults(func=cmd_demo)
     return parser
 

@@ -9,6 +9,9 @@ the same figures as ``sitl simulate`` (``transport = "udp"``), plus the link's c
 from __future__ import annotations
 
 import json
+import queue
+import re
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -16,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from autopilot.trajectory import Lissajous
+from gcs_tools.progress import PROGRESS_LINE, Progress
 from sitl_plant.metrics import compute_metrics
 from sitl_plant.scenario import load_scenario
 from sitl_plant.supervisor import Child, Pair, python_module
@@ -34,6 +38,40 @@ def merge_samples(plant_npz: Path, autopilot_npz: Path, trajectory) -> dict[str,
             "eta_e": ap["eta_e"][ia], "q_e": ap["q_e"][ia], "thrust_N": ap["thrust_N"][ia],
             "torque_Nm": ap["torque_Nm"][ia], "attitude": plant["attitude"][ip],
             "on_ground": plant["on_ground"][ip]}
+
+
+class _without_progress:
+    """Echo a child's output except its progress lines (drawn as a bar instead)."""
+
+    def __init__(self, echo) -> None:
+        self.echo = echo
+
+    def __bool__(self) -> bool:
+        return bool(self.echo) or self.echo is None
+
+    def write(self, line: str) -> None:
+        if not re.match(PROGRESS_LINE, line):
+            (self.echo or sys.stdout).write(line)
+
+    def flush(self) -> None:
+        (self.echo or sys.stdout).flush()
+
+
+def _show_progress(gcs: Child, plant: Child, duration_s: float) -> None:
+    """Follow the ground station's progress lines until the plant stops (bar on a terminal)."""
+    bar = Progress("sitl demo", duration_s, "s")
+    deadline = time.monotonic() + DEMO_TIMEOUT_S
+    try:
+        while plant.alive() and time.monotonic() < deadline:
+            try:
+                line = gcs.lines.get(timeout=0.2)
+            except queue.Empty:
+                continue
+            m = re.match(PROGRESS_LINE, line)
+            if m:
+                bar.update_to(float(m.group(2)))
+    finally:
+        bar.close()
 
 
 def run_demo(scenario_name: str = "seed", gcs_rate_hz: float = 50.0, echo=None,
@@ -58,7 +96,9 @@ def run_demo(scenario_name: str = "seed", gcs_rate_hz: float = 50.0, echo=None,
         host, port = pair.gcs_address
         gcs = Child("gcs", python_module(
             "gcs_tools", "lissajous", "--master", f"udpout:{host}:{port}", "--t0", "0",
-            "--duration", repr(duration), "--rate", repr(gcs_rate_hz)), echo)
+            "--duration", repr(duration), "--rate", repr(gcs_rate_hz), "--progress"),
+            _without_progress(echo))
+        _show_progress(gcs, pair.plant, duration)
         status = pair.plant.wait(timeout_s=DEMO_TIMEOUT_S)
         if status != 0:
             raise RuntimeError(f"sitl-plant exited with status {status}")

@@ -7,11 +7,13 @@ sleeps for a fixed time, and every process is stopped in a ``finally``.
 """
 
 import json
+import math
 import re
 import struct
 import subprocess
 import sys
 import threading
+import time
 
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
@@ -341,3 +343,61 @@ def test_lissajous_takeover_switches_to_offboard_arms_and_flies(pair):
     assert "lissajous: mode OFFBOARD: ACCEPTED" in out.stdout
     assert "lissajous: arm: ACCEPTED" in out.stdout
     assert re.search(r"gcs: sent \d+ targets", out.stdout), explain(out)
+
+
+def worst_error_m(p: Pair, window_s: float, timeout_s: float = 60.0) -> tuple[float, float]:
+    """Listen to the vehicle for ``window_s`` of its time; return (largest ‖p − target‖ over
+    messages with equal stamps, vehicle time at the end)."""
+    endpoint = UdpEndpoint("127.0.0.1", 0)
+    codec = Codec(255, 190)
+    positions: dict[int, tuple] = {}
+    targets: dict[int, tuple] = {}
+    start_ms = end_ms = None
+    try:
+        endpoint.send(codec.encode_heartbeat(type=mavlink2.MAV_TYPE_GCS,
+                                             autopilot=mavlink2.MAV_AUTOPILOT_INVALID),
+                      p.gcs_address)
+        deadline = time.monotonic() + timeout_s
+        while end_ms is None or start_ms is None or end_ms - start_ms < window_s * 1000:
+            assert time.monotonic() < deadline, "the vehicle's clock did not advance"
+            if not wait_readable([endpoint], 0.5):
+                continue
+            got = endpoint.recv()
+            if got is None:
+                continue
+            for msg in codec.parse(got[0]):
+                if msg.get_type() == "LOCAL_POSITION_NED":
+                    ms, pos, _ = Codec.decode_local_position_ned(msg)
+                    positions[ms] = pos
+                    start_ms = ms if start_ms is None else start_ms
+                    end_ms = ms
+                elif msg.get_type() == "POSITION_TARGET_LOCAL_NED":
+                    targets[msg.time_boot_ms] = (msg.x, msg.y, msg.z)
+    finally:
+        endpoint.close()
+    errors = [math.dist(positions[ms], targets[ms]) for ms in positions if ms in targets]
+    assert len(errors) > 10
+    return max(errors), end_ms / 1000.0
+
+
+def test_param_set_of_a_gain_changes_the_flight_and_a_refused_set_does_not(tmp_path):
+    """The seed flown onboard (OFFBOARD, seed disturbances): ρ1 = 0 removes the switching
+    term, and the disturbance shows in the error; a refused set leaves the flight alone."""
+    p = Pair("seed", speed=2.0, plant_port=0, gcs_port=0, gcs_remote="none",
+             data_dir=str(tmp_path), autopilot_extra=["--no-log", "--onboard-trajectory"],
+             echo=False)
+    try:
+        worst_error_m(p, 4.0)                      # the initial transient (3 s)
+        tuned, _ = worst_error_m(p, 2.0)
+        assert tuned < 1e-3                        # the seed's claim, over UDP telemetry
+        refused = gcs_at(p, "param", "set", "SMC_K1", "1e9")
+        assert refused.returncode == 1 and "refused" in refused.stdout, explain(refused)
+        after_refusal, _ = worst_error_m(p, 2.0)
+        assert after_refusal < 1e-3
+        out = gcs_at(p, "param", "set", "SMC_RHO1", "0")
+        assert out.returncode == 0 and "SMC_RHO1 = 0" in out.stdout, explain(out)
+        worst_error_m(p, 2.0)                      # let the new gain settle in
+        detuned, _ = worst_error_m(p, 2.0)
+        assert detuned > 10 * tuned, (tuned, detuned)
+    finally:
+        p.stop()

@@ -50,6 +50,28 @@ def test_ground_station_streamed_runs_agree_within_a_micrometre(two_demos):
     assert np.max(np.abs(sa["position_m"][:n] - sb["position_m"][:n])) <= 1e-6
 
 
+def test_sitl_demo_writes_the_log_and_the_report(tmp_path):
+    """`sitl demo` as a user runs it: the figures, the telemetry log and the seed's pictures."""
+    out = tmp_path / "demo"
+    run = subprocess.run([sys.executable, "-m", "sitl_plant.cli", "demo", "--quiet", "--out",
+                          str(out)], capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr
+    assert "seed claims: all pass" in run.stdout
+    from pymavlink import mavutil
+    log = mavutil.mavlink_connection(str(out / "flight.tlog"))
+    seen = set()
+    while (msg := log.recv_match(blocking=False)) is not None:
+        seen.add(msg.get_type())
+    assert {"HEARTBEAT", "LOCAL_POSITION_NED", "POSITION_TARGET_LOCAL_NED", "DEBUG_VECT",
+            "NAMED_VALUE_FLOAT"} <= seen
+    for name in ("path_3d", "tracking_error", "attitude_error", "inputs"):
+        assert (out / f"{name}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    claims = (out / "claims.md").read_text()
+    assert "| `max_pos_err_after_3s_m` |" in claims and "| fail |" not in claims
+    import json
+    assert json.loads((out / "metrics.json").read_text())["max_pos_err_after_3s_m"] <= 1e-3
+
+
 def fly_onboard(tmp_path, name, speed, duration_s=1.0):
     """Plant + autopilot flying the scenario's trajectory onboard (a source inside the
     lockstep); returns the plant's samples."""
@@ -170,20 +192,23 @@ def listen_telemetry(endpoint, codec, seconds):
     return ids
 
 
-def test_two_instances_side_by_side_without_crosstalk():
+def test_two_instances_side_by_side_without_crosstalk(tmp_path):
     """Instances shift every port and the system id (PX4's convention): each ground-station
-    port hears only its own vehicle."""
+    port (14550 + I) and each offboard-API port (14540 + I) hears only its own vehicle."""
     base = 40 + os.getpid() % 200  # keep parallel test runs on different instances
     listeners = []
     pairs = []
     try:
         for instance in (base, base + 1):
             listeners.append(UdpEndpoint("127.0.0.1", 14550 + instance))
-            pairs.append(Pair("seed", instance=instance, speed=1, echo=False))
+            listeners.append(UdpEndpoint("127.0.0.1", 14540 + instance))
+            pairs.append(Pair("seed", instance=instance, speed=1, echo=False,
+                              data_dir=str(tmp_path / str(instance))))
         for pair, instance in zip(pairs, (base, base + 1)):
             assert pair.sim_address[1] == 4560 + instance
             assert pair.gcs_address[1] == 18570 + instance
-        for listener, instance in zip(listeners, (base, base + 1)):
+            assert pair.api_address[1] == 14580 + instance
+        for listener, instance in zip(listeners, (base, base, base + 1, base + 1)):
             assert listen_telemetry(listener, Codec(255, 190), 1.5) == {instance + 1}
     finally:
         for pair in pairs:
