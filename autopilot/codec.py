@@ -385,23 +385,21 @@ class Codec:
                              mission_type: int, count: int = 0) -> bytes:
         """MISSION_COUNT (#44): this autopilot holds no missions, so ``count`` is 0."""
         return self._pack(self._mav.mission_count_encode(target_system, target_component, count,
-                                                         mission_type, 0))
+                                                         mission_type))
 
     def encode_mission_ack(self, target_system: int, target_component: int, result: int,
                            mission_type: int) -> bytes:
         """MISSION_ACK (#47) with MAV_MISSION_RESULT ``result``."""
         return self._pack(self._mav.mission_ack_encode(target_system, target_component, result,
-                                                       mission_type, 0))
+                                                       mission_type))
 
     def encode_message_interval(self, message_id: int, interval_us: int) -> bytes:
         """MESSAGE_INTERVAL (#244): −1 = not sent, otherwise the period in µs."""
         return self._pack(self._mav.message_interval_encode(message_id, interval_us))
 
-    def encode_timesync(self, tc1_ns: int, ts1_ns: int, target_system: int = 0,
-                        target_component: int = 0) -> bytes:
+    def encode_timesync(self, tc1_ns: int, ts1_ns: int) -> bytes:
         """TIMESYNC (#111) reply: tc1 = our time (ns), ts1 = the request's ts1."""
-        return self._pack(self._mav.timesync_encode(tc1_ns, ts1_ns, target_system,
-                                                    target_component))
+        return self._pack(self._mav.timesync_encode(tc1_ns, ts1_ns))
 
     def encode_system_time(self, time_unix_usec: int, time_boot_ms: int) -> bytes:
         """SYSTEM_TIME (#2): wall-clock Unix time (µs) and simulation time since start (ms)."""

@@ -9,12 +9,16 @@ failsafes, detections) collect in ``events`` as (MAV_SEVERITY, text); the proces
 
 Modes (``autopilot.px4_modes.FlightMode``), frames NED, z down, metres:
 
-- POSCTL, AUTO.LOITER: hold the position and yaw the vehicle had when the mode was entered.
-- AUTO.TAKEOFF: from where it stands, climb at ``MPC_TKO_SPEED`` to ``MIS_TAKEOFF_ALT`` above
-  home (or the command's altitude), position ramp plus velocity feed-forward; then AUTO.LOITER.
-- AUTO.LAND: hold x, y and yaw; descend at ``MPC_LAND_SPEED`` (velocity feed-forward with the
-  position setpoint on the vehicle's own height, so the push on the ground stays bounded); the
-  land detector ends it and ``COM_DISARM_LAND`` later disarms.
+- POSCTL, AUTO.LOITER: hold still where the last setpoint leads when braked smoothly
+  (``Brake``: continuous in position, velocity and acceleration), or where the vehicle stands.
+- AUTO.TAKEOFF: from where it stands, climb to ``MIS_TAKEOFF_ALT`` above home (or the
+  command's altitude) on a minimum-jerk profile peaking at ``MPC_TKO_SPEED`` (position,
+  velocity and acceleration feed-forward); then AUTO.LOITER.
+- AUTO.LAND: brake in x, y and hold yaw; blend the vertical velocity to ``MPC_LAND_SPEED``
+  (velocity feed-forward with the position setpoint on the vehicle's own height, so the push
+  on the ground stays bounded); the land detector ends it and ``COM_DISARM_LAND`` later
+  disarms. Armed on the ground with a setpoint that does not climb, the motors idle
+  (``idle``), as PX4's do.
 - OFFBOARD: the ground station's position targets (``autopilot.targets``), or the scenario's
   trajectory when the process flies one onboard. Entering it (and arming in it) needs a live
   stream: a target within the last ``1 / OFFBOARD_MIN_RATE_HZ`` and ``COM_OF_LOSS_T``. When the stream stops for longer than ``COM_OF_LOSS_T`` the vehicle holds
@@ -42,6 +46,7 @@ from autopilot.control.types import PositionSetpoint, VehicleState
 from autopilot.params import Parameters
 from autopilot.px4_modes import FlightMode
 from autopilot.targets import TargetTracker
+from autopilot.trajectory import Brake
 from autopilot.vec import Vec3
 
 ACCEPTED = mavlink2.MAV_RESULT_ACCEPTED
@@ -60,6 +65,9 @@ LAND_SPEED_MAX_M_S = 0.1
 LAND_THRUST_FRACTION = 0.7
 TAKEOFF_RISE_M = 0.1
 TAKEOFF_DONE_TOLERANCE_M = 0.2
+BRAKE_TIME_S = 0.5
+QUINTIC_PEAK = 1.875         # peak of the minimum-jerk profile's speed, in units of Δz / duration
+CLIMB_SPEED_MIN_M_S = 0.05   # a setpoint asks to climb: above the vehicle or rising this fast
 FORCE_MAGIC = 21196  # MAV_CMD_COMPONENT_ARM_DISARM param2: skip the checks, as PX4
 
 
@@ -116,7 +124,8 @@ class Commander:
         self._landed_since: float | None = 0.0 if self.landed else None
         self._armed_at = 0.0
         self._flew_since_arming = armed
-        self._hold: PositionSetpoint | None = None   # POSCTL / LOITER / LAND anchor
+        self._brake: Brake | None = None   # POSCTL / LOITER / LAND: from the last setpoint
+        self._last_setpoint: PositionSetpoint | None = None
         self._takeoff: tuple[float, Vec3, float, float] | None = None  # t0, start, z goal, yaw
         self._takeoff_alt_m: float | None = None
         self._target_times: deque[float] = deque(maxlen=64)
@@ -174,6 +183,7 @@ class Commander:
             return CommandResult(DENIED, "Disarming denied: not landed")
         self.armed = False
         self._takeoff = None
+        self._cancel_failsafe()  # a pending failsafe action dies with the flight
         self.events.append((INFO, f"Disarmed by {reason}"))
         return CommandResult(ACCEPTED)
 
@@ -217,10 +227,26 @@ class Commander:
         if self.armed:
             self._auto_disarm(now_s)
         if self.armed:
+            # What the current mode flies now: a failsafe switch brakes from it, at this very
+            # time (a setpoint one step old is v·T away: millimetres the boundary layer's gain
+            # turns into a torque spike).
+            self._last_setpoint = self._setpoint(now_s, state)
             self._offboard_failsafe(now_s)
         if not self.armed:
+            self._last_setpoint = None
             return None
-        return self._setpoint(now_s, state)
+        setpoint = self._setpoint(now_s, state)
+        self._last_setpoint = setpoint
+        return setpoint
+
+    def idle(self, setpoint: PositionSetpoint) -> bool:
+        """Armed on the ground with a setpoint that does not ask to climb: the motors idle
+        (PX4's landed idle) instead of the cascade pushing against the ground."""
+        if not (self.armed and self.landed) or self.state is None:
+            return False
+        climb = (self.state.position_m[2] - setpoint.position_m[2] > CLIMB_SPEED_MIN_M_S
+                 or setpoint.velocity_m_s[2] < -CLIMB_SPEED_MIN_M_S)
+        return not climb
 
     def hold_setpoint(self) -> PositionSetpoint:
         """Where the vehicle is (for telemetry while disarmed)."""
@@ -246,7 +272,10 @@ class Commander:
         state = self.state
         if state is None:
             return
-        self._hold = PositionSetpoint(position_m=state.position_m, yaw_rad=_yaw(state))
+        start = self._last_setpoint
+        if start is None or not self.armed or self.landed:
+            start = PositionSetpoint(position_m=state.position_m, yaw_rad=_yaw(state))
+        self._brake = Brake(self.now_s, start, BRAKE_TIME_S)
         if mode is FlightMode.TAKEOFF and self.armed:
             alt = self._takeoff_alt_m
             if alt is None:
@@ -270,34 +299,43 @@ class Commander:
             return self.targets.setpoint(now_s)
         if mode is FlightMode.TAKEOFF and self._takeoff is not None:
             return self._takeoff_setpoint(now_s, state)
-        hold = self._hold or self.hold_setpoint()
+        if self._brake is None:
+            self._brake = Brake(now_s, self.hold_setpoint(), BRAKE_TIME_S)
         if mode is FlightMode.LAND:
             speed = float(self.params.get("MPC_LAND_SPEED"))
-            p = hold.position_m
+            sp = self._brake.setpoint(now_s, (0.0, 0.0, speed))
+            p = sp.position_m
             return PositionSetpoint(position_m=(p[0], p[1], state.position_m[2]),
-                                    velocity_m_s=(0.0, 0.0, speed), yaw_rad=hold.yaw_rad)
-        return hold
+                                    velocity_m_s=sp.velocity_m_s,
+                                    acceleration_m_s2=sp.acceleration_m_s2, yaw_rad=sp.yaw_rad)
+        return self._brake.setpoint(now_s)
 
     def _takeoff_setpoint(self, now_s: float, state: VehicleState) -> PositionSetpoint:
+        """A quintic (minimum-jerk) climb from where it stood to z_goal: position, velocity
+        and acceleration continuous, at rest at both ends, peak speed MPC_TKO_SPEED."""
         t0, start, z_goal, yaw = self._takeoff  # type: ignore[misc]
         speed = float(self.params.get("MPC_TKO_SPEED"))
         dz = z_goal - start[2]
-        duration = abs(dz) / speed
+        duration = QUINTIC_PEAK * abs(dz) / speed
         t = now_s - t0
+        az = 0.0
         if t < duration:
-            direction = math.copysign(1.0, dz)
-            z, vz = start[2] + direction * speed * t, direction * speed
+            u = t / duration
+            z = start[2] + dz * u * u * u * (10.0 - 15.0 * u + 6.0 * u * u)
+            vz = dz / duration * 30.0 * u * u * (1.0 - u) ** 2
+            az = dz / duration ** 2 * 60.0 * u * (1.0 - u) * (1.0 - 2.0 * u)
         else:
             z, vz = z_goal, 0.0
             if abs(state.position_m[2] - z_goal) < TAKEOFF_DONE_TOLERANCE_M:
                 self._takeoff = None
                 self.mode = FlightMode.LOITER
-                self._hold = PositionSetpoint(position_m=(start[0], start[1], z_goal),
-                                              yaw_rad=yaw)
+                self._brake = Brake(now_s, PositionSetpoint(position_m=(start[0], start[1],
+                                                                        z_goal), yaw_rad=yaw),
+                                    BRAKE_TIME_S)
                 self.events.append((INFO, "Takeoff done: Mode AUTO.LOITER"))
-                return self._hold
+                return self._brake.setpoint(now_s)
         return PositionSetpoint(position_m=(start[0], start[1], z), velocity_m_s=(0.0, 0.0, vz),
-                                yaw_rad=yaw)
+                                acceleration_m_s2=(0.0, 0.0, az), yaw_rad=yaw)
 
     def _detect_landing(self, now_s: float, state: VehicleState, thrust_N: float) -> None:
         if self.landed:

@@ -89,23 +89,53 @@ def default_rates_hz(telemetry_hz: float, smc_internals: bool) -> dict[int, floa
 
 STREAMABLE = frozenset(default_rates_hz(1.0, True))
 MAX_PEERS_PER_LINK = 16
+PEER_TIMEOUT_S = 10.0
 
 
 @dataclass
 class Link:
-    """One ground-station link: its socket, who to send to, and its stream periods (ticks)."""
+    """One ground-station link: its socket, who to send to, and its stream periods (ticks).
+
+    peers : where telemetry goes: the configured remote (``fixed``, always) and every address
+    that has talked to the link. A learned peer silent for PEER_TIMEOUT_S (wall clock) is
+    dropped, and when MAX_PEERS_PER_LINK are learned the longest silent makes room, so ground
+    stations that come and go (a restarted MAVProxy on a new port) never lock a new one out.
+    """
 
     name: str
     endpoint: UdpEndpoint | None
     peers: list[Address] = field(default_factory=list)
     periods: dict[int, int] = field(default_factory=dict)
     defaults: dict[int, int] = field(default_factory=dict)
+    heard: dict[Address, float] = field(default_factory=dict)
+    fixed: tuple[Address, ...] = ()
 
-    def add_peer(self, addr: Address) -> bool:
-        if addr in self.peers or len(self.peers) >= MAX_PEERS_PER_LINK:
-            return False
-        self.peers.append(addr)
-        return True
+    def __post_init__(self) -> None:
+        self.fixed = tuple(self.peers)
+
+    def add_peer(self, addr: Address, now_s: float) -> bool:
+        """Note that ``addr`` talked at wall time ``now_s``; True when it is new."""
+        new = addr not in self.peers
+        if new and addr not in self.fixed:
+            learned = [p for p in self.peers if p not in self.fixed]
+            if len(learned) >= MAX_PEERS_PER_LINK:
+                oldest = min(learned, key=lambda p: self.heard.get(p, 0.0))
+                self.drop(oldest)
+        if new:
+            self.peers.append(addr)
+        self.heard[addr] = now_s
+        return new
+
+    def drop(self, addr: Address) -> None:
+        if addr in self.peers and addr not in self.fixed:
+            self.peers.remove(addr)
+        self.heard.pop(addr, None)
+
+    def prune(self, now_s: float) -> None:
+        """Drop learned peers silent for longer than PEER_TIMEOUT_S."""
+        for addr in [p for p in self.peers if p not in self.fixed]:
+            if now_s - self.heard.get(addr, now_s) > PEER_TIMEOUT_S:
+                self.drop(addr)
 
 
 class GroundStationServer:
@@ -191,6 +221,10 @@ class GroundStationServer:
         return events
 
     def heartbeat(self, plant_link_ok: bool = True) -> None:
+        """HEARTBEAT to every peer (once a second of wall time); forgets silent peers."""
+        now = time.monotonic()
+        for link in self.links:
+            link.prune(now)
         cmd = self.commander
         base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED
         base |= M.MAV_MODE_FLAG_GUIDED_ENABLED
@@ -295,7 +329,7 @@ class GroundStationServer:
     def handle(self, link: Link, msg, addr: Address) -> None:
         """One message from ``addr`` on ``link``. Never raises."""
         self.received += 1
-        if link.add_peer(addr):
+        if link.add_peer(addr, time.monotonic()):
             self.heartbeat(self.link_ok())
             if self.on_new_peer is not None:
                 self.on_new_peer()
@@ -489,8 +523,7 @@ class GroundStationServer:
     def _on_timesync(self, link, msg, addr) -> None:
         if msg.tc1 == 0:  # a request: answer with our (simulation) time
             self.send_to(link, addr, self.codec.encode_timesync(
-                round(self.commander.now_s * 1e9), msg.ts1, msg.get_srcSystem(),
-                msg.get_srcComponent()))
+                round(self.commander.now_s * 1e9), msg.ts1))
 
     # --- position targets -------------------------------------------------------------------------
 

@@ -120,7 +120,7 @@ class AutopilotProcess:
         self.last_reply = b""
         self.last_state_wall = None
         self.last_thrust_N = 0.0
-        self.was_armed = False
+        self.was_flying = False
         self.plant_link_lost = False
         self.started = False
         self.now_s = 0.0
@@ -198,12 +198,13 @@ class AutopilotProcess:
         cmd = self.commander
         setpoint = cmd.update(time_s, state, self.last_thrust_N)
         out = None
-        if setpoint is None:
+        if setpoint is None or cmd.idle(setpoint):
             controls = (0.0, 0.0, 0.0, 0.0)
             self.last_thrust_N = 0.0
-            telemetry_setpoint = cmd.hold_setpoint()
+            telemetry_setpoint = setpoint or cmd.hold_setpoint()
+            setpoint = None  # idle: start the cascade afresh when it flies again
         else:
-            if not self.was_armed:
+            if not self.was_flying:
                 self.cascade.reset(state)
             out = self.cascade.step(tick, state, setpoint)
             scale = 1.0 / self.thrust_scale_N
@@ -214,8 +215,8 @@ class AutopilotProcess:
             err = out.attitude.error
             self.samples.append((stamp, *err, out.thrust_N, *out.torque_Nm,
                                  *setpoint.position_m))
-        self.was_armed = setpoint is not None
-        reply = self.codec.encode_actuators(stamp, controls, setpoint is not None, lockstep=True)
+        self.was_flying = setpoint is not None
+        reply = self.codec.encode_actuators(stamp, controls, cmd.armed, lockstep=True)
         self.sim.send(reply, self.sim_address)
         self.last_stamp_usec = stamp
         self.last_reply = reply

@@ -24,11 +24,13 @@ from collections import deque
 from dataclasses import dataclass
 
 from autopilot.control.types import PositionSetpoint
+from autopilot.trajectory import Brake
 from autopilot.vec import Vec3
 
 STAMP_WINDOW_S = 1.0
 EXTRAPOLATION_MAX_S = 1.0
-"""Beyond this age a target is held where its extrapolation reached, not carried further."""
+"""Beyond this age a target is no longer carried: the setpoint brakes to rest from there."""
+STALE_BRAKE_TIME_S = 0.5
 QUEUE_MAX = 64
 
 
@@ -104,22 +106,27 @@ class TargetTracker:
         return self._extrapolate(time_s)
 
     def _extrapolate(self, time_s: float) -> PositionSetpoint:
-        """The active target carried to ``time_s`` with its velocity and acceleration."""
+        """The active target carried to ``time_s`` with its velocity and acceleration; past
+        EXTRAPOLATION_MAX_S, brought to rest from there (``Brake``: no step in p, v or a)."""
         sp = self.active.setpoint
-        dt = min(max(time_s - self.active.stamp_s, 0.0), EXTRAPOLATION_MAX_S)
-        if dt == 0.0:
+        age = time_s - self.active.stamp_s
+        if age <= 0.0:
             return sp
-        p, v, a = sp.position_m, sp.velocity_m_s, sp.acceleration_m_s2
-        h = 0.5 * dt * dt
-        moving = time_s - self.active.stamp_s <= EXTRAPOLATION_MAX_S
-        return PositionSetpoint(
-            position_m=(p[0] + v[0] * dt + a[0] * h, p[1] + v[1] * dt + a[1] * h,
-                        p[2] + v[2] * dt + a[2] * h),
-            velocity_m_s=(v[0] + a[0] * dt, v[1] + a[1] * dt, v[2] + a[2] * dt) if moving
-            else (0.0, 0.0, 0.0),
-            acceleration_m_s2=a if moving else (0.0, 0.0, 0.0),
-            yaw_rad=sp.yaw_rad,
-        )
+        if age <= EXTRAPOLATION_MAX_S:
+            return _carry(sp, age)
+        start = self.active.stamp_s + EXTRAPOLATION_MAX_S
+        return Brake(start, _carry(sp, EXTRAPOLATION_MAX_S), STALE_BRAKE_TIME_S).setpoint(time_s)
+
+
+def _carry(sp: PositionSetpoint, dt: float) -> PositionSetpoint:
+    """``sp`` carried ``dt`` seconds with its own velocity and (held) acceleration."""
+    p, v, a = sp.position_m, sp.velocity_m_s, sp.acceleration_m_s2
+    h = 0.5 * dt * dt
+    return PositionSetpoint(
+        position_m=(p[0] + v[0] * dt + a[0] * h, p[1] + v[1] * dt + a[1] * h,
+                    p[2] + v[2] * dt + a[2] * h),
+        velocity_m_s=(v[0] + a[0] * dt, v[1] + a[1] * dt, v[2] + a[2] * dt),
+        acceleration_m_s2=a, yaw_rad=sp.yaw_rad)
 
 
 

@@ -134,6 +134,10 @@ def build_parser() -> argparse.ArgumentParser:
     lis.add_argument("--lead", type=float, default=10.0,
                      help="send each target this many periods before it is due (default 10): "
                           "the autopilot queues them, so a late delivery changes nothing")
+    lis.add_argument("--ramp", type=float, default=2.0, metavar="S",
+                     help="with --takeover: ease into the trajectory over S seconds (its clock "
+                          "speeds up from 0 on a quintic), so the hover joins it without a step "
+                          "in velocity; 0 starts it at full speed (default 2)")
     lis.add_argument("--progress", action="store_true",
                      help="print 'gcs: progress N / DURATION s' lines (for a parent process); "
                           "on a terminal a progress bar is drawn anyway")

@@ -16,7 +16,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from autopilot.codec import Codec
 from autopilot.control.types import PositionSetpoint
 from autopilot.px4_modes import FlightMode, parse_mode_name
-from autopilot.trajectory import Lissajous
+from autopilot.trajectory import Lissajous, SmoothStart
 from gcs_tools.client import CommandAck, Vehicle, check_param_name
 from gcs_tools.progress import Progress
 
@@ -218,7 +218,7 @@ class TargetStream:
     time it is valid for and sent ``lead_ms`` before it is due. Before ``t0_s`` (None: not yet
     known) it holds the trajectory's first position, at rest."""
 
-    def __init__(self, vehicle: Vehicle, trajectory: Lissajous, period_ms: int, lead_ms: int,
+    def __init__(self, vehicle: Vehicle, trajectory, period_ms: int, lead_ms: int,
                  first_ms: int, t0_s: float | None) -> None:
         self.vehicle = vehicle
         self.trajectory = trajectory
@@ -275,6 +275,8 @@ def cmd_lissajous(args, vehicle: Vehicle) -> int:
     if len(origin) != 3:
         raise ValueError("--origin takes three numbers: north,east,down in metres")
     trajectory = Lissajous(z_rate_m_s=z_rate, origin_m=origin, yaw_rad=math.radians(args.yaw))
+    if args.takeover and args.ramp > 0.0:
+        trajectory = SmoothStart(trajectory, args.ramp)  # join from a hover without a step
     if not args.rate > 0:
         raise ValueError("--rate must be > 0")
     vehicle.wait_vehicle(args.timeout)

@@ -51,7 +51,7 @@ import signal
 import sys
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -337,6 +337,64 @@ def load_tlog(path: str | os.PathLike, system_id: int | None = None) -> FlightLo
 
 
 # --- figures ------------------------------------------------------------------------------------
+
+_TIMED_FIELDS = {
+    "time_s": ("position_m", "velocity_m_s", "matched_target_m"),
+    "target_time_s": ("target_position_m",),
+    "attitude_time_s": ("attitude",),
+    "attitude_target_time_s": ("attitude_target", "thrust_setpoint"),
+    "smc_time_s": ("s1_m_s", "s2_rad_s", "eta_e", "tau_Nm"),
+    "q_e_time_s": ("q_e",),
+    "u1_time_s": ("u1_N",),
+}
+
+
+def time_window(log: FlightLog, start_s: float, end_s: float) -> FlightLog:
+    """The part of ``log`` with vehicle time in [start_s, end_s] (mode changes kept whole)."""
+    changes = {}
+    for time_field, fields in _TIMED_FIELDS.items():
+        t = getattr(log, time_field)
+        keep = (t >= start_s) & (t <= end_s)
+        changes[time_field] = t[keep]
+        for name in fields:
+            changes[name] = getattr(log, name)[keep]
+    return replace(log, **changes)
+
+
+def offboard_window(log: FlightLog) -> tuple[float, float] | None:
+    """(start, end) vehicle s of the longest stretch flown armed in OFFBOARD, or None."""
+    best = None
+    end_of_log = float(log.time_s[-1]) if log.time_s.size else math.inf
+    changes = log.mode_changes
+    for i, (t, mode, armed) in enumerate(changes):
+        if mode != "OFFBOARD" or not armed:
+            continue
+        end = changes[i + 1][0] if i + 1 < len(changes) else end_of_log
+        if best is None or end - t > best[1] - best[0]:
+            best = (t, end)
+    return best
+
+
+def select_window(log: FlightLog, spec: str) -> tuple[FlightLog, str]:
+    """``spec``: "all", "offboard" (the longest armed OFFBOARD stretch; all when none) or
+    "START:END" in vehicle seconds. Returns the log part and a description of it."""
+    if spec == "all":
+        return log, "the whole log"
+    if spec == "offboard":
+        found = offboard_window(log)
+        if found is None:
+            return log, "the whole log (no armed OFFBOARD stretch in it)"
+        return time_window(log, *found), (f"the longest armed OFFBOARD stretch, vehicle time "
+                                          f"{found[0]:.3f}–{found[1]:.3f} s")
+    start, sep, end = spec.partition(":")
+    try:
+        t0, t1 = float(start or "-inf"), float(end or "inf")
+    except ValueError:
+        raise ValueError(f"--window {spec!r}: expected all, offboard or START:END") from None
+    if not sep or t1 <= t0:
+        raise ValueError(f"--window {spec!r}: expected all, offboard or START:END")
+    return time_window(log, t0, t1), f"vehicle time {t0:g}–{t1:g} s"
+
 
 def _present_series(log: FlightLog) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """The SMC series the log holds: name -> (times s, values), rows with NaN dropped."""
@@ -654,9 +712,10 @@ def cmd_record(args) -> int:
 def cmd_report(args) -> int:
     """``gcs report``: load a .tlog, write the figures and claims.md, print the table."""
     try:
-        log = load_tlog(args.file, system_id=args.system_id)
+        log, what = select_window(load_tlog(args.file, system_id=args.system_id), args.window)
+        print(f"gcs report: {Path(args.file).name}: {what}", flush=True)
         paths = write_report(log, args.out, title=Path(args.file).name)
-    except (FileNotFoundError, RuntimeError) as exc:
+    except (FileNotFoundError, RuntimeError, ValueError) as exc:
         print(f"gcs report: error: {exc}", file=sys.stderr)
         return 1
     try:
@@ -716,6 +775,10 @@ def register(subparsers) -> None:
     rep.add_argument("--system-id", type=int, default=None, metavar="N",
                      help="the vehicle's MAVLink system id (default: the first QUADROTOR "
                           "heartbeat's)")
+    rep.add_argument("--window", default="offboard", metavar="offboard|all|START:END",
+                     help="which part of the flight the figures and claims cover: the longest "
+                          "armed OFFBOARD stretch (default; the whole log when there is none), "
+                          "all of it, or vehicle seconds START:END")
     rep.set_defaults(func=cmd_report)
 
 

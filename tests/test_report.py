@@ -380,11 +380,20 @@ def test_register_adds_record_and_report_with_help(capsys):
 def test_report_command_prints_the_table_and_paths(tmp_path, capsys):
     path = tmp_path / "flight.tlog"
     write_flight(path)
-    args = parser().parse_args(["report", str(path), "--out", str(tmp_path / "o")])
+    args = parser().parse_args(["report", str(path), "--out", str(tmp_path / "o"),
+                                "--window", "all"])
     assert args.func(args) == 0
     out = capsys.readouterr().out
+    assert "the whole log" in out
     assert "`max_pos_err_after_3s_m` | 0.002503" in out
     assert str(tmp_path / "o" / "claims.md") in out
+    args = parser().parse_args(["report", str(path), "--out", str(tmp_path / "w")])
+    assert args.func(args) == 0                    # default: the armed OFFBOARD stretch only
+    out = capsys.readouterr().out
+    assert "the longest armed OFFBOARD stretch, vehicle time 1.980" in out
+    args = parser().parse_args(["report", str(path), "--out", str(tmp_path / "w"), "--window",
+                                "sideways"])
+    assert args.func(args) == 1
     args = parser().parse_args(["report", str(tmp_path / "nope.tlog"), "--out", str(tmp_path)])
     assert args.func(args) == 1
 

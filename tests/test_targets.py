@@ -32,12 +32,17 @@ def test_ignored_fields_follow_nan_is_not_set():
     assert np.allclose(tr.setpoint(1.0).position_m, (5.5, 0.0, -1.0))  # velocity-only
 
 
-def test_stale_target_stops_being_extrapolated():
+def test_stale_target_stops_being_extrapolated_and_brakes_without_a_step():
     tr = TargetTracker()
     tr.accept(PositionSetpoint((0.0, 0.0, 0.0), (1.0, 0.0, 0.0), (0.0, 0.0, 0.0)), 0, 0.0)
-    far = tr.setpoint(10.0)
-    assert far.position_m[0] == pytest.approx(EXTRAPOLATION_MAX_S)
-    assert far.velocity_m_s == (0.0, 0.0, 0.0)
+    edge = tr.setpoint(EXTRAPOLATION_MAX_S)
+    after = tr.setpoint(EXTRAPOLATION_MAX_S + 1e-6)
+    assert edge.position_m[0] == pytest.approx(EXTRAPOLATION_MAX_S)
+    assert after.velocity_m_s[0] == pytest.approx(1.0, abs=1e-5)    # no velocity step
+    far = tr.setpoint(60.0)
+    assert abs(far.velocity_m_s[0]) < 1e-9                            # at rest, and stays
+    assert tr.setpoint(70.0).position_m == pytest.approx(far.position_m)
+    assert EXTRAPOLATION_MAX_S < far.position_m[0] < EXTRAPOLATION_MAX_S + 2.0
 
 
 def test_foreign_clock_stamps_count_as_arrival_time():

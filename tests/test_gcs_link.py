@@ -1,0 +1,686 @@
+"""The ground-station protocol over real UDP sockets against a real pair (plant + autopilot).
+
+Each test talks to ``pair.gcs_address`` as a ground station would: a plain UDP socket, frames
+built with pymavlink's MAVLink object (system 255, component 190, as QGroundControl), replies
+parsed with the autopilot's own ``Codec``. Every wait is bounded and polls the socket; the only
+fixed windows are the bounded "no more replies" checks after the last expected one.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+import time
+from collections import deque
+from pathlib import Path
+
+import pytest
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import common as M
+
+from autopilot import px4_modes
+from autopilot.codec import Codec
+from autopilot.px4_modes import FlightMode
+from autopilot.udp import UdpEndpoint, wait_readable
+from sitl_plant.supervisor import Pair
+
+ME_SYS, ME_COMP = 255, 190
+VEHICLE_SYS = 1
+WAIT_S = 10.0
+QUIET_S = 0.5  # bounded window to catch a duplicate or misaddressed reply
+NAN = float("nan")
+
+
+class Gcs:
+    """One ground station: a socket of its own, every message it hears kept in ``heard``."""
+
+    def __init__(self, address, sys_id=ME_SYS, comp_id=ME_COMP) -> None:
+        self.address = address
+        self.ep = UdpEndpoint("127.0.0.1", 0)
+        self.codec = Codec(sys_id, comp_id)
+        self.mav = M.MAVLink(None, srcSystem=sys_id, srcComponent=comp_id)
+        self.heard: list = []      # everything ever received
+        self._pending: deque = deque()  # received, not yet consumed by a wait
+
+    def close(self) -> None:
+        self.ep.close()
+
+    # --- sending
+    def send(self, msg) -> None:
+        self.ep.send(bytes(msg.pack(self.mav)), self.address)
+
+    def heartbeat(self) -> None:
+        self.send(self.mav.heartbeat_encode(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0,
+                                            M.MAV_STATE_ACTIVE))
+
+    def command_long(self, command, *params, target_system=VEHICLE_SYS, target_component=1):
+        p = list(params) + [0.0] * (7 - len(params))
+        self.send(self.mav.command_long_encode(target_system, target_component, command, 0, *p))
+
+    def command_int(self, command, p1=0.0, p2=0.0, p3=0.0, p4=0.0, x=0, y=0, z=0.0,
+                    frame=M.MAV_FRAME_GLOBAL, target_system=VEHICLE_SYS, target_component=1):
+        self.send(self.mav.command_int_encode(target_system, target_component, frame, command,
+                                              0, 0, p1, p2, p3, p4, x, y, z))
+
+    def set_mode(self, mode: FlightMode, **kw) -> None:
+        main, sub = mode.value
+        self.command_long(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub,
+                          **kw)
+
+    def target(self, x, y, z, frame=M.MAV_FRAME_LOCAL_NED, yaw=0.0) -> None:
+        mask = 0b0000_1001_1111_1000  # position + yaw only (velocity, accel, yaw rate ignored)
+        self.send(self.mav.set_position_target_local_ned_encode(
+            0, VEHICLE_SYS, 1, frame, mask, x, y, z, NAN, NAN, NAN, NAN, NAN, NAN, yaw, NAN))
+
+    def param_set(self, name: str, value: float, param_type=M.MAV_PARAM_TYPE_REAL32) -> None:
+        self.send(self.mav.param_set_encode(VEHICLE_SYS, 1, name.encode(), value, param_type))
+
+    # --- receiving
+    def _drain(self, timeout_s: float) -> None:
+        if wait_readable([self.ep], timeout_s):
+            data = self.ep.recv()
+            while data is not None:
+                msgs = self.codec.parse(data[0])
+                self.heard.extend(msgs)
+                self._pending.extend(msgs)
+                data = self.ep.recv()
+
+    def poll(self, timeout_s: float) -> list:
+        """The messages not yet consumed, waiting at most ``timeout_s`` when there are none
+        (returns early after the first datagram)."""
+        if not self._pending:
+            self._drain(timeout_s)
+        got = list(self._pending)
+        self._pending.clear()
+        return got
+
+    def _next(self, deadline: float):
+        """One unconsumed message, or None at the deadline."""
+        while not self._pending:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                return None
+            self._drain(min(0.1, remaining))
+        return self._pending.popleft()
+
+    def wait(self, pred, timeout_s=WAIT_S, what="a matching message"):
+        """The first message from now on for which ``pred`` holds (earlier ones consumed)."""
+        deadline = time.monotonic() + timeout_s
+        while (msg := self._next(deadline)) is not None:
+            if pred(msg):
+                return msg
+        raise AssertionError(f"no {what} within {timeout_s:g} s")
+
+    def wait_type(self, type_name, pred=lambda m: True, timeout_s=WAIT_S):
+        return self.wait(lambda m: m.get_type() == type_name and pred(m), timeout_s, type_name)
+
+    def collect(self, seconds: float, pred=lambda m: True) -> list:
+        """Every message for which ``pred`` holds over ``seconds`` of wall time (bounded)."""
+        deadline = time.monotonic() + seconds
+        out = []
+        while (msg := self._next(deadline)) is not None:
+            if pred(msg):
+                out.append(msg)
+        return out
+
+    def collect_until(self, pred_done, timeout_s=WAIT_S) -> list:
+        """Every message until ``pred_done`` holds for one (included; later ones kept)."""
+        deadline = time.monotonic() + timeout_s
+        out = []
+        while (msg := self._next(deadline)) is not None:
+            out.append(msg)
+            if pred_done(msg):
+                return out
+        raise AssertionError(f"condition not met within {timeout_s:g} s")
+
+    def ack(self, command, timeout_s=WAIT_S):
+        return self.wait_type("COMMAND_ACK", lambda m: m.command == command, timeout_s)
+
+    def heartbeat_msg(self, pred=lambda m: True, timeout_s=WAIT_S):
+        return self.wait_type("HEARTBEAT", lambda m: m.get_srcSystem() == VEHICLE_SYS and pred(m),
+                              timeout_s)
+
+    def sim_time_ms(self, timeout_s=WAIT_S) -> int:
+        return self.wait_type("LOCAL_POSITION_NED", timeout_s=timeout_s).time_boot_ms
+
+
+def mode_of(hb) -> FlightMode | None:
+    return px4_modes.flight_mode(*px4_modes.decode_custom_mode(hb.custom_mode))
+
+
+def armed(hb) -> bool:
+    return bool(hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
+
+
+def start_pair(tmp_path, speed=2.0) -> Pair:
+    return Pair("ground", speed=speed, plant_port=0, gcs_port=0, gcs_remote="none", api_port=0,
+                api_remote="none", data_dir=str(tmp_path), echo=False)
+
+
+@pytest.fixture(scope="module")
+def pair(tmp_path_factory):
+    p = start_pair(tmp_path_factory.mktemp("gcs_link"))
+    yield p
+    p.stop()
+
+
+@pytest.fixture
+def gcs(pair):
+    g = Gcs(pair.gcs_address)
+    g.heartbeat()
+    g.heartbeat_msg()
+    yield g
+    g.close()
+
+
+# --- start-up ---------------------------------------------------------------------------------
+
+
+def qgc_startup(g: Gcs, missions: bool) -> float:
+    """What QGroundControl does on connect; returns the wall time it took."""
+    t0 = time.monotonic()
+    g.heartbeat()
+    hb = g.heartbeat_msg(timeout_s=2.0)
+    assert hb.type == M.MAV_TYPE_QUADROTOR and hb.autopilot == M.MAV_AUTOPILOT_PX4
+    assert hb.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    assert hb.custom_mode == FlightMode.POSCTL.custom_mode and not armed(hb)
+
+    g.command_long(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+    got = g.collect_until(lambda m: m.get_type() == "COMMAND_ACK", timeout_s=2.0)
+    version = [m for m in got if m.get_type() == "AUTOPILOT_VERSION"]
+    assert len(version) == 1, "AUTOPILOT_VERSION before the ACK"
+    need = M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+    assert version[0].capabilities & need == need
+    assert got[-1].result == M.MAV_RESULT_ACCEPTED
+    assert (got[-1].target_system, got[-1].target_component) == (ME_SYS, ME_COMP)
+
+    g.send(g.mav.param_request_list_encode(VEHICLE_SYS, 1))
+    values: dict[int, str] = {}
+    count = None
+    deadline = time.monotonic() + 2.0
+    while count is None or len(values) < count:
+        assert time.monotonic() < deadline, f"only {len(values)} of {count} PARAM_VALUEs"
+        for m in g.poll(0.1):
+            if m.get_type() == "PARAM_VALUE":
+                count = m.param_count
+                values[m.param_index] = m.param_id
+    assert set(values) == set(range(count))
+    for name in ("SMC_K1", "MIS_TAKEOFF_ALT", "SYS_AUTOSTART", "COM_OBL_RC_ACT", "MAV_SYS_ID"):
+        assert name in values.values()
+
+    if missions:
+        for mission_type in (M.MAV_MISSION_TYPE_MISSION, M.MAV_MISSION_TYPE_FENCE,
+                             M.MAV_MISSION_TYPE_RALLY):
+            g.send(g.mav.mission_request_list_encode(VEHICLE_SYS, 1, mission_type))
+            m = g.wait_type("MISSION_COUNT", timeout_s=2.0)
+            assert (m.count, m.mission_type) == (0, mission_type)
+            assert (m.target_system, m.target_component) == (ME_SYS, ME_COMP)
+    return time.monotonic() - t0
+
+
+def test_qgc_startup_heartbeat_version_and_params_under_2_s(pair):
+    g = Gcs(pair.gcs_address)
+    try:
+        elapsed = qgc_startup(g, missions=False)
+    finally:
+        g.close()
+    print(f"QGC-like start-up without missions: {elapsed:.3f} s wall")
+    assert elapsed < 2.0
+
+
+def test_qgc_startup_with_mission_lists_under_2_s(pair):
+    g = Gcs(pair.gcs_address)
+    try:
+        elapsed = qgc_startup(g, missions=True)
+    finally:
+        g.close()
+    print(f"QGC-like start-up: {elapsed:.3f} s wall")
+    assert elapsed < 2.0
+
+
+# --- commands and their ACKs ------------------------------------------------------------------
+
+
+def test_every_command_gets_exactly_one_ack_addressed_to_its_sender(gcs):
+    g = gcs
+    sent = []   # (command, expected result or None for "any")
+
+    def long(command, *p, expect):
+        g.command_long(command, *p)
+        sent.append((command, expect))
+
+    def cint(command, *p, expect, **kw):
+        g.command_int(command, *p, **kw)
+        sent.append((command, expect))
+
+    offboard_main = FlightMode.OFFBOARD.value[0]
+    long(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
+         expect=M.MAV_RESULT_ACCEPTED)
+    long(31999, expect=M.MAV_RESULT_UNSUPPORTED)                              # unknown command
+    long(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, px4_modes.MAIN_AUTO,
+         px4_modes.SUB_AUTO_MISSION, expect=M.MAV_RESULT_UNSUPPORTED)          # AUTO.MISSION
+    long(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, offboard_main,
+         expect=M.MAV_RESULT_DENIED)                                           # no stream
+    long(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, NAN, NAN, NAN, NAN,
+         expect=M.MAV_RESULT_DENIED)                                           # disarmed
+    long(M.MAV_CMD_COMPONENT_ARM_DISARM, 0.0, expect=M.MAV_RESULT_ACCEPTED)   # disarm: already
+    long(M.MAV_CMD_COMPONENT_ARM_DISARM, 2.0, expect=M.MAV_RESULT_DENIED)     # bad param1
+    long(M.MAV_CMD_GET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_ATTITUDE, expect=M.MAV_RESULT_ACCEPTED)
+    long(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, px4_modes.MAIN_POSCTL,
+         expect=M.MAV_RESULT_ACCEPTED)
+    cint(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
+         expect=M.MAV_RESULT_ACCEPTED)
+    cint(31998, expect=M.MAV_RESULT_UNSUPPORTED)
+    cint(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, offboard_main,
+         expect=M.MAV_RESULT_DENIED)
+    cint(M.MAV_CMD_NAV_TAKEOFF, z=5.0, frame=M.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+         expect=M.MAV_RESULT_DENIED)
+    cint(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, px4_modes.MAIN_POSCTL,
+         expect=M.MAV_RESULT_ACCEPTED)
+    n = len(sent)
+    acks = []
+    deadline = time.monotonic() + WAIT_S
+    while len(acks) < n and time.monotonic() < deadline:
+        acks.extend(m for m in g.poll(0.1) if m.get_type() == "COMMAND_ACK")
+    acks.extend(g.collect(QUIET_S, lambda m: m.get_type() == "COMMAND_ACK"))
+    assert [(a.command, a.result) for a in acks] == sent
+    assert all((a.target_system, a.target_component) == (ME_SYS, ME_COMP) for a in acks)
+    texts = [m.text for m in g.heard if m.get_type() == "STATUSTEXT"]
+    assert any("31999" in t and "unsupported" in t.lower() for t in texts), texts
+    assert any("AUTO.MISSION" in t for t in texts), texts
+    assert sum("offboard" in t.lower() for t in texts) >= 2, texts
+
+
+def test_a_command_for_another_system_gets_no_ack_and_changes_nothing(gcs):
+    g = gcs
+    for target_system, target_component in ((7, 1), (VEHICLE_SYS, 42)):
+        g.command_long(M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 21196,
+                       target_system=target_system, target_component=target_component)
+        g.set_mode(FlightMode.LOITER, target_system=target_system,
+                   target_component=target_component)
+    g.command_int(M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 21196, target_system=7)
+    try:
+        got = g.collect(QUIET_S + 0.5)
+        assert not [m for m in got if m.get_type() == "COMMAND_ACK"]
+        hb = g.heartbeat_msg(timeout_s=3.0)  # at least one full heartbeat period later
+        assert not armed(hb) and mode_of(hb) is FlightMode.POSCTL
+    finally:
+        g.command_long(M.MAV_CMD_COMPONENT_ARM_DISARM, 0.0, 21196)  # undo, should it have armed
+        g.ack(M.MAV_CMD_COMPONENT_ARM_DISARM)
+        g.set_mode(FlightMode.POSCTL)
+        g.ack(M.MAV_CMD_DO_SET_MODE)
+
+
+def test_two_ground_stations_both_hear_the_vehicle_and_acks_go_to_the_sender(pair):
+    a, b = Gcs(pair.gcs_address), Gcs(pair.gcs_address, sys_id=254, comp_id=191)
+    try:
+        a.heartbeat()
+        b.heartbeat()
+        for g in (a, b):
+            g.heartbeat_msg()
+            g.wait_type("LOCAL_POSITION_NED")
+            g.wait_type("ATTITUDE_QUATERNION")
+            # a second heartbeat: the 1 Hz broadcast, not only the one a new peer gets
+            g.heartbeat_msg()
+        a.command_long(M.MAV_CMD_GET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_ATTITUDE)
+        ack = a.ack(M.MAV_CMD_GET_MESSAGE_INTERVAL)
+        assert (ack.target_system, ack.target_component) == (ME_SYS, ME_COMP)
+        b.command_long(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+        ack = b.ack(M.MAV_CMD_REQUEST_MESSAGE)
+        assert (ack.target_system, ack.target_component) == (254, 191)
+        extra_a = a.collect(QUIET_S, lambda m: m.get_type() in ("COMMAND_ACK",
+                                                                "AUTOPILOT_VERSION"))
+        extra_b = b.collect(0.05, lambda m: m.get_type() in ("COMMAND_ACK", "MESSAGE_INTERVAL"))
+        assert extra_a == [] and extra_b == []
+        assert not [m for m in b.heard if m.get_type() == "MESSAGE_INTERVAL"]
+        assert not [m for m in a.heard if m.get_type() == "AUTOPILOT_VERSION"]
+    finally:
+        a.close()
+        b.close()
+
+
+def test_the_offboard_api_link_answers_and_keeps_rates_of_its_own(pair, gcs):
+    api = Gcs(pair.api_address, sys_id=245, comp_id=190)
+    try:
+        api.heartbeat()
+        hb = api.heartbeat_msg()
+        assert hb.autopilot == M.MAV_AUTOPILOT_PX4
+        api.wait_type("LOCAL_POSITION_NED")
+        api.command_long(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+        ack = api.ack(M.MAV_CMD_REQUEST_MESSAGE)
+        assert ack.result == M.MAV_RESULT_ACCEPTED and ack.target_system == 245
+        assert set_interval(api, M.MAVLINK_MSG_ID_ATTITUDE, 20_000) == M.MAV_RESULT_ACCEPTED
+        try:
+            assert get_interval(api, M.MAVLINK_MSG_ID_ATTITUDE) == 20_000
+            assert get_interval(gcs, M.MAVLINK_MSG_ID_ATTITUDE) == 100_000  # per link
+            assert not [m for m in gcs.collect(QUIET_S) if m.get_type() == "COMMAND_ACK"]
+        finally:
+            set_interval(api, M.MAVLINK_MSG_ID_ATTITUDE, 0)
+    finally:
+        api.close()
+
+
+def test_a_new_ground_station_is_heard_after_sixteen_others_came_and_went(tmp_path):
+    p = start_pair(tmp_path)
+    try:
+        for _ in range(16):
+            old = Gcs(p.gcs_address)
+            old.heartbeat()
+            old.heartbeat_msg()
+            old.close()
+        g = Gcs(p.gcs_address)
+        try:
+            g.command_long(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+            assert g.ack(M.MAV_CMD_REQUEST_MESSAGE).result == M.MAV_RESULT_ACCEPTED
+            g.heartbeat_msg(timeout_s=3.0)
+            g.wait_type("LOCAL_POSITION_NED", timeout_s=3.0)
+        finally:
+            g.close()
+    finally:
+        p.stop()
+
+
+# --- message intervals, timesync --------------------------------------------------------------
+
+
+def rate_hz(msgs) -> float:
+    """Messages per second of simulation time (their time_boot_ms)."""
+    stamps = sorted(m.time_boot_ms for m in msgs)
+    assert len(stamps) >= 3, stamps
+    return (len(stamps) - 1) / ((stamps[-1] - stamps[0]) / 1000.0)
+
+
+def sim_window(g: Gcs, type_name: str, sim_s: float, timeout_s=WAIT_S) -> list:
+    """Messages of ``type_name`` over ``sim_s`` of simulation time (LOCAL_POSITION_NED's clock),
+    starting after the next LOCAL_POSITION_NED."""
+    start = g.sim_time_ms()
+    out = []
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        for m in g.poll(0.1):
+            if m.get_type() == type_name and m.time_boot_ms > start:
+                out.append(m)
+            if m.get_type() == "LOCAL_POSITION_NED" and m.time_boot_ms >= start + sim_s * 1000:
+                return [x for x in out if x.time_boot_ms <= start + sim_s * 1000]
+    raise AssertionError(f"{sim_s} s of simulation time did not pass within {timeout_s} s")
+
+
+def get_interval(g: Gcs, msg_id: int) -> int:
+    g.command_long(M.MAV_CMD_GET_MESSAGE_INTERVAL, msg_id)
+    got = g.collect_until(lambda m: m.get_type() == "COMMAND_ACK"
+                          and m.command == M.MAV_CMD_GET_MESSAGE_INTERVAL)
+    assert got[-1].result == M.MAV_RESULT_ACCEPTED
+    reply = [m for m in got if m.get_type() == "MESSAGE_INTERVAL" and m.message_id == msg_id]
+    assert len(reply) == 1
+    return reply[0].interval_us
+
+
+def set_interval(g: Gcs, msg_id: int, interval_us: float) -> int:
+    g.command_long(M.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, interval_us)
+    return g.ack(M.MAV_CMD_SET_MESSAGE_INTERVAL).result
+
+
+def test_set_message_interval_changes_the_rate_in_simulation_time(gcs):
+    g = gcs
+    att = M.MAVLINK_MSG_ID_ATTITUDE
+    assert get_interval(g, att) == 100_000               # 10 Hz by default
+    assert rate_hz(sim_window(g, "ATTITUDE", 1.0)) == pytest.approx(10.0, rel=0.15)
+    try:
+        assert set_interval(g, att, 20_000) == M.MAV_RESULT_ACCEPTED
+        assert get_interval(g, att) == 20_000
+        assert rate_hz(sim_window(g, "ATTITUDE", 1.0)) == pytest.approx(50.0, rel=0.1)
+        assert set_interval(g, att, -1) == M.MAV_RESULT_ACCEPTED
+        assert get_interval(g, att) == -1
+        assert sim_window(g, "ATTITUDE", 1.0) == []
+        assert set_interval(g, M.MAVLINK_MSG_ID_HIL_GPS, 20_000) == M.MAV_RESULT_UNSUPPORTED
+        assert get_interval(g, M.MAVLINK_MSG_ID_HIL_GPS) == -1
+    finally:
+        assert set_interval(g, att, 0) == M.MAV_RESULT_ACCEPTED   # 0: back to the default
+    assert get_interval(g, att) == 100_000
+
+
+def test_timesync_answers_with_simulation_time(gcs):
+    g = gcs
+    ts1 = 123_456_789_000
+    before_ms = g.sim_time_ms()
+    g.send(g.mav.timesync_encode(0, ts1))
+    reply = g.wait_type("TIMESYNC", lambda m: m.ts1 == ts1, timeout_s=3.0)
+    after_ms = g.sim_time_ms()
+    assert reply.tc1 != 0
+    assert before_ms - 50 <= reply.tc1 / 1e6 <= after_ms + 50
+
+
+# --- parameters -------------------------------------------------------------------------------
+
+
+def param_value(g: Gcs, name: str, timeout_s=WAIT_S):
+    return g.wait_type("PARAM_VALUE", lambda m: m.param_id == name, timeout_s)
+
+
+def int_wire(value: int) -> float:
+    return struct.unpack("<f", struct.pack("<i", value))[0]
+
+
+def wire_int(value: float) -> int:
+    return struct.unpack("<i", struct.pack("<f", value))[0]
+
+
+def test_params_set_refuse_bytewise_int_and_persist_across_a_restart(tmp_path):
+    p = start_pair(tmp_path)
+    try:
+        g = Gcs(p.gcs_address)
+        g.heartbeat()
+        g.heartbeat_msg()
+        g.param_set("SMC_K1", 3.0)
+        m = param_value(g, "SMC_K1")
+        assert m.param_value == 3.0 and m.param_type == M.MAV_PARAM_TYPE_REAL32
+
+        g.param_set("SMC_K1", 1e6)                       # out of range: refused, value echoed
+        got = g.collect_until(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == "SMC_K1")
+        assert got[-1].param_value == 3.0
+        g.wait_type("STATUSTEXT", lambda m: "SMC_K1" in m.text and "range" in m.text)
+
+        g.param_set("NO_SUCH_PARAM", 1.0)                # unknown: a STATUSTEXT, no value
+        got = g.collect_until(lambda m: m.get_type() == "STATUSTEXT"
+                              and "NO_SUCH_PARAM" in m.text)
+        got += g.collect(QUIET_S)
+        assert not [m for m in got if m.get_type() == "PARAM_VALUE"]
+
+        g.param_set("COM_OBL_RC_ACT", int_wire(5), M.MAV_PARAM_TYPE_INT32)
+        m = param_value(g, "COM_OBL_RC_ACT")
+        assert m.param_type == M.MAV_PARAM_TYPE_INT32 and wire_int(m.param_value) == 5
+
+        g.send(g.mav.param_request_read_encode(VEHICLE_SYS, 1, b"SYS_AUTOSTART", -1))
+        assert wire_int(param_value(g, "SYS_AUTOSTART").param_value) == 4001
+        g.close()
+    finally:
+        p.stop()
+    saved = (tmp_path / "params.json").read_text()
+    assert "SMC_K1" in saved and "COM_OBL_RC_ACT" in saved
+
+    p = start_pair(tmp_path)
+    try:
+        g = Gcs(p.gcs_address)
+        g.send(g.mav.param_request_read_encode(VEHICLE_SYS, 1, b"SMC_K1", -1))
+        assert param_value(g, "SMC_K1").param_value == 3.0
+        g.send(g.mav.param_request_read_encode(VEHICLE_SYS, 1, b"", 0))   # by index
+        assert param_value(g, "SMC_K1").param_index == 0
+        g.send(g.mav.param_request_list_encode(VEHICLE_SYS, 1))
+        assert wire_int(param_value(g, "COM_OBL_RC_ACT").param_value) == 5
+        g.close()
+    finally:
+        p.stop()
+
+
+# --- the tlog ---------------------------------------------------------------------------------
+
+
+def test_the_tlog_opens_with_pymavlink_and_holds_telemetry(pair, gcs):
+    gcs.sim_time_ms()  # the pair is flying its clock
+    logs = None
+    deadline = time.monotonic() + WAIT_S
+    while time.monotonic() < deadline:
+        found = sorted(Path(pair_data_dir(pair)).glob("logs/*.tlog"))
+        if found and found[0].stat().st_size > 10_000:
+            logs = found
+            break
+        gcs.poll(0.1)
+    assert logs, "no .tlog with data in data_dir/logs"
+    conn = mavutil.mavlink_connection(str(logs[0]))
+    types = set()
+    try:
+        while True:
+            msg = conn.recv_match()
+            if msg is None:
+                break
+            types.add(msg.get_type())
+            if {"HEARTBEAT", "LOCAL_POSITION_NED"} <= types:
+                break
+    finally:
+        conn.close()
+    assert {"HEARTBEAT", "LOCAL_POSITION_NED"} <= types
+
+
+def pair_data_dir(pair: Pair) -> str:
+    argv = pair.autopilot.argv
+    return argv[argv.index("--data-dir") + 1]
+
+
+# --- globe --------------------------------------------------------------------------------------
+
+
+def test_global_position_and_home_at_px4s_sitl_home(gcs):
+    g = gcs
+    m = g.wait_type("GLOBAL_POSITION_INT")
+    assert m.lat / 1e7 == pytest.approx(47.397742, abs=1e-5)
+    assert m.lon / 1e7 == pytest.approx(8.545594, abs=1e-5)
+    assert m.relative_alt == pytest.approx(0, abs=100)  # mm: on the ground
+    home = M.MAVLINK_MSG_ID_HOME_POSITION
+    assert set_interval(g, home, -1) == M.MAV_RESULT_ACCEPTED  # no streamed copy to confuse
+    try:
+        g.collect(0.2)
+        g.command_long(M.MAV_CMD_REQUEST_MESSAGE, home)
+        got = g.collect_until(lambda m: m.get_type() == "COMMAND_ACK"
+                              and m.command == M.MAV_CMD_REQUEST_MESSAGE)
+        assert got[-1].result == M.MAV_RESULT_ACCEPTED
+        homes = [m for m in got if m.get_type() == "HOME_POSITION"]
+        assert len(homes) == 1
+        assert homes[0].latitude / 1e7 == pytest.approx(47.397742, abs=1e-6)
+        assert homes[0].longitude / 1e7 == pytest.approx(8.545594, abs=1e-6)
+    finally:
+        set_interval(g, home, 0)
+
+
+# --- position target frames ---------------------------------------------------------------------
+
+
+def stream_targets(g: Gcs, frame, seconds=0.6, rate_hz=25.0, xyz=(0.0, 0.0, -1.0)):
+    """Send targets at ``rate_hz`` of wall time for ``seconds``, draining the socket meanwhile."""
+    period = 1.0 / rate_hz
+    end = time.monotonic() + seconds
+    next_t = time.monotonic()
+    while time.monotonic() < end:
+        now = time.monotonic()
+        if now >= next_t:
+            g.target(*xyz, frame=frame)
+            next_t += period
+        g.poll(max(0.0, min(next_t - time.monotonic(), 0.02)))
+
+
+def test_global_frame_targets_are_refused_and_body_ned_ones_accepted(gcs):
+    """Whether targets count is seen through the OFFBOARD switch (needs a live stream)."""
+    g = gcs
+    offboard = FlightMode.OFFBOARD
+    stream_targets(g, M.MAV_FRAME_GLOBAL)
+    if not any(m.get_type() == "STATUSTEXT" and "frame" in m.text.lower() for m in g.heard):
+        g.wait_type("STATUSTEXT", lambda m: "frame" in m.text.lower(), timeout_s=1.0)
+    g.set_mode(offboard)
+    assert g.ack(M.MAV_CMD_DO_SET_MODE).result == M.MAV_RESULT_DENIED
+    assert mode_of(g.heartbeat_msg()) is FlightMode.POSCTL
+
+    try:
+        for _ in range(3):
+            g.target(0.0, 0.0, -1.0, frame=M.MAV_FRAME_BODY_NED)
+        stream_targets(g, M.MAV_FRAME_BODY_NED, seconds=0.3)
+        g.target(0.0, 0.0, -1.0, frame=M.MAV_FRAME_BODY_NED)
+        g.set_mode(offboard)
+        assert g.ack(M.MAV_CMD_DO_SET_MODE).result == M.MAV_RESULT_ACCEPTED
+        assert mode_of(g.heartbeat_msg(lambda hb: mode_of(hb) is offboard)) is offboard
+    finally:
+        g.set_mode(FlightMode.POSCTL)
+        assert g.ack(M.MAV_CMD_DO_SET_MODE).result == M.MAV_RESULT_ACCEPTED
+
+
+# --- a whole flight over the link -------------------------------------------------------------
+
+
+def test_full_flight_takeoff_offboard_loss_land_disarm(tmp_path):
+    t_start = time.monotonic()
+    p = start_pair(tmp_path, speed=4.0)
+    g = Gcs(p.gcs_address)
+    try:
+        g.heartbeat()
+        g.heartbeat_msg(timeout_s=5.0)
+        g.wait_type("LOCAL_POSITION_NED")
+        # a hold of 8 s of simulation time (2 s wall) so that a 1 Hz heartbeat surely shows it
+        g.param_set("COM_FAIL_ACT_T", 8.0)
+        assert param_value(g, "COM_FAIL_ACT_T").param_value == 8.0
+
+        g.command_long(M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+        assert g.ack(M.MAV_CMD_COMPONENT_ARM_DISARM).result == M.MAV_RESULT_ACCEPTED
+        g.command_long(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, NAN, NAN, NAN, NAN)
+        assert g.ack(M.MAV_CMD_NAV_TAKEOFF).result == M.MAV_RESULT_ACCEPTED
+
+        # climbs to MIS_TAKEOFF_ALT, then loiters in the air
+        g.wait_type("LOCAL_POSITION_NED", lambda m: abs(m.z + 2.5) < 0.2 and abs(m.vz) < 0.2,
+                    timeout_s=15.0)
+        g.heartbeat_msg(lambda hb: mode_of(hb) is FlightMode.LOITER and armed(hb),
+                        timeout_s=5.0)
+        g.wait_type("EXTENDED_SYS_STATE",
+                    lambda m: m.landed_state == M.MAV_LANDED_STATE_IN_AIR, timeout_s=5.0)
+
+        # offboard: a 25 Hz stream to (1, 1, -3), then the switch
+        target = (1.0, 1.0, -3.0)
+        stream_targets(g, M.MAV_FRAME_LOCAL_NED, seconds=0.3, xyz=target)
+        g.set_mode(FlightMode.OFFBOARD)
+        acked = reached = offboard_seen = None
+        deadline = time.monotonic() + 15.0
+        next_t = time.monotonic()
+        while reached is None or offboard_seen is None:  # heartbeats come at 1 Hz wall time
+            assert time.monotonic() < deadline, (acked, reached, offboard_seen)
+            if time.monotonic() >= next_t:
+                g.target(*target)
+                next_t += 0.04
+            for m in g.poll(0.01):
+                if m.get_type() == "COMMAND_ACK" and m.command == M.MAV_CMD_DO_SET_MODE:
+                    acked = m.result
+                    assert acked == M.MAV_RESULT_ACCEPTED
+                if m.get_type() == "HEARTBEAT" and mode_of(m) is FlightMode.OFFBOARD:
+                    offboard_seen = m
+                if (m.get_type() == "LOCAL_POSITION_NED"
+                        and math.dist((m.x, m.y, m.z), target) < 0.1
+                        and math.hypot(m.vx, m.vy, m.vz) < 0.1):
+                    reached = m
+        assert acked == M.MAV_RESULT_ACCEPTED
+
+        # stop the stream: loss (COM_OF_LOSS_T 1 s), hold (COM_FAIL_ACT_T), then land
+        lost = g.wait_type("STATUSTEXT", lambda m: "offboard" in m.text.lower()
+                           and "lost" in m.text.lower(), timeout_s=5.0)
+        assert "8 s" in lost.text and "AUTO.LAND" in lost.text
+        g.heartbeat_msg(lambda hb: mode_of(hb) is FlightMode.LOITER, timeout_s=3.0)
+        g.heartbeat_msg(lambda hb: mode_of(hb) is FlightMode.LAND, timeout_s=5.0)
+        g.wait_type("EXTENDED_SYS_STATE",
+                    lambda m: m.landed_state == M.MAV_LANDED_STATE_LANDING, timeout_s=3.0)
+        g.heartbeat_msg(lambda hb: not armed(hb), timeout_s=15.0)
+        g.wait_type("EXTENDED_SYS_STATE",
+                    lambda m: m.landed_state == M.MAV_LANDED_STATE_ON_GROUND, timeout_s=3.0)
+        last = g.wait_type("LOCAL_POSITION_NED")
+        assert abs(last.z) < 0.05 and math.hypot(last.x - 1.0, last.y - 1.0) < 0.2
+        texts = [m.text for m in g.heard if m.get_type() == "STATUSTEXT"]
+        assert any("Failsafe" in t and "AUTO.LAND" in t for t in texts), texts
+    finally:
+        g.close()
+        p.stop()
+    wall = time.monotonic() - t_start
+    print(f"full flight over the link: {wall:.1f} s wall")
+    assert wall < 45.0
