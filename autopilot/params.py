@@ -15,7 +15,7 @@ Naming
 ------
 PX4's conventions: at most 16 characters (MAVLink's ``param_id`` field), upper case, a group
 prefix (``SMC_`` for this controller's gains, PX4's own names and defaults for the commander,
-takeoff/land, geofence and identity parameters, so that QGroundControl and MAVSDK find what they
+takeoff/land, failsafe and identity parameters, so that QGroundControl and MAVSDK find what they
 look for: ``MIS_TAKEOFF_ALT``, ``COM_DISARM_LAND``, ``MAV_SYS_ID``, ``SYS_AUTOSTART`` ...).
 The SMC_* defaults come from the scenario's controller, so an untouched table flies the
 scenario exactly.
@@ -224,12 +224,6 @@ def build_table(controller: ControllerConfig, system_id: int) -> tuple[ParamSpec
              choices={0: "Position", 4: "Land", 5: "Hold"}),
         _float("COM_FAIL_ACT_T", 5.0, 0.0, 25.0, "s",
                "Hold position this long after a failsafe triggers before taking its action"),
-        _float("GF_MAX_HOR_DIST", 0.0, 0.0, 10000.0, "m",
-               "Geofence: maximum horizontal distance from home; 0 disables"),
-        _float("GF_MAX_VER_DIST", 0.0, 0.0, 10000.0, "m",
-               "Geofence: maximum height above home; 0 disables"),
-        _float("NAV_ACC_RAD", 0.5, 0.05, 200.0, "m",
-               "Acceptance radius: a position target counts as reached within this distance"),
         # --- Identity (what QGroundControl and MAVSDK read to recognise a PX4 multicopter)
         _int("MAV_SYS_ID", system_id, 1, 255, "MAVLink system id of this vehicle",
              read_only=True),

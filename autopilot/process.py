@@ -354,7 +354,24 @@ def build_parser() -> argparse.ArgumentParser:
                    help="telemetry log path (default DATA_DIR/logs/<UTC time>.tlog)")
     p.add_argument("--no-log", action="store_true", help="write no telemetry log")
     p.add_argument("--samples", metavar="PATH.npz", help="write per-step controller samples")
+    p.add_argument("--list-params", action="store_true",
+                   help="print the parameter table (name, type, default, range, unit, "
+                        "description) for the scenario as Markdown, and exit")
     return p
+
+
+def params_markdown(table) -> str:
+    """The parameter table as a Markdown table (``autopilot --list-params``)."""
+    rows = ["| name | type | default | min | max | unit | description |",
+            "|---|---|---|---|---|---|---|"]
+    for spec in table:
+        kind = spec.kind + (", read-only" if spec.read_only else "")
+        text = spec.description
+        if spec.choices:
+            text += " (" + ", ".join(f"{k} {v}" for k, v in spec.choices.items()) + ")"
+        rows.append(f"| `{spec.name}` | {kind} | {spec.default:g} | {spec.min:g} | "
+                    f"{spec.max:g} | {spec.unit} | {text} |")
+    return "\n".join(rows)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -362,6 +379,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         scenario = load_scenario(args.scenario)
         i = args.instance
+        if args.list_params:
+            print(params_markdown(build_table(scenario.controller, i + 1)))
+            return 0
         sim = parse_address(args.sim) if args.sim else ("127.0.0.1", SIM_PORT_BASE + i)
         gcs_port = GCS_LOCAL_PORT_BASE + i if args.gcs_port is None else args.gcs_port
         api_port = API_LOCAL_PORT_BASE + i if args.api_port is None else args.api_port

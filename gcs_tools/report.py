@@ -755,6 +755,10 @@ def register(subparsers) -> None:
     sets ``func`` (``args.func(args) -> int``)."""
     rec = subparsers.add_parser("record", help="record the vehicle's telemetry to a .tlog",
                                 description=RECORD_HELP,
+                                epilog="examples:\n"
+                                       "  gcs record flight.tlog                  # until Ctrl-C\n"
+                                       "  gcs record flight.tlog --duration 30 --instance 1\n"
+                                       "  gcs record f.tlog --master udpout:127.0.0.1:18570",
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     rec.add_argument("file", metavar="FILE.tlog", help="the log to write (replaced if present)")
     rec.add_argument("--master", help="udpin:HOST:PORT (listen) or udpout:HOST:PORT (call the "
@@ -768,6 +772,10 @@ def register(subparsers) -> None:
 
     rep = subparsers.add_parser("report", help="draw a .tlog's figures and the seed's claims",
                                 description=REPORT_HELP,
+                                epilog="examples:\n"
+                                       "  gcs report flight.tlog --out report/   # OFFBOARD part\n"
+                                       "  gcs report flight.tlog --out all/ --window all\n"
+                                       "  gcs report flight.tlog --out w/ --window 12:32",
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     rep.add_argument("file", metavar="FILE.tlog", help="the log to read")
     rep.add_argument("--out", required=True, metavar="DIR",

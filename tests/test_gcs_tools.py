@@ -32,7 +32,8 @@ INT32 = mavlink2.MAV_PARAM_TYPE_INT32
 REAL32 = mavlink2.MAV_PARAM_TYPE_REAL32
 
 SUBCOMMANDS = [["watch"], ["arm"], ["disarm"], ["mode"], ["takeoff"], ["land"], ["param"],
-               ["param", "list"], ["param", "get"], ["param", "set"], ["lissajous"]]
+               ["param", "list"], ["param", "get"], ["param", "set"], ["lissajous"],
+               ["record"], ["report"]]
 
 
 def start_pair(data_dir) -> Pair:
@@ -98,8 +99,10 @@ def test_every_subcommand_has_help_with_examples(sub):
     out = gcs(*sub, "--help", timeout_s=60)
     assert out.returncode == 0, explain(out)
     assert "examples:" in out.stdout
-    if sub != ["param"]:
+    if sub not in (["param"], ["record"], ["report"]):
         assert "--master" in out.stdout and "--timeout" in out.stdout
+    if sub == ["record"]:
+        assert "--master" in out.stdout and "--duration" in out.stdout
 
 
 def test_top_level_help_lists_the_subcommands():
@@ -401,3 +404,22 @@ def test_param_set_of_a_gain_changes_the_flight_and_a_refused_set_does_not(tmp_p
         assert detuned > 10 * tuned, (tuned, detuned)
     finally:
         p.stop()
+
+
+def test_record_then_report_as_a_user_runs_them(tmp_path):
+    """`gcs record` a flight (as its own process, udpout to the autopilot), then `gcs report`
+    it: the seed's pictures and claims from the recorded telemetry."""
+    p = Pair("seed", speed=2.0, plant_port=0, gcs_port=0, gcs_remote="none",
+             data_dir=str(tmp_path / "data"), autopilot_extra=["--no-log", "--onboard-trajectory"],
+             echo=False)
+    try:
+        log = tmp_path / "flight.tlog"
+        rec = gcs("record", str(log), "--master", master(p), "--duration", "4")
+        assert rec.returncode == 0 and "recorded" in rec.stdout, explain(rec)
+    finally:
+        p.stop()
+    out = gcs("report", str(log), "--out", str(tmp_path / "report"), "--window", "all")
+    assert out.returncode == 0, explain(out)
+    assert "| `max_pos_err_after_3s_m` |" in out.stdout
+    for name in ("path_3d", "tracking_error", "attitude_error", "inputs"):
+        assert (tmp_path / "report" / f"{name}.png").read_bytes()[:4] == b"\x89PNG"

@@ -17,7 +17,7 @@ SMC_NAMES = ["SMC_K1", "SMC_K2", "SMC_RHO1", "SMC_EPS1", "SMC_LAM_X", "SMC_LAM_Y
              "SMC_ATT_LAW", "SMC_RATE_FF"]
 OTHER_NAMES = ["MIS_TAKEOFF_ALT", "MPC_TKO_SPEED", "MPC_LAND_SPEED", "COM_DISARM_LAND",
                "COM_DISARM_PRFLT", "COM_OF_LOSS_T", "COM_OBL_RC_ACT", "COM_FAIL_ACT_T",
-               "GF_MAX_HOR_DIST", "GF_MAX_VER_DIST", "MAV_SYS_ID", "MAV_COMP_ID",
+               "MAV_SYS_ID", "MAV_COMP_ID",
                "SYS_AUTOSTART", "MAV_TYPE", "COM_RC_IN_MODE", "SYS_HITL"]
 
 
@@ -88,8 +88,7 @@ def test_every_builtin_scenario_round_trips(name):
 def test_px4_and_identity_defaults(params):
     expected = {"MIS_TAKEOFF_ALT": 2.5, "MPC_TKO_SPEED": 1.5, "MPC_LAND_SPEED": 0.7,
                 "COM_DISARM_LAND": 2.0, "COM_DISARM_PRFLT": 10.0, "COM_OF_LOSS_T": 1.0,
-                "COM_OBL_RC_ACT": 4, "COM_FAIL_ACT_T": 5.0, "GF_MAX_HOR_DIST": 0.0,
-                "GF_MAX_VER_DIST": 0.0, "MAV_SYS_ID": 1, "MAV_COMP_ID": 1,
+                "COM_OBL_RC_ACT": 4, "COM_FAIL_ACT_T": 5.0, "MAV_SYS_ID": 1, "MAV_COMP_ID": 1,
                 "SYS_AUTOSTART": 4001, "MAV_TYPE": 2, "COM_RC_IN_MODE": 4, "SYS_HITL": 0}
     assert {n: params.get(n) for n in expected} == expected
     for name in ("MAV_SYS_ID", "MAV_COMP_ID", "SYS_AUTOSTART", "MAV_TYPE", "SYS_HITL"):
