@@ -530,6 +530,21 @@ def _no_data(ax, what: str) -> None:
             transform=ax.transAxes)
 
 
+def _plot_series(ax, series: dict, key: str, message: str, labels: list[str],
+                 color: str | None = None) -> None:
+    """One panel: the series ``key`` (scalar or (N,3)) with ``labels``, or a note that the log
+    lacks ``message``; grid on."""
+    if key in series:
+        t, values = series[key]
+        columns = values.reshape(len(values), -1)
+        for i, label in enumerate(labels):
+            ax.plot(t, columns[:, i], lw=1.0, label=label, color=color)
+        ax.legend()
+    else:
+        _no_data(ax, message)
+    ax.grid(True, alpha=0.3)
+
+
 def write_report(log: FlightLog, out_dir: str | os.PathLike, title: str = "") -> list[Path]:
     """Write path_3d.png, tracking_error.png, attitude_error.png, inputs.png and claims.md
     into ``out_dir`` (created); return their paths. Needs matplotlib (RuntimeError if absent)."""
@@ -580,48 +595,24 @@ def write_report(log: FlightLog, out_dir: str | os.PathLike, title: str = "") ->
     # attitude error
     series = _present_series(log)
     fig = Figure(figsize=(8, 6))
-    ax1, ax2 = fig.add_subplot(2, 1, 1), fig.add_subplot(2, 1, 2, sharex=None)
-    if "eta_e" in series:
-        t, eta = series["eta_e"]
-        for i, axis in enumerate("xyz"):
-            ax1.plot(t, eta[:, i], lw=1.0, label=f"η_e,{axis}")
-        ax1.legend()
-    else:
-        _no_data(ax1, "SMC_ETA_E")
+    ax1, ax2 = fig.add_subplot(2, 1, 1), fig.add_subplot(2, 1, 2)
+    _plot_series(ax1, series, "eta_e", "SMC_ETA_E", [f"η_e,{a}" for a in "xyz"])
     ax1.set_ylabel("η_e (vector part)")
     ax1.set_title("Attitude error quaternion" + suffix)
-    if "q_e" in series:
-        ax2.plot(*series["q_e"], lw=1.0, color="C3", label="q_e")
-        ax2.legend()
-    else:
-        _no_data(ax2, "SMC_QE")
+    _plot_series(ax2, series, "q_e", "SMC_QE", ["q_e"], color="C3")
     ax2.set_ylabel("q_e (scalar part)")
     ax2.set_xlabel("vehicle time (s)")
-    for ax in (ax1, ax2):
-        ax.grid(True, alpha=0.3)
     save(fig, "attitude_error.png")
 
     # inputs
     fig = Figure(figsize=(8, 6))
     ax1, ax2 = fig.add_subplot(2, 1, 1), fig.add_subplot(2, 1, 2)
-    if "u1_N" in series:
-        ax1.plot(*series["u1_N"], lw=1.0, label="u1")
-        ax1.legend()
-    else:
-        _no_data(ax1, "SMC_U1")
+    _plot_series(ax1, series, "u1_N", "SMC_U1", ["u1"])
     ax1.set_ylabel("u1 thrust (N)")
     ax1.set_title("Control inputs" + suffix)
-    if "tau_Nm" in series:
-        t, tau = series["tau_Nm"]
-        for i, axis in enumerate("xyz"):
-            ax2.plot(t, tau[:, i], lw=1.0, label=f"τ_{axis}")
-        ax2.legend()
-    else:
-        _no_data(ax2, "SMC_TAU")
+    _plot_series(ax2, series, "tau_Nm", "SMC_TAU", [f"τ_{a}" for a in "xyz"])
     ax2.set_ylabel("τ body FRD (N·m)")
     ax2.set_xlabel("vehicle time (s)")
-    for ax in (ax1, ax2):
-        ax.grid(True, alpha=0.3)
     save(fig, "inputs.png")
 
     claims = out / "claims.md"
