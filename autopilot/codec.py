@@ -19,6 +19,8 @@ Decoders take messages returned by ``Codec.parse`` and return plain tuples of fl
 from __future__ import annotations
 
 import math
+import operator
+import struct
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -56,8 +58,155 @@ HIL_SENSOR_ACCEL_GYRO = (mavlink2.HIL_SENSOR_UPDATED_XACC | mavlink2.HIL_SENSOR_
                          | mavlink2.HIL_SENSOR_UPDATED_YGYRO | mavlink2.HIL_SENSOR_UPDATED_ZGYRO)
 
 HIL_ACTUATOR_CHANNELS = 16
+_ODOMETRY = mavlink2.MAVLink_odometry_message
+_HIL_SENSOR = mavlink2.MAVLink_hil_sensor_message
+_HIL_ACTUATOR_CONTROLS = mavlink2.MAVLink_hil_actuator_controls_message
+_LOCAL_POSITION_NED = mavlink2.MAVLink_local_position_ned_message
+_ATTITUDE_QUATERNION = mavlink2.MAVLink_attitude_quaternion_message
+_POSITION_TARGET_LOCAL_NED = mavlink2.MAVLink_position_target_local_ned_message
+_DEBUG_VECT = mavlink2.MAVLink_debug_vect_message
+_NAMED_VALUE_FLOAT = mavlink2.MAVLink_named_value_float_message
 _NAN = math.nan
 _UNKNOWN_COVARIANCE = (_NAN,) + (0.0,) * 20  # ODOMETRY: NaN first element = unknown
+
+
+# --- the fast path's framing ---------------------------------------------------------------------
+# pymavlink's parser walks a datagram through per-byte-state Python code and its encoder builds a
+# message object per frame; at 500 Hz each way that is a good part of a lockstep step. The fast
+# path below frames, checks and unpacks exactly as pymavlink does (same CRC, same field order,
+# same objects) for the plain case, and hands anything else to pymavlink (see ``Codec.parse``).
+
+_V2_HEADER = struct.Struct("<BBBBBBBHB")  # magic, len, incompat, compat, seq, sys, comp, id
+_V2_HEADER_LEN = 10
+_CRC_LEN = 2
+_CRC = struct.Struct("<H")
+
+
+def _mcrf4xx_table() -> tuple[int, ...]:
+    table = []
+    for byte in range(256):
+        crc = byte
+        for _ in range(8):
+            crc = (crc >> 1) ^ 0x8408 if crc & 1 else crc >> 1
+        table.append(crc)
+    return tuple(table)
+
+
+_MCRF4XX_TABLE = _mcrf4xx_table()
+
+
+def _mcrf4xx_python(data: bytes, crc: int = 0xFFFF) -> int:
+    """CRC-16/MCRF4XX (MAVLink's x25 checksum), table driven."""
+    table = _MCRF4XX_TABLE
+    for b in data:
+        crc = (crc >> 8) ^ table[(crc ^ b) & 0xFF]
+    return crc
+
+
+try:  # the C implementation pymavlink itself uses when it is installed
+    from fastcrc import crc16 as _fastcrc16
+    _mcrf4xx = _fastcrc16.mcrf4xx
+except Exception:  # noqa: BLE001 - optional accelerator
+    _mcrf4xx = _mcrf4xx_python
+
+
+def frame_crc(data: bytes, crc_extra: int) -> int:
+    """A MAVLink frame's checksum: CRC-16/MCRF4XX over ``data`` (the frame after its magic byte,
+    up to its CRC), then the message's CRC_EXTRA byte."""
+    return _mcrf4xx(bytes((crc_extra,)), _mcrf4xx(data, 0xFFFF))
+
+
+class _Layout:
+    """How pymavlink's ``MAVLink.decode`` turns one message type's payload into its fields:
+    the unpacked tuple's item (an int) or items (a slice: an array, as a list) per field, in
+    ``fieldnames`` order, NUL-terminated strings stripped."""
+
+    __slots__ = ("type", "crc_extra_byte", "unpacker", "size", "pick", "arrays", "strings")
+
+    def __init__(self, msgtype) -> None:
+        self.type = msgtype
+        self.crc_extra_byte = bytes((msgtype.crc_extra,))
+        self.unpacker = msgtype.unpacker
+        self.size = msgtype.unpacker.size
+        lengths = msgtype.lengths
+        sample = msgtype.unpacker.unpack(bytes(self.size))  # the item types of the format
+        if sum(lengths) == len(lengths):  # no arrays: field i is t[orders[i]]
+            picks = list(msgtype.orders)
+        else:  # decode's tip and length per field; a char array is one bytes item
+            picks = []
+            for order in msgtype.orders:
+                tip, length = sum(lengths[:order]), lengths[order]
+                single = length == 1 or isinstance(sample[tip], bytes)
+                picks.append(tip if single else slice(tip, tip + length))
+        # the fields as a tuple in one C call; arrays (tuples from their slice) become lists
+        self.pick = (operator.itemgetter(*picks) if len(picks) > 1
+                     else lambda t, k=picks[0]: (t[k],))
+        self.arrays = tuple(i for i, p in enumerate(picks) if isinstance(p, slice))
+        self.strings = any(isinstance(x, bytes) for x in sample)
+
+    def fields(self, payload: bytes) -> list:
+        """The constructor arguments, as pymavlink's decode builds them (may raise)."""
+        out = list(self.pick(self.unpacker.unpack(payload)))
+        for i in self.arrays:
+            out[i] = list(out[i])
+        if self.strings:
+            out = [x.rstrip(b"\x00") if isinstance(x, bytes) else x for x in out]
+        return out
+
+
+_LAYOUTS: dict[int, _Layout | None] = {}
+
+
+def _layout(msg_id: int) -> _Layout | None:
+    if msg_id not in _LAYOUTS:
+        msgtype = mavlink2.mavlink_map.get(msg_id)
+        _LAYOUTS[msg_id] = None if msgtype is None else _Layout(msgtype)
+    return _LAYOUTS[msg_id]
+
+
+def parse_fast(data: bytes) -> list[mavlink2.MAVLink_message] | None:
+    """The messages of a datagram made only of intact, unsigned MAVLink 2 frames of known
+    messages, decoded exactly as pymavlink decodes them; None for anything else (garbage,
+    MAVLink 1, a signed or flagged frame, an unknown id, a bad CRC, a truncated frame, an empty
+    datagram): ``Codec.parse`` then gives the whole datagram to pymavlink."""
+    n = len(data)
+    i = 0
+    out = []
+    layouts = _LAYOUTS
+    crc16 = _mcrf4xx
+    while i < n:
+        if n - i < _V2_HEADER_LEN + _CRC_LEN or data[i] != mavlink2.PROTOCOL_MARKER_V2:
+            return None
+        magic, mlen, incompat, compat, seq, sys_id, comp_id, id_low, id_high = \
+            _V2_HEADER.unpack_from(data, i)
+        end = i + _V2_HEADER_LEN + mlen + _CRC_LEN
+        if incompat != 0 or end > n:
+            return None
+        msg_id = id_low | id_high << 16
+        layout = layouts.get(msg_id) or _layout(msg_id)
+        if layout is None:
+            return None
+        crc = data[end - 2] | data[end - 1] << 8
+        if crc16(layout.crc_extra_byte, crc16(data[i + 1:end - 2], 0xFFFF)) != crc:
+            return None  # (frame_crc, inlined)
+        payload = data[i + _V2_HEADER_LEN:end - 2]
+        size = layout.size
+        if len(payload) < size:  # MAVLink 2 trims trailing zero bytes: restore them
+            payload += bytes(size - len(payload))
+        try:
+            msg = layout.type(*layout.fields(payload[:size]))
+        except Exception:  # noqa: BLE001 - pymavlink's decode calls this a bad frame
+            return None
+        msgbuf = bytearray(data[i:end])
+        msg._signed = False
+        msg._msgbuf = msgbuf
+        msg._payload = msgbuf[6:-2]  # sic: what pymavlink's decode stores
+        msg._crc = crc
+        msg._header = mavlink2.MAVLink_header(msg_id, incompat, compat, mlen, seq, sys_id,
+                                              comp_id)
+        out.append(msg)
+        i = end
+    return out or None
 
 
 def xyzw_to_wxyz(q: Sequence[float]) -> tuple[float, float, float, float]:
@@ -113,6 +262,23 @@ class Codec:
         self._mav.seq = (self._mav.seq + 1) % 256
         return bytes(frame)
 
+    def _pack_payload(self, msgtype, payload: bytes) -> bytes:
+        """Frame ``payload`` (``msgtype.unpacker.pack`` of the fields in wire order) as
+        ``msg.pack`` and ``_pack`` do: trailing zeros trimmed (one byte kept), header with this
+        endpoint's ids and sequence number, CRC with the message's CRC_EXTRA. Unsigned only
+        (callers check ``_plain``)."""
+        mav = self._mav
+        plen = len(payload.rstrip(b"\x00")) or min(1, len(payload))
+        msg_id = msgtype.id
+        frame = _V2_HEADER.pack(mavlink2.PROTOCOL_MARKER_V2, plen, 0, 0, mav.seq, mav.srcSystem,
+                                mav.srcComponent, msg_id & 0xFFFF, msg_id >> 16) + payload[:plen]
+        mav.seq = (mav.seq + 1) % 256
+        return frame + _CRC.pack(frame_crc(frame[1:], msgtype.crc_extra))
+
+    def _plain(self) -> bool:
+        """Frames go out unsigned (the fast encoders apply)."""
+        return not self._mav.signing.sign_outgoing
+
     def parse(self, data: bytes) -> list[mavlink2.MAVLink_message]:
         """The valid MAVLink 2 messages of one datagram, in order. Never raises.
 
@@ -120,11 +286,25 @@ class Codec:
         discarded (counted as an error), so they cannot corrupt the next datagram. Bad data
         (garbage, bad CRC, unknown message id) and MAVLink 1 frames are counted in ``rx_errors``
         and dropped.
+
+        A datagram of intact, unsigned frames of known messages (every datagram of a healthy
+        link) takes ``parse_fast``; any other goes whole through pymavlink's parser, so what is
+        returned and counted is pymavlink's in every case.
         """
+        data = bytes(data)
+        try:
+            fast = parse_fast(data)
+        except Exception:  # noqa: BLE001 - never trust the fast path with the odd case
+            fast = None
+        if fast is not None:
+            return fast
+        return self._parse_slow(data)
+
+    def _parse_slow(self, data: bytes) -> list[mavlink2.MAVLink_message]:
         p = self._parser
         out: list[mavlink2.MAVLink_message] = []
         try:
-            for msg in p.parse_buffer(bytes(data)) or ():
+            for msg in p.parse_buffer(data) or ():
                 if msg.get_type() == "BAD_DATA":
                     self.rx_errors += 1
                 elif msg.get_msgbuf()[0] != mavlink2.PROTOCOL_MARKER_V2:
@@ -170,6 +350,14 @@ class Codec:
         reset_counter 0, estimator MAV_ESTIMATOR_TYPE_NAIVE (ground truth), quality 100.
         """
         p, v, w = state.position_m, state.velocity_m_s, state.body_rate_rad_s
+        if self._plain():
+            # the same fields as below, packed in wire order: bytes identical to pymavlink's
+            q = xyzw_to_wxyz(state.attitude)
+            return self._pack_payload(_ODOMETRY, _ODOMETRY.unpacker.pack(
+                int(time_usec), float(p[0]), float(p[1]), float(p[2]), *q,
+                float(v[0]), float(v[1]), float(v[2]), float(w[0]), float(w[1]), float(w[2]),
+                *_UNKNOWN_COVARIANCE, *_UNKNOWN_COVARIANCE, mavlink2.MAV_FRAME_LOCAL_NED,
+                mavlink2.MAV_FRAME_LOCAL_NED, 0, mavlink2.MAV_ESTIMATOR_TYPE_NAIVE, 100))
         return self._pack(self._mav.odometry_encode(
             int(time_usec), mavlink2.MAV_FRAME_LOCAL_NED, mavlink2.MAV_FRAME_LOCAL_NED,
             float(p[0]), float(p[1]), float(p[2]), xyzw_to_wxyz(state.attitude),
@@ -206,6 +394,12 @@ class Codec:
         """HIL_SENSOR (#107): accel (m/s², FRD) and gyro (rad/s, FRD); mag, pressure and
         temperature fields are zero and not flagged (fields_updated = accel and gyro bits)."""
         a, w = specific_force_m_s2, body_rate_rad_s
+        if self._plain():
+            # the same fields as below, packed in wire order: bytes identical to pymavlink's
+            return self._pack_payload(_HIL_SENSOR, _HIL_SENSOR.unpacker.pack(
+                int(time_usec), float(a[0]), float(a[1]), float(a[2]),
+                float(w[0]), float(w[1]), float(w[2]), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+                HIL_SENSOR_ACCEL_GYRO, sensor_id))
         return self._pack(self._mav.hil_sensor_encode(
             int(time_usec), float(a[0]), float(a[1]), float(a[2]),
             float(w[0]), float(w[1]), float(w[2]), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
@@ -230,6 +424,10 @@ class Codec:
         padded = [float(c) for c in controls] + [0.0] * (HIL_ACTUATOR_CHANNELS - len(controls))
         mode = mavlink2.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0
         flags = mavlink2.HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP if lockstep else 0
+        if self._plain():
+            # the same fields as below, packed in wire order: bytes identical to pymavlink's
+            return self._pack_payload(_HIL_ACTUATOR_CONTROLS, _HIL_ACTUATOR_CONTROLS.unpacker.pack(
+                int(time_usec), flags, *padded, mode))
         return self._pack(self._mav.hil_actuator_controls_encode(int(time_usec), padded, mode,
                                                                  flags))
 
@@ -237,7 +435,7 @@ class Codec:
     def decode_actuators(msg) -> tuple[int, tuple[float, ...], bool]:
         """HIL_ACTUATOR_CONTROLS -> (time_usec, the 16 controls, armed)."""
         armed = bool(msg.mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
-        return msg.time_usec, tuple(float(c) for c in msg.controls), armed
+        return msg.time_usec, tuple(map(float, msg.controls)), armed
 
     # --- position targets ------------------------------------------------------------------------
 
@@ -278,6 +476,11 @@ class Codec:
         """POSITION_TARGET_LOCAL_NED (#85), telemetry of the setpoint being tracked. type_mask as
         in ``encode_set_position_target_local_ned``."""
         mask = self.type_mask_of(setpoint) if type_mask is None else type_mask
+        if self._plain():  # a 50 Hz stream: the fields below, packed in wire order
+            return self._pack_payload(_POSITION_TARGET_LOCAL_NED,
+                                      _POSITION_TARGET_LOCAL_NED.unpacker.pack(
+                                          int(time_boot_ms), *self._target_fields(setpoint),
+                                          mask, coordinate_frame))
         return self._pack(self._mav.position_target_local_ned_encode(
             int(time_boot_ms), coordinate_frame, mask, *self._target_fields(setpoint)))
 
@@ -308,6 +511,9 @@ class Codec:
     def encode_local_position_ned(self, time_boot_ms: int, position_m: Sequence[float],
                                   velocity_m_s: Sequence[float]) -> bytes:
         """LOCAL_POSITION_NED (#32): position (3,) m and velocity (3,) m/s, NED."""
+        if self._plain():  # a 50 Hz stream: the fields below, packed in wire order
+            return self._pack_payload(_LOCAL_POSITION_NED, _LOCAL_POSITION_NED.unpacker.pack(
+                int(time_boot_ms), *_vec3(position_m), *_vec3(velocity_m_s)))
         return self._pack(self._mav.local_position_ned_encode(
             int(time_boot_ms), *_vec3(position_m), *_vec3(velocity_m_s)))
 
@@ -321,6 +527,10 @@ class Codec:
                                    body_rate_rad_s: Sequence[float]) -> bytes:
         """ATTITUDE_QUATERNION (#31): attitude (x, y, z, w) body FRD -> NED sent as q1..q4 =
         (w, x, y, z); body rate (3,) rad/s FRD; repr_offset_q zero (no display offset)."""
+        if self._plain():  # a 50 Hz stream: the fields below, packed in wire order
+            return self._pack_payload(_ATTITUDE_QUATERNION, _ATTITUDE_QUATERNION.unpacker.pack(
+                int(time_boot_ms), *xyzw_to_wxyz(attitude), *_vec3(body_rate_rad_s),
+                0.0, 0.0, 0.0, 0.0))
         return self._pack(self._mav.attitude_quaternion_encode(
             int(time_boot_ms), *xyzw_to_wxyz(attitude), *_vec3(body_rate_rad_s)))
 
@@ -467,11 +677,17 @@ class Codec:
 
     def encode_debug_vect(self, name: str, time_usec: int, v: Sequence[float]) -> bytes:
         """DEBUG_VECT (#250): a named (≤ 10 characters) 3-vector at simulation time (µs)."""
+        if self._plain():  # a 50 Hz stream: the fields below, packed in wire order
+            return self._pack_payload(_DEBUG_VECT, _DEBUG_VECT.unpacker.pack(
+                int(time_usec), *_vec3(v), name.encode("ascii")))
         return self._pack(self._mav.debug_vect_encode(name.encode("ascii"), int(time_usec),
                                                       *_vec3(v)))
 
     def encode_named_value_float(self, name: str, time_boot_ms: int, value: float) -> bytes:
         """NAMED_VALUE_FLOAT (#251): a named (≤ 10 characters) scalar at simulation time."""
+        if self._plain():  # a 50 Hz stream: the fields below, packed in wire order
+            return self._pack_payload(_NAMED_VALUE_FLOAT, _NAMED_VALUE_FLOAT.unpacker.pack(
+                int(time_boot_ms), float(value), name.encode("ascii")))
         return self._pack(self._mav.named_value_float_encode(int(time_boot_ms),
                                                              name.encode("ascii"), float(value)))
 

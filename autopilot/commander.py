@@ -230,12 +230,18 @@ class Commander:
             # What the current mode flies now: a failsafe switch brakes from it, at this very
             # time (a setpoint one step old is v·T away: millimetres the boundary layer's gain
             # turns into a torque spike).
-            self._last_setpoint = self._setpoint(now_s, state)
+            mode = self.mode
+            current = self._last_setpoint = self._setpoint(now_s, state)
             self._offboard_failsafe(now_s)
         if not self.armed:
             self._last_setpoint = None
             return None
-        setpoint = self._setpoint(now_s, state)
+        if mode is FlightMode.OFFBOARD and self.mode is mode:
+            # Still OFFBOARD: a second call would give the same values (a function of now_s
+            # once the first call has activated the targets now due), so keep the first.
+            setpoint = current
+        else:
+            setpoint = self._setpoint(now_s, state)
         self._last_setpoint = setpoint
         return setpoint
 

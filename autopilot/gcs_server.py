@@ -109,9 +109,20 @@ class Link:
     defaults: dict[int, int] = field(default_factory=dict)
     heard: dict[Address, float] = field(default_factory=dict)
     fixed: tuple[Address, ...] = ()
+    _schedule: tuple[dict[int, int], int] | None = field(default=None, init=False, repr=False,
+                                                          compare=False)
 
     def __post_init__(self) -> None:
         self.fixed = tuple(self.peers)
+
+    def tick_step(self) -> int:
+        """The gcd of the stream periods (ticks; 0: nothing streams): no stream is due at a
+        tick it does not divide. Recomputed whenever ``periods`` changes."""
+        schedule = self._schedule
+        if schedule is None or schedule[0] != self.periods:
+            step = math.gcd(*(p for p in self.periods.values() if p > 0))
+            schedule = self._schedule = (dict(self.periods), step)
+        return schedule[1]
 
     def add_peer(self, addr: Address, now_s: float) -> bool:
         """Note that ``addr`` talked at wall time ``now_s``; True when it is new."""
@@ -254,6 +265,9 @@ class GroundStationServer:
         self.now_s = stamp_usec / 1e6
         cache: dict[int, bytes] = {}
         for link in self.links:
+            step = link.tick_step()
+            if step == 0 or tick % step:
+                continue  # nothing due on this link (most ticks: telemetry is slower)
             data = []
             for msg_id, period in link.periods.items():
                 if period <= 0 or tick % period or (only is not None and msg_id not in only):

@@ -47,7 +47,10 @@ class Mixer:
         self._rows = tuple(tuple(float(x) for x in row) for row in inverse)
 
     def mix(self, thrust_N: float, torque_Nm: Vec3) -> tuple[float, float, float, float]:
-        w = (thrust_N, torque_Nm[0], torque_Nm[1], torque_Nm[2])
-        r = self._rows
-        return tuple(r[i][0] * w[0] + r[i][1] * w[1] + r[i][2] * w[2] + r[i][3] * w[3]
-                     for i in range(ROTOR_COUNT))  # type: ignore[return-value]
+        tx, ty, tz = torque_Nm[0], torque_Nm[1], torque_Nm[2]
+        r0, r1, r2, r3 = self._rows
+        # M⁻¹ (u1, τ), row by row (written out for speed; same sums in the same order)
+        return (r0[0] * thrust_N + r0[1] * tx + r0[2] * ty + r0[3] * tz,
+                r1[0] * thrust_N + r1[1] * tx + r1[2] * ty + r1[3] * tz,
+                r2[0] * thrust_N + r2[1] * tx + r2[2] * ty + r2[3] * tz,
+                r3[0] * thrust_N + r3[1] * tx + r3[2] * ty + r3[3] * tz)

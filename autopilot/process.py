@@ -42,6 +42,7 @@ from pathlib import Path
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
+from autopilot import timing
 from autopilot.codec import PX4_SITL_HOME, Codec
 from autopilot.commander import Commander
 from autopilot.control.cascade import Cascade
@@ -79,7 +80,7 @@ def default_data_dir(instance: int) -> Path:
 class AutopilotProcess:
     def __init__(self, scenario, instance: int, sim_address, gcs_bind, gcs_remote, api_bind,
                  api_remote, telemetry_hz: int, onboard_trajectory: bool, hold_for_target: bool,
-                 data_dir: Path, log_path: Path | None) -> None:
+                 data_dir: Path, log_path: Path | None, timing_enabled: bool = False) -> None:
         self.scenario = scenario
         self.system_id = instance + 1
         self.codec = Codec(self.system_id, COMPONENT_ID)
@@ -126,6 +127,16 @@ class AutopilotProcess:
         self.now_s = 0.0
         self.stop_requested = False
         self.samples: list[tuple] = []
+        # --timing: wall-clock stamps per step (autopilot.timing); None when off
+        self.timing = None
+        self._rx_ns = 0
+        if timing_enabled:
+            self.timing = timing.TimingRecorder(
+                ("tick", "state_received_ns", "actuator_sent_ns"),
+                attitude_hz=self.attitude_hz, position_hz=scenario.controller.position_hz)
+            self._t_tick = self.timing.append("tick")
+            self._t_received = self.timing.append("state_received_ns")
+            self._t_sent = self.timing.append("actuator_sent_ns")
 
     def plant_link_ok(self) -> bool:
         return self.last_state_wall is not None and not self.plant_link_lost
@@ -217,6 +228,10 @@ class AutopilotProcess:
                                  *setpoint.position_m))
         self.was_flying = setpoint is not None
         reply = self.codec.encode_actuators(stamp, controls, cmd.armed, lockstep=True)
+        if self.timing is not None:  # --timing
+            self._t_sent(timing.now_ns())
+            self._t_received(self._rx_ns)
+            self._t_tick(tick)
         self.sim.send(reply, self.sim_address)
         self.last_stamp_usec = stamp
         self.last_reply = reply
@@ -272,6 +287,8 @@ class AutopilotProcess:
     def drain_sim(self) -> None:
         got = self.sim.recv()
         while got is not None:
+            if self.timing is not None:  # --timing
+                self._rx_ns = timing.now_ns()
             self.last_state_wall = time.monotonic()
             for msg in self.codec.parse(got[0]):
                 if msg.get_msgId() == MSG_ODOMETRY:
@@ -354,6 +371,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="telemetry log path (default DATA_DIR/logs/<UTC time>.tlog)")
     p.add_argument("--no-log", action="store_true", help="write no telemetry log")
     p.add_argument("--samples", metavar="PATH.npz", help="write per-step controller samples")
+    p.add_argument("--timing", metavar="PATH.npz",
+                   help="write wall-clock stamps per step here (state received, actuator "
+                        "sent; autopilot.timing)")
     p.add_argument("--list-params", action="store_true",
                    help="print the parameter table (name, type, default, range, unit, "
                         "description) for the scenario as Markdown, and exit")
@@ -395,7 +415,7 @@ def main(argv: list[str] | None = None) -> int:
                                 (args.gcs_bind, api_port),
                                 _remote(args.api_remote, API_REMOTE_PORT_BASE, i),
                                 args.telemetry_hz, args.onboard_trajectory, args.hold_for_target,
-                                data_dir, log_path)
+                                data_dir, log_path, timing_enabled=bool(args.timing))
     except (ValueError, FileNotFoundError, OSError) as exc:
         print(f"autopilot: error: {exc}", file=sys.stderr)
         return 2
@@ -407,6 +427,8 @@ def main(argv: list[str] | None = None) -> int:
     status = proc.run()
     if args.samples:
         proc.write_samples(args.samples)
+    if args.timing:
+        proc.timing.save(args.timing)
     print(f"autopilot: stopped at t = {proc.now_s:.3f} s", flush=True)
     return status
 

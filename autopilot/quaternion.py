@@ -86,20 +86,25 @@ def rotation_matrix_printed(a: Quat) -> Mat3:
 def rotate(a: Quat, v: Vec3) -> Vec3:
     """R(Q) v: a vector expressed in the body frame, re-expressed in the inertial frame."""
     x, y, z, w = a
-    # v + 2w (η × v) + 2 η × (η × v)
-    tx = 2.0 * (y * v[2] - z * v[1])
-    ty = 2.0 * (z * v[0] - x * v[2])
-    tz = 2.0 * (x * v[1] - y * v[0])
-    return (
-        v[0] + w * tx + (y * tz - z * ty),
-        v[1] + w * ty + (z * tx - x * tz),
-        v[2] + w * tz + (x * ty - y * tx),
-    )
+    return _rotate(x, y, z, w, v[0], v[1], v[2])
 
 
 def rotate_inverse(a: Quat, v: Vec3) -> Vec3:
     """R(Q)ᵀ v: a vector expressed in the inertial frame, re-expressed in the body frame."""
-    return rotate(conjugate(a), v)
+    # rotate(conjugate(a), v) without the intermediate tuple (same operations)
+    return _rotate(-a[0], -a[1], -a[2], a[3], v[0], v[1], v[2])
+
+
+def _rotate(x: float, y: float, z: float, w: float, v0: float, v1: float, v2: float) -> Vec3:
+    # v + 2w (η × v) + 2 η × (η × v)
+    tx = 2.0 * (y * v2 - z * v1)
+    ty = 2.0 * (z * v0 - x * v2)
+    tz = 2.0 * (x * v1 - y * v0)
+    return (
+        v0 + w * tx + (y * tz - z * ty),
+        v1 + w * ty + (z * tx - x * tz),
+        v2 + w * tz + (x * ty - y * tx),
+    )
 
 
 def from_matrix(m: Mat3) -> Quat:

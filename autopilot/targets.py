@@ -35,7 +35,7 @@ QUEUE_MAX = 64
 
 
 def _finite3(v: Vec3) -> bool:
-    return all(math.isfinite(x) for x in v)
+    return math.isfinite(v[0]) and math.isfinite(v[1]) and math.isfinite(v[2])
 
 
 @dataclass(frozen=True, slots=True)
@@ -140,11 +140,16 @@ def constant_jerk(t0: float, a: PositionSetpoint, t1: float, b: PositionSetpoint
     h = t1 - t0
     tau = time_s - t0
     k = tau / h
-    pos, vel, acc = [], [], []
-    for i in range(3):
-        p0, v0, a0 = a.position_m[i], a.velocity_m_s[i], a.acceleration_m_s2[i]
-        jerk = (b.acceleration_m_s2[i] - a0) / h
-        acc.append(a0 + (b.acceleration_m_s2[i] - a0) * k)
-        vel.append(v0 + tau * (a0 + 0.5 * jerk * tau))
-        pos.append(p0 + tau * (v0 + tau * (0.5 * a0 + jerk * tau / 6.0)))
-    return PositionSetpoint(tuple(pos), tuple(vel), tuple(acc), a.yaw_rad)  # type: ignore[arg-type]
+    # unrolled for speed (it runs at every step of a stream); per axis, in this order:
+    # jerk = (b_a − a0)/h; acc = a0 + (b_a − a0) k; vel = v0 + τ (a0 + ½ jerk τ);
+    # pos = p0 + τ (v0 + τ (½ a0 + jerk τ / 6))
+    (px, py, pz), (vx, vy, vz), (ax, ay, az) = a.position_m, a.velocity_m_s, a.acceleration_m_s2
+    bx, by, bz = b.acceleration_m_s2
+    jx, jy, jz = (bx - ax) / h, (by - ay) / h, (bz - az) / h
+    return PositionSetpoint(
+        (px + tau * (vx + tau * (0.5 * ax + jx * tau / 6.0)),
+         py + tau * (vy + tau * (0.5 * ay + jy * tau / 6.0)),
+         pz + tau * (vz + tau * (0.5 * az + jz * tau / 6.0))),
+        (vx + tau * (ax + 0.5 * jx * tau), vy + tau * (ay + 0.5 * jy * tau),
+         vz + tau * (az + 0.5 * jz * tau)),
+        (ax + (bx - ax) * k, ay + (by - ay) * k, az + (bz - az) * k), a.yaw_rad)

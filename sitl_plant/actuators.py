@@ -40,9 +40,13 @@ class _Allocation:
         self._rotors: Rotors = (0.0, 0.0, 0.0, 0.0)
 
     def wrench(self, f: Rotors) -> tuple[float, Vec3]:
-        r = self._rows
-        w = [r[i][0] * f[0] + r[i][1] * f[1] + r[i][2] * f[2] + r[i][3] * f[3] for i in range(4)]
-        return w[0], (w[1], w[2], w[3])
+        f0, f1, f2, f3 = f[0], f[1], f[2], f[3]
+        r0, r1, r2, r3 = self._rows
+        # M f, row by row (written out for speed; same sums in the same order)
+        return (r0[0] * f0 + r0[1] * f1 + r0[2] * f2 + r0[3] * f3,
+                (r1[0] * f0 + r1[1] * f1 + r1[2] * f2 + r1[3] * f3,
+                 r2[0] * f0 + r2[1] * f1 + r2[2] * f2 + r2[3] * f3,
+                 r3[0] * f0 + r3[1] * f1 + r3[2] * f2 + r3[3] * f3))
 
     @property
     def rotor_thrust_N(self) -> Rotors:
@@ -79,9 +83,11 @@ class QuadXActuators(_Allocation):
             tc = self.time_constant_s
             self._alpha = 1.0 if tc == 0.0 else 1.0 - math.exp(-dt_s / tc)
         lo, hi, a = self.thrust_min_N, self.thrust_max_N, self._alpha
-        f = self._rotors
-        self._rotors = tuple(f[i] + a * (min(hi, max(lo, command_N[i])) - f[i])
-                             for i in range(ROTOR_COUNT))  # type: ignore[assignment]
+        f0, f1, f2, f3 = self._rotors
+        c0, c1, c2, c3 = command_N[0], command_N[1], command_N[2], command_N[3]
+        # per rotor: f + α (clamp(command) − f), written out for speed (same operations)
+        self._rotors = (f0 + a * (min(hi, max(lo, c0)) - f0), f1 + a * (min(hi, max(lo, c1)) - f1),
+                        f2 + a * (min(hi, max(lo, c2)) - f2), f3 + a * (min(hi, max(lo, c3)) - f3))
         return self.wrench(self._rotors)
 
 

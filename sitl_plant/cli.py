@@ -57,6 +57,8 @@ def cmd_run(args) -> int:
     from sitl_plant.supervisor import Pair, install_stop_handlers
     stop = threading.Event()
     install_stop_handlers(stop)
+    from sitl_plant.supervisor import pick_cpu
+    cpu = pick_cpu(args.cpu, args.instance)
     extra = ["--gcs-bind", args.bind] if args.bind else []
     scratch = None
     if args.free_ports and args.data_dir is None:
@@ -66,10 +68,10 @@ def cmd_run(args) -> int:
     if args.free_ports:
         pair = Pair(args.scenario, instance=args.instance, speed=args.speed, plant_port=0,
                     gcs_port=0, gcs_remote="none", api_port=0, api_remote="none",
-                    data_dir=args.data_dir, autopilot_extra=extra)
+                    data_dir=args.data_dir, autopilot_extra=extra, cpu=cpu)
     else:
         pair = Pair(args.scenario, instance=args.instance, speed=args.speed,
-                    data_dir=args.data_dir, autopilot_extra=extra)
+                    data_dir=args.data_dir, autopilot_extra=extra, cpu=cpu)
     i = args.instance
     print(f"sitl: sitl-plant pid {pair.plant.proc.pid}, autopilot pid "
           f"{pair.autopilot.proc.pid}", flush=True)
@@ -97,8 +99,10 @@ def cmd_demo(args) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     log_path = out / "flight.tlog"
+    from sitl_plant.supervisor import pick_cpu
     metrics, _ = run_demo(args.scenario, gcs_rate_hz=args.rate,
-                          echo=False if args.quiet else sys.stdout, log_path=log_path)
+                          echo=False if args.quiet else sys.stdout, log_path=log_path,
+                          cpu=pick_cpu(args.cpu))
     report(metrics, f"scenario {metrics['scenario']} over UDP (lockstep, full speed, "
                     f"gcs lissajous at {args.rate:g} Hz)", metrics["speed_factor"], "over UDP",
            args.json, ("lost_datagrams", "speed_factor"))
@@ -139,6 +143,10 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--data-dir", metavar="DIR", default=None,
                      help="the autopilot's parameters and logs (default per instance, "
                           "$XDG_STATE_HOME/smc-quad-sitl/instance_I)")
+    run.add_argument("--cpu", default="auto", metavar="auto|N|none",
+                     help="pin the pair's processes to one CPU: auto (default: the CPU instance %% "
+                          "the CPUs available), a CPU number, or none. One CPU hands each "
+                          "lockstep step over without waking another (faster; bench/README.md)")
     run.add_argument("--bind", metavar="ADDRESS", default=None,
                      help="bind the ground-station links here (default 127.0.0.1)")
     run.add_argument("--speed", type=float, default=1.0,
@@ -155,6 +163,10 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--json", metavar="PATH", help="write the figures to this JSON file")
     demo.add_argument("--rate", type=float, default=50.0, help="ground-station target rate")
     demo.add_argument("--quiet", action="store_true", help="do not echo the processes' output")
+    demo.add_argument("--cpu", default="auto", metavar="auto|N|none",
+                      help="pin the three processes to one CPU: auto (default: the first CPU "
+                           "available), a CPU number, or none. One CPU hands each "
+                           "lockstep step over without waking another (faster; bench/README.md)")
     demo.add_argument("--out", metavar="DIR", default="sitl-demo",
                       help="where the telemetry log (flight.tlog), the report's pictures and "
                            "claims.md, and metrics.json go (default ./sitl-demo)")

@@ -11,6 +11,11 @@ seed's model. Built-in kinds (the ``[disturbance]`` table of a scenario):
 - ``python``: user code, ``callable = "package.module:function"``, a function of t returning
   (force, torque).
 
+A disturbance whose wrench is a function of time alone may say so with ``pure = True``: the
+plant then evaluates it once per distinct time (RK4 asks twice at a step's midpoint, and a
+step's end is the next step's start) and gets the same floats. Without it (a ``python`` plug-in,
+which may keep state or draw noise) it is called at every stage, as written.
+
 Every kind takes ``scale`` (default 1), multiplying both force and torque. Nothing here draws
 random numbers; a random disturbance plug-in must take a seeded ``numpy.random.Generator``.
 """
@@ -32,12 +37,16 @@ class Disturbance(Protocol):
 
 
 class NoDisturbance:
+    pure = True  # a function of time alone
+
     def wrench(self, time_s: float) -> Wrench:
         return ZERO, ZERO
 
 
 class SeedDisturbance:
     """The seed's δ_F(t), δ_τ(t), times ``scale``."""
+
+    pure = True  # a function of time alone
 
     def __init__(self, scale: float = 1.0) -> None:
         self.scale = float(scale)
@@ -59,6 +68,8 @@ class SinusoidTerm:
 
 class Sinusoids:
     """Per axis: offset + Σ a sin(ω t + φ). force_terms/torque_terms : 3 lists of SinusoidTerm."""
+
+    pure = True  # a function of time alone
 
     def __init__(self, force_terms, torque_terms, force_offset_N: Vec3 = ZERO,
                  torque_offset_Nm: Vec3 = ZERO, scale: float = 1.0) -> None:

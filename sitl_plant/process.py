@@ -25,6 +25,7 @@ import time
 
 import numpy as np
 
+from autopilot import timing
 from autopilot.codec import Codec
 from autopilot.udp import UdpEndpoint, wait_readable
 from pymavlink.dialects.v20 import common as mavlink2
@@ -41,7 +42,8 @@ EXIT_LINK_LOST = 3
 
 class PlantProcess:
     def __init__(self, scenario, host: str, port: int, speed: float, duration_s: float | None,
-                 link_timeout_s: float = LINK_TIMEOUT_S, resend_s: float = RESEND_S) -> None:
+                 link_timeout_s: float = LINK_TIMEOUT_S, resend_s: float = RESEND_S,
+                 timing_enabled: bool = False) -> None:
         self.scenario = scenario
         self.plant = make_plant(scenario)
         self.codec = Codec(PLANT_SYSTEM_ID, PLANT_COMPONENT_ID)
@@ -60,6 +62,15 @@ class PlantProcess:
         self.stop_requested = False
         self.samples: list[tuple] = []
         self.wall_start = 0.0
+        # --timing: wall-clock stamps per step (autopilot.timing); None when off
+        self.timing = None
+        if timing_enabled:
+            self.timing = timing.TimingRecorder(
+                ("tick", "state_sent_ns", "actuator_received_ns"),
+                attitude_hz=self.attitude_hz, speed=speed, start_ns=0)
+            self._t_tick = self.timing.append("tick")
+            self._t_sent = self.timing.append("state_sent_ns")
+            self._t_received = self.timing.append("actuator_received_ns")
 
     def time_usec(self, tick: int) -> int:
         return tick * 1_000_000 // self.attitude_hz
@@ -103,6 +114,8 @@ class PlantProcess:
                             continue
                         stamp, controls, _armed = Codec.decode_actuators(msg)
                         if stamp == expected_usec:
+                            if self.timing is not None:  # --timing
+                                self._t_received(timing.now_ns())
                             return controls
                         self.duplicates += 1
                     got = self.endpoint.recv()
@@ -129,6 +142,8 @@ class PlantProcess:
         if not self.wait_for_controller():
             return 0
         self.wall_start = time.monotonic()
+        if self.timing is not None:  # --timing: the pacing's origin, on the stamps' clock
+            self.timing.meta["start_ns"] = round(self.wall_start * 1e9)
         last_tick = None if self.duration_s is None else round(self.duration_s * self.attitude_hz)
         status = 0
         while not self.stop_requested:
@@ -139,6 +154,9 @@ class PlantProcess:
                     time.sleep(delay)
             self.record()
             datagram = self.state_datagram()
+            if self.timing is not None:  # --timing
+                self._t_sent(timing.now_ns())
+                self._t_tick(self.tick)
             self.endpoint.send(datagram, self.peer)
             if last_tick is not None and self.tick >= last_tick:
                 break
@@ -185,6 +203,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="give up on a silent flight controller after S wall seconds")
     p.add_argument("--samples", metavar="PATH.npz", help="write the true state per step here")
     p.add_argument("--summary", metavar="PATH.json", help="write the run's counters here")
+    p.add_argument("--timing", metavar="PATH.npz",
+                   help="write wall-clock stamps per step here (state sent, actuator received;"
+                        " autopilot.timing)")
     return p
 
 
@@ -199,7 +220,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"sitl-plant: error: {exc}", file=sys.stderr)
         return 2
     port = PLANT_PORT_BASE + args.instance if args.port is None else args.port
-    proc = PlantProcess(scenario, args.bind, port, args.speed, args.duration, args.link_timeout)
+    proc = PlantProcess(scenario, args.bind, port, args.speed, args.duration, args.link_timeout,
+                        timing_enabled=bool(args.timing))
 
     def stop(_signum, _frame):
         proc.stop_requested = True
@@ -209,6 +231,8 @@ def main(argv: list[str] | None = None) -> int:
     summary = proc.summary()
     if args.samples:
         proc.write_samples(args.samples)
+    if args.timing:
+        proc.timing.save(args.timing)
     if args.summary:
         with open(args.summary, "w") as f:
             json.dump(summary, f)

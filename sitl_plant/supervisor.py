@@ -32,15 +32,39 @@ def _die_with_parent() -> None:  # runs in the child between fork and exec
         pass
 
 
-class Child:
-    """A child process whose output lines are echoed and searchable."""
+def pick_cpu(cpu: str | int | None, instance: int = 0) -> int | None:
+    """``--cpu``: "auto" -> the CPU instance % (CPUs this process may use), "none"/None -> no
+    pinning, a number -> that CPU (ValueError when it is not available)."""
+    if cpu is None or cpu == "none":
+        return None
+    allowed = sorted(os.sched_getaffinity(0))
+    if cpu == "auto":
+        return allowed[instance % len(allowed)]
+    value = int(cpu)
+    if value not in allowed:
+        raise ValueError(f"--cpu {value}: not one of the CPUs available here {allowed}")
+    return value
 
-    def __init__(self, name: str, argv: list[str], echo=None) -> None:
+
+class Child:
+    """A child process whose output lines are echoed and searchable.
+
+    cpu : pin the process to this CPU (None: wherever the scheduler puts it). A lockstep pair
+    on one CPU hands each step over without waking an idle CPU, which on this class of machine
+    costs tens of microseconds per exchange (bench/README.md).
+    """
+
+    def __init__(self, name: str, argv: list[str], echo=None, cpu: int | None = None) -> None:
         self.name = name
         self.argv = argv
+
+        def prepare() -> None:  # in the child, between fork and exec
+            _die_with_parent()
+            if cpu is not None:
+                os.sched_setaffinity(0, {cpu})
         self.proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                      stdin=subprocess.DEVNULL, text=True, bufsize=1,
-                                     preexec_fn=_die_with_parent)
+                                     preexec_fn=prepare)
         self.lines: queue.Queue[str] = queue.Queue()
         self.output: list[str] = []
         self._echo = echo if echo is not None else sys.stdout
@@ -107,14 +131,16 @@ class Pair:
     """A plant and an autopilot, wired together. ``gcs_address`` and ``api_address`` are the
     autopilot's ground-station and offboard-API ports (host, port); ``sim_address`` the plant's.
     ``data_dir``: the autopilot's parameters and logs (None: its per-instance default; with
-    ``gcs_port=0`` a fresh temporary directory, and the offboard-API link on a free port too)."""
+    ``gcs_port=0`` a fresh temporary directory, and the offboard-API link on a free port too).
+    ``cpu``: pin both processes to this CPU (see ``Child``)."""
 
     def __init__(self, scenario: str, instance: int = 0, speed: float = 0.0,
                  plant_port: int | None = None, gcs_port: int | None = None,
                  gcs_remote: str | None = None, duration_s: float | None = None,
                  plant_extra: list[str] | None = None, autopilot_extra: list[str] | None = None,
                  echo=None, api_port: int | None = None, api_remote: str | None = None,
-                 data_dir: str | None = None) -> None:
+                 data_dir: str | None = None, cpu: int | None = None) -> None:
+        self.cpu = cpu
         self._scratch = None
         if gcs_port == 0:  # free ports (tests, demos): nothing fixed, nothing shared
             api_port = 0 if api_port is None else api_port
@@ -128,7 +154,7 @@ class Pair:
         if duration_s is not None:
             plant_args += ["--duration", repr(duration_s)]
         self.plant = Child("sitl-plant", python_module("sitl_plant", *plant_args,
-                                                       *(plant_extra or [])), echo)
+                                                       *(plant_extra or [])), echo, cpu)
         self.autopilot: Child | None = None
         try:
             m = self.plant.wait_for_line(r"waiting for the flight controller on " + ENDPOINT)
@@ -146,7 +172,8 @@ class Pair:
             if data_dir is not None:
                 ap_args += ["--data-dir", str(data_dir)]
             self.autopilot = Child("autopilot", python_module("autopilot", *ap_args,
-                                                              *(autopilot_extra or [])), echo)
+                                                              *(autopilot_extra or [])), echo,
+                                   cpu)
             m = self.autopilot.wait_for_line(r"offboard-API link " + ENDPOINT
                                              + r"; ground-station link " + ENDPOINT)
             self.api_address = (m.group(1), int(m.group(2)))

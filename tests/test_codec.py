@@ -190,3 +190,138 @@ def test_parse_never_raises_on_corrupt_input(plant, autopilot):
     assert autopilot.parse(good[:20]) == []
     assert [m.get_type() for m in autopilot.parse(good)] == ["ODOMETRY"]
     assert autopilot.rx_errors == errors + 1
+
+
+# --- the fast path (``codec.parse_fast`` and the fast encoders) against pymavlink's ------------
+
+def _summary(msgs):
+    return [(m.get_type(), bytes(m.get_msgbuf()), m.get_seq(), m.get_srcSystem(),
+             m.get_srcComponent(), repr(m.to_dict())) for m in msgs]
+
+
+def _signed_codec():
+    c = Codec(1, 1)
+    c._mav.signing.secret_key = bytes(range(32))
+    c._mav.signing.sign_outgoing = True
+    c._mav.signing.timestamp = 1
+    return c
+
+
+def _frame(msg_id, payload, crc_extra, incompat=0, seq=7):
+    """A hand-built MAVLink 2 frame (CRC with ``crc_extra``)."""
+    header = bytes((0xFD, len(payload), incompat, 0, seq, 1, 1, msg_id & 0xFF,
+                    (msg_id >> 8) & 0xFF, msg_id >> 16))
+    body = header + payload
+    return body + cd._CRC.pack(cd.frame_crc(body[1:], crc_extra))
+
+
+def _odd_datagrams(plant):
+    good = plant.encode_odometry(1, STATE)
+    hil = plant.encode_hil_sensor(2, (0.0, 0.0, -9.8), (0.1, 0.2, 0.3))
+    bad_crc = bytearray(good)
+    bad_crc[12] ^= 0xFF
+    mav1 = mavlink1.MAVLink(None, 1, 1)
+    v1 = bytes(mav1.heartbeat_encode(2, 0, 0, 0, 4).pack(mav1))
+    signed = _signed_codec().encode_heartbeat()
+    hb = mavlink2.MAVLink_heartbeat_message
+    full_hb = hb.unpacker.pack(6, 8, 2, 0, 4, 3)  # last byte non-zero: nothing trimmed
+    flagged = _frame(hb.id, full_hb, hb.crc_extra, incompat=0x02)
+    unknown = _frame(60000, b"\x01\x02\x03", 0)
+    too_long = _frame(hb.id, full_hb + b"\x05\x06", hb.crc_extra)  # extra bytes: cut off
+    empty = _frame(hb.id, b"", hb.crc_extra)  # all zeros trimmed to nothing
+    return {
+        "plain": good + hil, "bad_crc": bytes(bad_crc), "bad_crc_second": hil + bytes(bad_crc),
+        "v1": v1, "v2_then_v1": good + v1, "signed": signed, "good_then_signed": good + signed,
+        "flagged": flagged, "unknown_id": unknown, "unknown_after_good": good + unknown,
+        "truncated": good + hil[:-3], "short_header": good + b"\xfd\x05",
+        "garbage": b"\x00\x01" + good,
+        "trailing_garbage": good + b"\x55", "too_long": too_long, "empty_payload": empty,
+        "empty": b"", "one_byte": b"\xfd",
+    }
+
+
+def test_fast_parse_is_pymavlink_parse_for_every_odd_datagram(plant):
+    for name, data in _odd_datagrams(plant).items():
+        fast, slow = Codec(1, 191), Codec(1, 191)
+        got, want = fast.parse(data), slow._parse_slow(data)
+        assert _summary(got) == _summary(want), name
+        assert fast.rx_errors == slow.rx_errors, name
+
+
+def test_fast_parse_takes_only_the_plain_case(plant):
+    odd = _odd_datagrams(plant)
+    assert [m.get_type() for m in cd.parse_fast(odd["plain"])] == ["ODOMETRY", "HIL_SENSOR"]
+    assert [m.get_type() for m in cd.parse_fast(odd["too_long"])] == ["HEARTBEAT"]
+    assert [m.get_type() for m in cd.parse_fast(odd["empty_payload"])] == ["HEARTBEAT"]
+    for name in ("bad_crc", "bad_crc_second", "v1", "v2_then_v1", "signed", "good_then_signed",
+                 "flagged", "unknown_id", "unknown_after_good", "truncated", "short_header",
+                 "garbage", "trailing_garbage", "empty", "one_byte"):
+        assert cd.parse_fast(odd[name]) is None, name
+
+
+def test_fast_parse_restores_trimmed_zeros(plant, autopilot):
+    """MAVLink 2 trims trailing zero bytes; the fast path pads them back as pymavlink does."""
+    data = plant.encode_hil_sensor(0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), sensor_id=0)
+    assert len(data) < 12 + mavlink2.MAVLink_hil_sensor_message.unpacker.size
+    (msg,) = autopilot.parse(data)
+    assert (msg.time_usec, msg.xacc, msg.fields_updated, msg.id) == (0, 0.0, 0b111111, 0)
+    assert _summary([msg]) == _summary(Codec(1, 1)._parse_slow(data))
+
+
+def test_every_message_type_decodes_as_pymavlink_decodes_it():
+    """Each message of the dialect, all fields zero (payload trimmed to one byte) and all
+    fields 0x01 bytes: the fast path's generic layout against pymavlink's decode."""
+    for msg_id, msgtype in mavlink2.mavlink_map.items():
+        size = msgtype.unpacker.size
+        for payload in (bytes(size), b"\x01" * size):
+            trimmed = payload.rstrip(b"\x00") or payload[:1]
+            data = _frame(msg_id, trimmed, msgtype.crc_extra)
+            got = cd.parse_fast(data)
+            want = Codec(1, 1)._parse_slow(data)
+            assert got is not None and len(want) == 1, msgtype.msgname
+            assert _summary(got) == _summary(want), msgtype.msgname
+
+
+def test_fast_encoders_match_pymavlink_across_sequence_wrap():
+    fast, ref = Codec(1, 1), Codec(1, 1)
+    for i in range(300):  # past the 8-bit sequence number's wrap
+        t = 2_000 * i
+        att = quat.from_euler_zyx(0.001 * i, -0.002 * i, 0.003 * i)
+        st = VehicleState((0.01 * i, -1e-3 * i, -2.5), (0.1, -0.2 * i, 0.0), att, (i, 0.0, -i))
+        assert fast.encode_odometry(t, st) == ref._pack(ref._mav.odometry_encode(
+            t, mavlink2.MAV_FRAME_LOCAL_NED, mavlink2.MAV_FRAME_LOCAL_NED, *st.position_m,
+            cd.xyzw_to_wxyz(att), *st.velocity_m_s, *st.body_rate_rad_s,
+            cd._UNKNOWN_COVARIANCE, cd._UNKNOWN_COVARIANCE, reset_counter=0,
+            estimator_type=mavlink2.MAV_ESTIMATOR_TYPE_NAIVE, quality=100))
+        assert fast.encode_hil_sensor(t, (0.0, 0.0, -i), st.body_rate_rad_s, i % 3) == \
+            ref._pack(ref._mav.hil_sensor_encode(t, 0.0, 0.0, -i, *st.body_rate_rad_s, 0.0, 0.0,
+                                                 0.0, 0.0, 0.0, 0.0, 0.0,
+                                                 cd.HIL_SENSOR_ACCEL_GYRO, id=i % 3))
+        controls = [0.001 * i, 0.0, 0.5, -0.25][:1 + i % 4]
+        padded = [float(c) for c in controls] + [0.0] * (16 - len(controls))
+        assert fast.encode_actuators(t, controls, i % 2 == 0, lockstep=i % 3 == 0) == \
+            ref._pack(ref._mav.hil_actuator_controls_encode(
+                t, padded, mavlink2.MAV_MODE_FLAG_SAFETY_ARMED if i % 2 == 0 else 0,
+                1 if i % 3 == 0 else 0))
+
+
+def test_a_signing_codec_still_signs_the_fast_messages(autopilot):
+    c = _signed_codec()
+    for data in (c.encode_odometry(1, STATE), c.encode_hil_sensor(1, (0, 0, 0), (0, 0, 0)),
+                 c.encode_actuators(1, (0.5,), True)):
+        assert data[2] == mavlink2.MAVLINK_IFLAG_SIGNED
+        assert len(data) == 12 + data[1] + mavlink2.MAVLINK_SIGNATURE_BLOCK_LEN
+        assert len(autopilot.parse(data)) == 1  # unchecked signature: accepted, as before
+
+
+def test_crc_implementations_agree():
+    from pymavlink.dialects.v20.common import _x25crc_slow
+    rng = np.random.default_rng(5)
+    for n in (0, 1, 2, 17, 100, 255, 300):
+        data = bytes(rng.integers(0, 256, n, dtype=np.uint8))
+        want = _x25crc_slow(data).crc
+        assert cd._mcrf4xx_python(data) == want
+        assert cd._mcrf4xx(data, 0xFFFF) == want
+        ref = _x25crc_slow(data)
+        ref.accumulate(bytes((91,)))
+        assert cd.frame_crc(data, 91) == ref.crc

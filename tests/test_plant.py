@@ -150,3 +150,67 @@ def test_force_disturbance_acts_in_the_inertial_frame():
     for _ in range(1000):
         plant.step(MIXER.mix(HOVER_N, (0.0, 0.0, 0.0)))
     assert plant.state.position_m[0] == pytest.approx(0.5, rel=1e-9)  # ½ (3 N / 3 kg) t², north
+
+
+def _reference_step(plant, rotor_command_N):
+    """Plant.step as first written: RK4 over the 13-tuple with ``_derivative`` at each stage
+    (the disturbance called at every stage). The unrolled step must give these very floats."""
+    dt = plant.dt_s
+    u1, tau = plant.actuators.step(tuple(rotor_command_N), dt)
+    st = plant.state
+    t0 = plant.tick * dt
+    plant.tick += 1
+    t1 = plant.tick * dt
+    s0 = st.position_m + st.velocity_m_s + st.attitude + st.body_rate_rad_s
+    h = 0.5 * dt
+    f = plant._derivative
+    k1 = f(t0, s0, u1, tau)
+    k2 = f(t0 + h, tuple(a + h * b for a, b in zip(s0, k1)), u1, tau)
+    k3 = f(t0 + h, tuple(a + h * b for a, b in zip(s0, k2)), u1, tau)
+    k4 = f(t1, tuple(a + dt * b for a, b in zip(s0, k3)), u1, tau)
+    c = dt / 6.0
+    s1 = tuple(a + c * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
+               for a, b1, b2, b3, b4 in zip(s0, k1, k2, k3, k4))
+    plant.state = type(st)(t1, s1[0:3], s1[3:6], quat.normalize(s1[6:10]), s1[10:13], False,
+                           (0.0, 0.0, -u1 / plant.vehicle.mass_kg))
+    return plant.state
+
+
+class _CountingDisturbance:
+    """Not pure (it counts its calls), so the plant must call it at every stage."""
+
+    def __init__(self):
+        self.calls = []
+
+    def wrench(self, time_s):
+        self.calls.append(time_s)
+        k = 1.0 + 1e-3 * len(self.calls)
+        return (0.1 * k, -0.2 * k, 0.3 * k), (0.01 * k, 0.02 * math.sin(time_s), -0.03 * k)
+
+
+@pytest.mark.parametrize("actuator", ["ideal", "quad_x"])
+@pytest.mark.parametrize("kind", ["seed", "sinusoids", "none", "counting"])
+def test_unrolled_rk4_is_bit_identical_to_the_plain_form(actuator, kind):
+    if kind == "counting":
+        dist_a, dist_b = _CountingDisturbance(), _CountingDisturbance()
+    else:
+        config = {"kind": kind}
+        if kind == "sinusoids":
+            config.update(force_N=[[{"amplitude": 0.3, "angular_rate_rad_s": 2.0}], [], []],
+                          torque_Nm=[[], [{"amplitude": 0.05, "angular_rate_rad_s": 7.0,
+                                           "phase_rad": 0.3}], []])
+        dist_a, dist_b = disturbances.from_config(config), disturbances.from_config(config)
+    fast, ref = (make_plant(actuator=actuator, disturbance=d) for d in (dist_a, dist_b))
+    for p in (fast, ref):
+        p.reset((0.1, -0.2, -3.0), (0.5, 0.1, -0.2), quat.from_euler_zyx(0.3, -0.2, 1.0),
+                (0.4, -0.3, 0.2))
+    rng = np.random.default_rng(11)
+    for _ in range(300):
+        command = tuple(float(x) for x in HOVER_N / 4 + rng.normal(0.0, 1.0, 4))
+        a, b = fast.step(command), _reference_step(ref, command)
+        assert (a.position_m, a.velocity_m_s, a.attitude, a.body_rate_rad_s,
+                a.specific_force_m_s2, a.time_s) == (b.position_m, b.velocity_m_s, b.attitude,
+                                                     b.body_rate_rad_s, b.specific_force_m_s2,
+                                                     b.time_s)
+    if kind == "counting":
+        assert dist_a.calls == dist_b.calls  # the same calls, in the same order

@@ -224,3 +224,22 @@ def test_gcs_lissajous_help_and_bad_master():
     bad = subprocess.run([sys.executable, "-m", "gcs_tools", "lissajous", "--master", "tcp:x"],
                          capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "expected udpin" in bad.stderr
+
+
+def test_cpu_pinning_of_the_pair():
+    """`--cpu auto` pins both processes to one CPU (instance % CPUs); a bad CPU is an error."""
+    from sitl_plant.supervisor import pick_cpu
+    allowed = sorted(os.sched_getaffinity(0))
+    assert pick_cpu("auto", 0) == allowed[0]
+    assert pick_cpu("auto", len(allowed) + 1) == allowed[1 % len(allowed)]
+    assert pick_cpu("none") is None and pick_cpu(None) is None
+    with pytest.raises(ValueError, match="not one of the CPUs"):
+        pick_cpu(max(allowed) + 1000)
+    cpu = allowed[-1]
+    pair = Pair("seed", speed=1, plant_port=0, gcs_port=0, gcs_remote="none", echo=False,
+                cpu=cpu, autopilot_extra=["--no-log"])
+    try:
+        for child in pair.children():
+            assert os.sched_getaffinity(child.proc.pid) == {cpu}
+    finally:
+        pair.stop()

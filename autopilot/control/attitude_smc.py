@@ -116,10 +116,15 @@ class AttitudeSMC:
         transport = vec.cross(rate_error, rate_d_body)
         switching = self.rho2 / (vec.norm(s2) + self.eps2)
         k_om = self.k_omega
-        torque = tuple(
-            gyro[i] + j[i] * (accel_ff[i] - transport[i]) - j[i] * lam[i] * eta_dot[i]
-            - (k_om[i] + switching) * s2[i] + kq_term[i]
-            for i in range(3)
+        # per axis i: gyro + J (ff − transport) − J Λ η̇_e − (K_Ω + switching) s2 + kq_term,
+        # written out for speed (same operations, same order)
+        torque = (
+            gyro[0] + j[0] * (accel_ff[0] - transport[0]) - j[0] * lam[0] * eta_dot[0]
+            - (k_om[0] + switching) * s2[0] + kq_term[0],
+            gyro[1] + j[1] * (accel_ff[1] - transport[1]) - j[1] * lam[1] * eta_dot[1]
+            - (k_om[1] + switching) * s2[1] + kq_term[1],
+            gyro[2] + j[2] * (accel_ff[2] - transport[2]) - j[2] * lam[2] * eta_dot[2]
+            - (k_om[2] + switching) * s2[2] + kq_term[2],
         )
         return AttitudeSMCOutput(torque_Nm=torque, sliding_rad_s=s2, error=err,  # type: ignore[arg-type]
                                  rate_error_rad_s=rate_error)

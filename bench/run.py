@@ -1,0 +1,738 @@
+"""The speed and timing bench of the SITL pair (issue 5): one entry point, one table, one JSON.
+
+    python bench/run.py [--quick] [--json PATH]
+
+Figures (each the median over repeated runs, with ``NAME_min`` and ``NAME_max`` beside it in
+the JSON; what each one measures and models is in ``bench/README.md``):
+
+- ``lockstep_speed_factor``: ``sitl demo``'s flight (seed, UDP, lockstep, full speed, the
+  ``gcs lissajous`` stream, its three processes on one CPU as ``--cpu auto`` puts them),
+  simulated s per wall s; ``lockstep_unpinned_speed_factor`` the same with ``--cpu none``;
+- ``socket_floor_speed_factor``: right after each demo run, a bare UDP ping-pong between
+  processes with the pair's datagram sizes and exchange rate (and the ground-station stream),
+  on one CPU like the flight; ``floor_fraction`` = lockstep / floor, per run pair; and the
+  unpinned pair of figures, ``socket_floor_unpinned_speed_factor`` and
+  ``floor_fraction_unpinned``;
+- ``inprocess_speed_factor``: the seed through ``sitl_plant.runner.run_inprocess``;
+- ``realtime_*``: a seed pair at ``--speed 1`` with ``gcs lissajous`` streaming, both
+  processes stamping every step (``--timing``): each loop's period p50/p99/max, missed
+  deadlines, state-to-actuator latency;
+- ``instances_speed_factor_N``: N pairs (onboard trajectory) side by side, aggregate.
+
+Progress goes to stderr; the table to stdout. Exit status 1 when a measurement failed (its
+error is in the JSON's ``errors``), 0 otherwise (targets missed are reported, not an error).
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import multiprocessing
+import os
+import platform
+import socket
+import statistics
+import struct
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+import traceback
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+from autopilot import timing  # noqa: E402
+from autopilot.codec import Codec  # noqa: E402
+
+RECV_TIMEOUT_S = 5           # every blocking receive of the floor gives up after this
+FLOOR_WALL_TIMEOUT_S = 60.0
+PAIR_TIMEOUT_S = 120.0       # a pair that does not finish in this (beyond its own length) fails
+TRAFFIC_TICKS = 1000         # one full period of every stream (HOME_POSITION at 0.5 Hz)
+TELEMETRY_HZ = 50            # the autopilot's default fast-stream rate, and gcs lissajous' rate
+
+
+def log(text: str) -> None:
+    print(f"bench: {text}", file=sys.stderr, flush=True)
+
+
+# --- the machine ----------------------------------------------------------------------------
+
+def machine_info() -> dict:
+    model = "unknown"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    try:
+        usable = len(os.sched_getaffinity(0))
+    except AttributeError:
+        usable = os.cpu_count()
+    try:
+        load = os.getloadavg()[0]
+    except OSError:
+        load = None
+    try:
+        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT,
+                                capture_output=True, text=True, timeout=5).stdout.strip()
+        dirty = bool(subprocess.run(["git", "status", "--porcelain"], cwd=ROOT,
+                                    capture_output=True, text=True, timeout=5).stdout.strip())
+    except (OSError, subprocess.SubprocessError):
+        commit, dirty = "unknown", None
+    return {"cpu": model, "cores": os.cpu_count(), "usable_cores": usable,
+            "python": platform.python_version(), "platform": platform.platform(),
+            "loadavg_1min_at_start": load, "git_commit": commit, "git_dirty": dirty,
+            "measured_at_utc": datetime.datetime.now(datetime.timezone.utc)
+            .strftime("%Y-%m-%dT%H:%M:%SZ")}
+
+
+def cpu_steal_s() -> float:
+    """Seconds of CPU time the hypervisor took from this VM (all CPUs, /proc/stat), or NaN."""
+    try:
+        fields = Path("/proc/stat").read_text().splitlines()[0].split()
+        return int(fields[8]) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return float("nan")
+
+
+# --- the pair's traffic, measured ---------------------------------------------------------
+
+class _Capture:
+    """Stands in for a UdpEndpoint: keeps what is sent."""
+
+    def __init__(self) -> None:
+        self.sent: list[bytes] = []
+
+    def send(self, data: bytes, peer) -> bool:
+        self.sent.append(bytes(data))
+        return True
+
+
+def measure_traffic(scenario_name: str = "seed", ticks: int = TRAFFIC_TICKS) -> dict:
+    """The datagrams of the pair, tick by tick, from the real plant and autopilot objects
+    stepped in-process (sockets replaced by captures; one ground station on the ``gcs`` link,
+    as ``sitl demo``'s ``gcs lissajous``). Returns lists of sizes per tick: ``state`` (the
+    plant's ODOMETRY + HIL_SENSOR datagram), ``actuator`` (HIL_ACTUATOR_CONTROLS), ``telemetry``
+    (the gcs link's datagram, 0 when none that tick), and ``target`` (one
+    SET_POSITION_TARGET_LOCAL_NED, sent by the ground station at ``TELEMETRY_HZ``)."""
+    from autopilot.process import AutopilotProcess
+    from autopilot.trajectory import Lissajous
+    from pymavlink.dialects.v20 import common as mavlink2
+    from sitl_plant.process import PlantProcess
+    from sitl_plant.scenario import load_scenario
+
+    scenario = load_scenario(scenario_name)
+    nowhere = ("127.0.0.1", 9)
+    with tempfile.TemporaryDirectory(prefix="bench-traffic-") as tmp:
+        plant = PlantProcess(scenario, "127.0.0.1", 0, 0.0, None)
+        ap = AutopilotProcess(scenario, 0, nowhere, ("127.0.0.1", 0), None, ("127.0.0.1", 0),
+                              None, TELEMETRY_HZ, False, False, Path(tmp), None)
+        try:
+            sim, gcs = _Capture(), _Capture()
+            ap.sim = sim
+            ap.links[0].endpoint = gcs
+            ap.links[0].peers.append(nowhere)
+            scale = plant.thrust_scale_N
+            sizes = {"state": [], "actuator": [], "telemetry": []}
+            for tick in range(ticks):
+                plant.tick = tick
+                datagram = plant.state_datagram()
+                sizes["state"].append(len(datagram))
+                n_sim, n_gcs = len(sim.sent), len(gcs.sent)
+                for msg in ap.codec.parse(datagram):
+                    if msg.get_msgId() == mavlink2.MAVLINK_MSG_ID_ODOMETRY:
+                        ap.on_state(msg)
+                replies = sim.sent[n_sim:]
+                if len(replies) != 1:
+                    raise RuntimeError(f"tick {tick}: {len(replies)} actuator replies")
+                sizes["actuator"].append(len(replies[0]))
+                tele = gcs.sent[n_gcs:]
+                sizes["telemetry"].append(sum(len(d) for d in tele) if tele else 0)
+                controls = Codec.decode_actuators(plant.codec.parse(replies[0])[0])[1]
+                rotors = tuple(c * scale for c in controls[:4])
+                for _ in range(plant.substeps):
+                    plant.plant.step(rotors)
+        finally:
+            plant.endpoint.close()
+            for endpoint in [*(link.endpoint for link in ap.links[1:])]:
+                endpoint.close()
+    gcs_codec = Codec(255, 190)
+    target = gcs_codec.encode_set_position_target_local_ned(
+        0, 1, mavlink2.MAV_COMP_ID_AUTOPILOT1, Lissajous().setpoint(1.0))
+    sizes["target"] = len(target)
+    sizes["attitude_hz"] = scenario.controller.attitude_hz
+    sizes["telemetry_every_ticks"] = scenario.controller.attitude_hz // TELEMETRY_HZ
+    return sizes
+
+
+# --- the socket floor ---------------------------------------------------------------------
+
+def _udp() -> socket.socket:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+    s.bind(("127.0.0.1", 0))
+    return s
+
+
+def _blocking(s: socket.socket, peer, cpu: int | None) -> None:
+    """Connected and blocking (the fastest receive plain Python has), bounded by SO_RCVTIMEO
+    so a lost peer ends in BlockingIOError after RECV_TIMEOUT_S instead of hanging; pinned to
+    ``cpu`` unless None."""
+    if cpu is not None:
+        os.sched_setaffinity(0, {cpu})
+    s.connect(peer)
+    s.setblocking(True)
+    s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO, struct.pack("ll", RECV_TIMEOUT_S, 0))
+
+
+def _floor_plant(sock, peer, states, warmup, n, cpu, conn) -> None:
+    try:
+        _blocking(sock, peer, cpu)
+        send, recv, k = sock.send, sock.recv, len(states)
+        for i in range(warmup):
+            send(states[i % k])
+            recv(65535)
+        t0 = time.perf_counter_ns()
+        for i in range(warmup, warmup + n):
+            send(states[i % k])
+            recv(65535)
+        conn.send(("ok", time.perf_counter_ns() - t0))
+    except BaseException as exc:  # noqa: BLE001 - reported to the parent
+        conn.send(("error", repr(exc)))
+
+
+def _floor_autopilot(sock, peer, gcs_sock, gcs_peer, actuators, telemetry, total, cpu,
+                     conn) -> None:
+    try:
+        _blocking(sock, peer, cpu)
+        send, recv, k = sock.send, sock.recv, len(actuators)
+        if gcs_sock is None:
+            for i in range(total):
+                recv(65535)
+                send(actuators[i % k])
+        else:
+            _blocking(gcs_sock, gcs_peer, None)
+            gsend, grecv, dontwait = gcs_sock.send, gcs_sock.recv, socket.MSG_DONTWAIT
+            for i in range(total):
+                recv(65535)
+                send(actuators[i % k])
+                tele = telemetry[i % k]
+                if tele:
+                    gsend(tele)
+                    try:
+                        while True:
+                            grecv(65535, dontwait)  # the ground station's targets
+                    except BlockingIOError:
+                        pass
+        conn.send(("ok", 0))
+    except BaseException as exc:  # noqa: BLE001
+        conn.send(("error", repr(exc)))
+
+
+def _floor_gcs(sock, peer, target, n_telemetry, cpu, conn) -> None:
+    try:
+        _blocking(sock, peer, cpu)
+        for _ in range(n_telemetry):
+            sock.recv(65535)
+            sock.send(target)
+        conn.send(("ok", 0))
+    except BaseException as exc:  # noqa: BLE001
+        conn.send(("error", repr(exc)))
+
+
+def socket_floor(traffic: dict, round_trips: int, with_gcs: bool = True,
+                 cpus: tuple[int | None, int | None, int | None] = (None, None, None),
+                 warmup: int = 500) -> dict:
+    """The bare ping-pong: a "plant" process sends a datagram of the state's size and blocks
+    for one of the actuator message's size from an "autopilot" process, ``round_trips`` times
+    (after ``warmup``); with ``with_gcs`` the autopilot also sends the telemetry datagrams of
+    the measured schedule to a third, "ground station" process, which answers each with one
+    target datagram, drained by the autopilot. No encoding, no decoding, no Python work
+    beyond the socket calls. ``cpus``: the CPU of the plant, autopilot and ground-station
+    process (None: wherever the scheduler puts it, as the pair runs). Returns round trips per
+    wall second and the speed factor."""
+    ctx = multiprocessing.get_context("fork")
+    k = len(traffic["state"])
+    states = [b"s" * n for n in traffic["state"]]
+    actuators = [b"a" * n for n in traffic["actuator"]]
+    tele = [b"t" * n if n else b"" for n in traffic["telemetry"]]
+    total = warmup + round_trips
+    n_tele = sum(1 for i in range(total) if traffic["telemetry"][i % k])
+    plant_sock, ap_sock = _udp(), _udp()
+    gcs_sock = ap_gcs_sock = None
+    if with_gcs:
+        gcs_sock, ap_gcs_sock = _udp(), _udp()
+    conns, procs = [], []
+    try:
+        def start(target, *args):
+            parent, child = ctx.Pipe(duplex=False)
+            p = ctx.Process(target=target, args=(*args, child), daemon=True)
+            p.start()
+            child.close()
+            conns.append(parent)
+            procs.append(p)
+        start(_floor_autopilot, ap_sock, plant_sock.getsockname(), ap_gcs_sock,
+              gcs_sock.getsockname() if with_gcs else None, actuators, tele, total, cpus[1])
+        if with_gcs:
+            start(_floor_gcs, gcs_sock, ap_gcs_sock.getsockname(), b"g" * traffic["target"],
+                  n_tele, cpus[2])
+        start(_floor_plant, plant_sock, ap_sock.getsockname(), states, warmup, round_trips,
+              cpus[0])
+        deadline = time.monotonic() + FLOOR_WALL_TIMEOUT_S
+        results = []
+        for conn in conns:
+            if not conn.poll(max(0.0, deadline - time.monotonic())):
+                raise TimeoutError("socket floor: a process did not finish in time")
+            results.append(conn.recv())
+        for status, value in results:
+            if status != "ok":
+                raise RuntimeError(f"socket floor: {value}")
+        wall_ns = results[-1][1]
+    finally:
+        for p in procs:
+            p.join(timeout=5.0)
+            if p.is_alive():
+                p.kill()
+                p.join(timeout=5.0)
+        for s in (plant_sock, ap_sock, gcs_sock, ap_gcs_sock):
+            if s is not None:
+                s.close()
+    rate = round_trips / (wall_ns / 1e9)
+    return {"round_trips_per_s": rate, "speed_factor": rate / traffic["attitude_hz"]}
+
+
+# --- lockstep, in-process -----------------------------------------------------------------
+
+class _Tail:
+    """Keeps the children's last output lines (to explain a failed run) instead of echoing."""
+
+    def __init__(self, keep: int = 20) -> None:
+        self.lines: list[str] = []
+        self.keep = keep
+
+    def write(self, line: str) -> None:
+        self.lines = (self.lines + [line.rstrip("\n")])[-self.keep:]
+
+    def flush(self) -> None:
+        pass
+
+
+def lockstep_speed_factor(cpu: int | None) -> float:
+    """`sitl demo`'s flight; ``cpu``: its processes pinned there (``sitl demo``'s default
+    ``--cpu auto``), or None (unpinned, ``--cpu none``)."""
+    from sitl_plant.demo import run_demo
+    tail = _Tail()
+    try:
+        metrics, _ = run_demo("seed", echo=tail, cpu=cpu)
+    except Exception as exc:
+        raise RuntimeError(f"{exc}; last output: " + " | ".join(tail.lines)) from exc
+    return float(metrics["speed_factor"])
+
+
+def inprocess_speed_factor() -> float:
+    from sitl_plant.runner import run_inprocess
+    from sitl_plant.scenario import load_scenario
+    scenario = load_scenario("seed")
+    result = run_inprocess(scenario)
+    return scenario.duration_s / result.wall_time_s
+
+
+# --- real time ------------------------------------------------------------------------------
+
+def realtime_run(duration_s: float, keep_dir: Path | None = None) -> dict:
+    """A seed pair at --speed 1 with ``gcs lissajous`` streaming (as ``sitl demo`` wires it,
+    without --hold-for-target), both processes stamping every step."""
+    from sitl_plant.supervisor import Child, Pair, pick_cpu, python_module
+
+    with tempfile.TemporaryDirectory(prefix="bench-rt-") as tmp:
+        plant_npz, ap_npz = Path(tmp) / "plant.npz", Path(tmp) / "autopilot.npz"
+        tail = _Tail()
+        pair = Pair("seed", speed=1.0, plant_port=0, gcs_port=0, gcs_remote="none",
+                    duration_s=duration_s, plant_extra=["--timing", str(plant_npz)],
+                    autopilot_extra=["--timing", str(ap_npz), "--no-log"], echo=tail,
+                    cpu=pick_cpu("auto"))  # as `sitl --speed 1` runs it
+        gcs = None
+        try:
+            host, port = pair.gcs_address
+            gcs = Child("gcs", python_module(
+                "gcs_tools", "lissajous", "--master", f"udpout:{host}:{port}", "--t0", "0",
+                "--duration", repr(duration_s), "--rate", repr(float(TELEMETRY_HZ))), False)
+            status = pair.plant.wait(timeout_s=duration_s + PAIR_TIMEOUT_S)
+            if status != 0:
+                raise RuntimeError(f"sitl-plant exited with status {status}; last output: "
+                                   + " | ".join(tail.lines))
+        finally:
+            if gcs is not None:
+                gcs.stop()
+            pair.stop()  # SIGTERM: the autopilot writes its stamps on the way out
+        plant = timing.load(str(plant_npz))
+        ap = timing.load(str(ap_npz))
+        if keep_dir is not None:
+            keep_dir.mkdir(parents=True, exist_ok=True)
+            stamp = time.strftime("%H%M%S")
+            for src in (plant_npz, ap_npz):
+                (keep_dir / f"realtime_{stamp}_{src.name}").write_bytes(src.read_bytes())
+    return realtime_figures(plant, ap)
+
+
+def pacing_baseline(duration_s: float, hz: int = 500) -> dict:
+    """What the machine allows a paced Python loop: the plant's pacing (sleep until
+    ``start + k / hz``) with no work and no sockets, in this process. Its misses (same
+    definition as ``realtime_missed_deadlines``) are the machine's and its load's, not the
+    pair's."""
+    n = round(duration_s * hz)
+    stamps = np.zeros(n, dtype=np.int64)
+    start = time.monotonic()
+    for k in range(n):
+        delay = start + k / hz - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
+        stamps[k] = time.monotonic_ns()
+    rec = {"tick": np.arange(n), "state_sent_ns": stamps, "speed": 1.0, "attitude_hz": hz,
+           "start_ns": round(start * 1e9)}
+    missed, steps = timing.missed_deadlines(rec)
+    stats = timing.period_stats_ms(stamps)
+    return {"pacing_baseline_period_p99_ms": stats["p99"],
+            "pacing_baseline_period_max_ms": stats["max"],
+            "pacing_baseline_missed_deadlines_fraction": missed / steps}
+
+
+def realtime_figures(plant: dict, ap: dict) -> dict:
+    hz = float(plant["attitude_hz"])
+    out = {}
+    for name, stamps in (("plant", plant["state_sent_ns"]),
+                         ("attitude", ap["actuator_sent_ns"]),
+                         ("position", timing.position_stamps(ap))):
+        stats = timing.period_stats_ms(stamps)
+        for key in ("p50", "p99", "max"):
+            out[f"realtime_{name}_period_{key}_ms"] = stats[key]
+    missed, steps = timing.missed_deadlines(plant)
+    out["realtime_missed_deadlines"] = missed
+    out["realtime_missed_deadlines_fraction"] = missed / steps if steps else float("nan")
+    out["realtime_steps"] = steps
+    lat = timing.latency_stats_ms(plant["state_sent_ns"], plant["actuator_received_ns"])
+    out["state_to_actuator_latency_p50_ms"] = lat["p50"]
+    out["state_to_actuator_latency_p99_ms"] = lat["p99"]
+    out["state_to_actuator_latency_max_ms"] = lat["max"]
+    # where the latency goes: the autopilot's step (state read -> actuator sent) and the
+    # transit plant -> autopilot (the plant's send stamp -> the autopilot's read stamp)
+    step = timing.latency_stats_ms(ap["state_received_ns"], ap["actuator_sent_ns"])
+    out["realtime_autopilot_step_p50_ms"] = step["p50"]
+    out["realtime_autopilot_step_p99_ms"] = step["p99"]
+    _, ip, ia = np.intersect1d(plant["tick"], ap["tick"], return_indices=True)
+    transit = timing.latency_stats_ms(plant["state_sent_ns"][ip], ap["state_received_ns"][ia])
+    out["realtime_state_transit_p50_ms"] = transit["p50"]
+    out["realtime_state_transit_p99_ms"] = transit["p99"]
+    speed = float(plant["speed"])
+    out["realtime_nominal_period_ms"] = 1000.0 / (hz * speed) if speed > 0 else float("nan")
+    return out
+
+
+# --- instances side by side -----------------------------------------------------------------
+
+def instances_run(n: int, duration_s: float) -> dict:
+    """N seed pairs (onboard trajectory, lockstep, full speed) side by side. ``batch``: the sum
+    of their simulated seconds over the wall time from the first plant's start to the last
+    plant's end; ``steady``: the steps of all plants inside the window where all N run, per
+    wall second of that window, in simulated seconds. The pairs are started concurrently (one
+    thread each), so their clocks start within the spread of their start-up times rather than
+    one start-up after another."""
+    from sitl_plant.supervisor import Pair, pick_cpu
+
+    with tempfile.TemporaryDirectory(prefix="bench-inst-") as tmp:
+        paths = [Path(tmp) / f"plant{i}.npz" for i in range(n)]
+        outcome: list = [None] * n
+        timeout_s = duration_s + PAIR_TIMEOUT_S
+
+        def fly(i: int) -> None:
+            # the whole life of a pair in one thread: its children get PR_SET_PDEATHSIG from
+            # the thread that starts them, so that thread must outlive them
+            tail = _Tail()
+            try:
+                pair = Pair("seed", plant_port=0, gcs_port=0, gcs_remote="none",
+                            duration_s=duration_s, echo=tail,
+                            plant_extra=["--timing", str(paths[i])],
+                            autopilot_extra=["--onboard-trajectory", "--no-log"],
+                            cpu=pick_cpu("auto", i))  # as `sitl --instance i` pins it
+                try:
+                    outcome[i] = pair.plant.wait(timeout_s=timeout_s)
+                finally:
+                    pair.stop()
+                if outcome[i] != 0:
+                    outcome[i] = RuntimeError(f"sitl-plant exited with status {outcome[i]}; "
+                                              "last output: " + " | ".join(tail.lines))
+            except BaseException as exc:  # noqa: BLE001 - reported below
+                outcome[i] = exc
+
+        threads = [threading.Thread(target=fly, args=(i,), daemon=True) for i in range(n)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join(timeout=timeout_s + 30.0)
+        for i, result in enumerate(outcome):
+            if result != 0:
+                raise RuntimeError(f"pair {i + 1} of {n}: "
+                                   f"{'no result' if result is None else repr(result)}")
+        runs = [timing.load(str(p)) for p in paths]
+    hz = float(runs[0]["attitude_hz"])
+    starts = [int(r["start_ns"]) for r in runs]
+    ends = [int(r["state_sent_ns"][-1]) for r in runs]
+    sim_s = sum(int(r["tick"][-1]) / hz for r in runs)
+    batch = sim_s / ((max(ends) - min(starts)) / 1e9)
+    lo, hi = max(starts), min(ends)
+    steady = float("nan")
+    if hi > lo:
+        steps = sum(int(np.count_nonzero((r["state_sent_ns"] >= lo) & (r["state_sent_ns"] < hi)))
+                    for r in runs)
+        steady = steps / hz / ((hi - lo) / 1e9)
+    return {"batch": batch, "steady": steady}
+
+
+# --- the table ------------------------------------------------------------------------------
+
+def _target_checks(fig: dict) -> list[tuple[str, str, bool | None]]:
+    """(figure, target text, pass) for issue 5's targets."""
+    def get(name):
+        v = fig.get(name)
+        return None if v is None or (isinstance(v, float) and np.isnan(v)) else v
+
+    checks = []
+
+    def check(name, text, predicate):
+        v = get(name)
+        checks.append((name, text, None if v is None else bool(predicate(v))))
+
+    check("lockstep_speed_factor", ">= 10", lambda v: v >= 10)
+    check("floor_fraction", ">= 0.4", lambda v: v >= 0.4)
+    check("inprocess_speed_factor", ">= 50", lambda v: v >= 50)
+    nominal = fig.get("realtime_nominal_period_ms")
+    for loop, period in (("plant", nominal), ("attitude", nominal),
+                         ("position", None if nominal is None else 5 * nominal)):
+        if period is not None:
+            check(f"realtime_{loop}_period_p99_ms", f"within 10% of {period:g}",
+                  lambda v, p=period: abs(v - p) <= 0.1 * p)
+    check("realtime_missed_deadlines_fraction", "< 0.001", lambda v: v < 0.001)
+    check("state_to_actuator_latency_p99_ms", "< 1", lambda v: v < 1.0)
+    one = get("instances_speed_factor_1")
+    two = get("instances_speed_factor_2")
+    if one is not None:
+        check("instances_speed_factor_2", f">= 1.6 x 1 pair ({1.6 * one:.3g})",
+              lambda v: v >= 1.6 * one)
+    if two is not None:
+        check("instances_speed_factor_4", f">= 2 pairs ({two:.3g})", lambda v: v >= two)
+    return checks
+
+
+def _fmt(v) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, int):
+        return str(v)
+    if np.isnan(v):
+        return "nan"
+    return f"{v:.4g}"
+
+
+def table(fig: dict, checks) -> str:
+    targets = {name: (text, ok) for name, text, ok in checks}
+    rows = ["| figure | median | min | max | target | result |", "|---|---|---|---|---|---|"]
+    for name in fig:
+        if name.endswith(("_min", "_max")) and name[:-4] in fig:
+            continue
+        text, ok = targets.get(name, ("", None))
+        result = "" if not text else ("pass" if ok else "FAIL")
+        rows.append(f"| `{name}` | {_fmt(fig[name])} | {_fmt(fig.get(name + '_min'))} | "
+                    f"{_fmt(fig.get(name + '_max'))} | {text} | {result} |")
+    return "\n".join(rows)
+
+
+def summarize(samples: dict[str, list]) -> dict:
+    """name -> [values] to name (median), name_min, name_max."""
+    out = {}
+    for name, values in samples.items():
+        values = [v for v in values if v is not None and not
+                  (isinstance(v, float) and np.isnan(v))]
+        if not values:
+            continue
+        med = statistics.median(values)
+        if all(isinstance(v, int) for v in values) and float(med).is_integer():
+            med = int(med)
+        out[name] = med
+        out[name + "_min"] = min(values)
+        out[name + "_max"] = max(values)
+    return out
+
+
+# --- main -----------------------------------------------------------------------------------
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--quick", action="store_true",
+                   help="fewer repeats and shorter runs (under a minute)")
+    p.add_argument("--json", metavar="PATH", help="write the figures here")
+    p.add_argument("--only", metavar="SECTIONS", default="lockstep,inprocess,realtime,instances",
+                   help="comma-separated subset of lockstep,inprocess,realtime,instances")
+    p.add_argument("--keep-timing", metavar="DIR",
+                   help="keep the real-time runs' --timing stamps (.npz) in DIR")
+    args = p.parse_args(argv)
+    sections = set(args.only.split(","))
+    quick = args.quick
+    repeats = {"lockstep": 2 if quick else 5, "inprocess": 3 if quick else 5,
+               "realtime": 1 if quick else 2, "instances": 1 if quick else 3}
+    realtime_s = 10.0 if quick else 30.0
+    instances_s = 10.0 if quick else 30.0
+    counts = (1, 2, 4)
+    wall0 = time.monotonic()
+    machine = machine_info()
+    log(f"{machine['cpu']}, {machine['cores']} cores, Python {machine['python']}; "
+        f"{'quick' if quick else 'full'} run")
+    samples: dict[str, list] = {}
+    errors: list[str] = []
+
+    def add(name, value):
+        samples.setdefault(name, []).append(value)
+
+    def guarded(label, fn):
+        try:
+            fn()
+        except Exception as exc:  # noqa: BLE001 - one failed section must not lose the rest
+            errors.append(f"{label}: {exc!r}")
+            log(f"{label} FAILED: {exc!r}")
+            traceback.print_exc(file=sys.stderr)
+
+    traffic = measure_traffic("seed")
+    tele = [n for n in traffic["telemetry"] if n]
+    log(f"datagrams: state {sorted(set(traffic['state']))} B, actuator "
+        f"{sorted(set(traffic['actuator']))} B, telemetry {len(tele)} per {TRAFFIC_TICKS} ticks "
+        f"({min(tele)}-{max(tele)} B), target {traffic['target']} B; "
+        f"{traffic['attitude_hz']} exchanges per simulated s")
+    floor_trips = 10 * traffic["attitude_hz"] * (2 if quick else 4)
+    usable = sorted(os.sched_getaffinity(0))
+    cpu0, cpu1 = usable[0], (usable[1] if len(usable) > 1 else None)
+
+    if "lockstep" in sections:
+        def lockstep():
+            for i in range(repeats["lockstep"]):
+                try:
+                    lock = lockstep_speed_factor(cpu0)         # `sitl demo` (--cpu auto)
+                    loose = lockstep_speed_factor(None)        # `sitl demo --cpu none`
+                except RuntimeError as exc:  # one failed flight: note it, fly the next
+                    errors.append(f"lockstep {i + 1}: {exc}")
+                    log(f"lockstep {i + 1}/{repeats['lockstep']} FAILED: {exc}")
+                    continue
+                # the floor with the same placement as the flight: all on one CPU
+                floor = socket_floor(traffic, floor_trips, with_gcs=True, cpus=(cpu0,) * 3)
+                add("lockstep_speed_factor", lock)
+                add("socket_floor_speed_factor", floor["speed_factor"])
+                add("socket_floor_round_trips_per_s", floor["round_trips_per_s"])
+                add("floor_fraction", lock / floor["speed_factor"])
+                # unpinned, as the scheduler places them: flight and floor
+                free = socket_floor(traffic, floor_trips, with_gcs=True)
+                add("lockstep_unpinned_speed_factor", loose)
+                add("socket_floor_unpinned_speed_factor", free["speed_factor"])
+                add("floor_fraction_unpinned", loose / free["speed_factor"])
+                # diagnostics: without the ground station; plant and autopilot on
+                # different CPUs
+                bare = socket_floor(traffic, floor_trips, with_gcs=False)["speed_factor"]
+                add("socket_floor_pingpong_only_speed_factor", bare)
+                one = floor
+                line = ""
+                if cpu1 is not None:
+                    cross = socket_floor(traffic, floor_trips, with_gcs=False,
+                                         cpus=(cpu0, cpu1, None))["speed_factor"]
+                    add("socket_floor_cross_cpu_pingpong_speed_factor", cross)
+                    line = f", plant and autopilot on different CPUs {cross:.1f}x"
+                log(f"lockstep {i + 1}/{repeats['lockstep']}: {lock:.3f}x on one CPU, "
+                    f"{loose:.3f}x unpinned; socket floor {one['speed_factor']:.1f}x on one "
+                    f"CPU ({floor['round_trips_per_s']:.0f} round trips/s), "
+                    f"{free['speed_factor']:.1f}x unpinned, without the ground station "
+                    f"{bare:.1f}x{line}")
+        guarded("lockstep", lockstep)
+
+    if "inprocess" in sections:
+        def inprocess():
+            for i in range(repeats["inprocess"]):
+                v = inprocess_speed_factor()
+                add("inprocess_speed_factor", v)
+                log(f"in-process {i + 1}/{repeats['inprocess']}: {v:.2f}x")
+        guarded("inprocess", inprocess)
+
+    if "realtime" in sections:
+        def realtime():
+            for i in range(repeats["realtime"]):
+                log(f"real time {i + 1}/{repeats['realtime']}: {realtime_s:g} s at --speed 1 "
+                    f"with gcs lissajous")
+                base = pacing_baseline(5.0 if quick else 10.0)
+                for k, v in base.items():
+                    add(k, v)
+                add("realtime_loadavg_1min_before", os.getloadavg()[0])
+                steal = cpu_steal_s()
+                figs = realtime_run(realtime_s, Path(args.keep_timing) if args.keep_timing
+                                    else None)
+                add("realtime_cpu_steal_s", cpu_steal_s() - steal)
+                for k, v in figs.items():
+                    add(k, v)
+                log(f"  plant p99 {figs['realtime_plant_period_p99_ms']:.3f} ms, attitude p99 "
+                    f"{figs['realtime_attitude_period_p99_ms']:.3f} ms, missed "
+                    f"{figs['realtime_missed_deadlines']}/{figs['realtime_steps']}, latency p99 "
+                    f"{figs['state_to_actuator_latency_p99_ms']:.3f} ms (a bare paced loop just "
+                    f"before: missed {base['pacing_baseline_missed_deadlines_fraction']:.2%}, "
+                    f"longest period {base['pacing_baseline_period_max_ms']:.1f} ms)")
+        guarded("realtime", realtime)
+
+    if "instances" in sections:
+        def instances():
+            for i in range(repeats["instances"]):
+                for n in counts:
+                    r = instances_run(n, instances_s)
+                    add(f"instances_speed_factor_{n}", r["batch"])
+                    add(f"instances_steady_speed_factor_{n}", r["steady"])
+                    log(f"instances {i + 1}/{repeats['instances']}: {n} pair(s) x "
+                        f"{instances_s:g} s: {r['batch']:.2f}x aggregate ({r['steady']:.2f}x "
+                        f"while all run)")
+        guarded("instances", instances)
+
+    fig = summarize(samples)
+    checks = _target_checks(fig)
+    print(table(fig, checks))
+    print(f"\n{machine['cpu']}, {machine['cores']} cores, Python {machine['python']}, "
+          f"{machine['platform']}; {machine['measured_at_utc']}, commit {machine['git_commit']}"
+          f"{' (modified)' if machine['git_dirty'] else ''}; "
+          f"{time.monotonic() - wall0:.0f} s")
+    for e in errors:
+        print(f"error: {e}")
+    if args.json:
+        doc = dict(fig)
+        doc["machine"] = machine
+        doc["repeats"] = {"lockstep_and_floor": repeats["lockstep"],
+                          "inprocess": repeats["inprocess"], "realtime": repeats["realtime"],
+                          "instances": repeats["instances"]}
+        doc["settings"] = {"quick": quick, "realtime_duration_s": realtime_s,
+                           "instances_duration_s": instances_s,
+                           "floor_round_trips": floor_trips,
+                           "datagram_bytes": {"state": sorted(set(traffic["state"])),
+                                              "actuator": sorted(set(traffic["actuator"])),
+                                              "telemetry": sorted(set(tele)),
+                                              "telemetry_per_1000_ticks": len(tele),
+                                              "target": traffic["target"]},
+                           "attitude_hz": traffic["attitude_hz"]}
+        doc["targets"] = {name: {"target": text, "pass": ok} for name, text, ok in checks}
+        doc["errors"] = errors
+        doc["bench_wall_s"] = time.monotonic() - wall0
+        Path(args.json).write_text(json.dumps(doc, indent=2) + "\n")
+        log(f"wrote {args.json}")
+    return 1 if errors else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,102 @@
+"""The bench's own code, run small so it cannot rot: the socket floor's ping-pong, the traffic it
+replays, and the ``--timing`` stamps of a real pair through the figures ``bench/run.py`` takes
+from them. The bench's figures themselves are not asserted here (speed belongs to the bench)."""
+
+from __future__ import annotations
+
+import importlib.util
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from autopilot import timing
+from autopilot.codec import Codec
+from sitl_plant.runner import make_plant
+from sitl_plant.scenario import load_scenario
+from sitl_plant.supervisor import Pair
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@pytest.fixture(scope="module")
+def bench():
+    spec = importlib.util.spec_from_file_location("bench_run", ROOT / "bench" / "run.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.fixture(scope="module")
+def traffic(bench):
+    return bench.measure_traffic("seed", ticks=200)
+
+
+def test_traffic_has_the_pairs_datagram_sizes(traffic):
+    scenario = load_scenario("seed")
+    st = make_plant(scenario).state
+    codec = Codec(1, 0)
+    state = codec.encode_odometry(0, st) + codec.encode_hil_sensor(
+        0, st.specific_force_m_s2, st.body_rate_rad_s)
+    assert traffic["state"][0] == len(state)
+    assert traffic["attitude_hz"] == scenario.controller.attitude_hz
+    assert len(traffic["actuator"]) == 200 and min(traffic["actuator"]) > 0
+    every = traffic["telemetry_every_ticks"]
+    sent = [i for i, n in enumerate(traffic["telemetry"]) if n]
+    assert sent == list(range(0, 200, every))  # the fast streams, one datagram per period
+    assert traffic["target"] > 0
+
+
+@pytest.mark.parametrize("with_gcs", [True, False])
+def test_socket_floor_ping_pong_runs(bench, traffic, with_gcs):
+    out = bench.socket_floor(traffic, 1000, with_gcs=with_gcs, warmup=50)
+    assert out["round_trips_per_s"] > 0
+    assert out["speed_factor"] == pytest.approx(out["round_trips_per_s"] / 500)
+
+
+def test_socket_floor_pinned_to_one_cpu(bench, traffic):
+    cpu = sorted(os.sched_getaffinity(0))[0]
+    assert bench.socket_floor(traffic, 500, cpus=(cpu, cpu, cpu), warmup=50)["speed_factor"] > 0
+
+
+def test_recorder_round_trip(tmp_path):
+    rec = timing.TimingRecorder(("a", "b"), attitude_hz=500)
+    add = rec.append("a")
+    for x in (3, 5, 9):
+        add(x)
+    rec.save(str(tmp_path / "t.npz"))
+    got = timing.load(str(tmp_path / "t.npz"))
+    assert got["a"].tolist() == [3, 5, 9] and got["b"].size == 0 and int(got["attitude_hz"]) == 500
+    assert timing.period_stats_ms(np.array([0, 2_000_000, 4_000_000]))["p50"] == 2.0
+
+
+def test_timing_stamps_of_a_pair(bench, tmp_path):
+    plant_npz, ap_npz = tmp_path / "plant.npz", tmp_path / "autopilot.npz"
+    pair = Pair("seed", plant_port=0, gcs_port=0, gcs_remote="none", duration_s=1.0,
+                plant_extra=["--timing", str(plant_npz)],
+                autopilot_extra=["--onboard-trajectory", "--no-log", "--timing", str(ap_npz)],
+                echo=False)
+    try:
+        assert pair.plant.wait(timeout_s=60.0) == 0
+    finally:
+        pair.stop()  # SIGTERM: the autopilot writes its stamps on the way out
+    plant, ap = timing.load(str(plant_npz)), timing.load(str(ap_npz))
+    steps = 500  # 1 s at 500 Hz: states for ticks 0..500, the last one unanswered
+    assert plant["tick"].tolist() == list(range(steps + 1))
+    sent, received = plant["state_sent_ns"], plant["actuator_received_ns"]
+    assert received.size == steps
+    assert np.all(np.diff(sent) > 0) and np.all(np.diff(received) > 0)
+    assert np.all(received > sent[:-1]) and np.all(received < sent[1:])
+    assert int(plant["start_ns"]) <= int(sent[0])
+    assert ap["tick"].tolist() == list(range(steps + 1))  # the last state is stepped too
+    rx, tx = ap["state_received_ns"], ap["actuator_sent_ns"]
+    assert np.all(np.diff(rx) > 0) and np.all(tx >= rx)
+    assert np.all(rx >= sent) and np.all(tx[:-1] <= received)
+    assert timing.position_stamps(ap).size == steps // 5 + 1
+    figs = bench.realtime_figures(plant, ap)
+    assert figs["realtime_missed_deadlines"] == 0  # unpaced: no deadlines
+    for name in ("realtime_plant_period_p99_ms", "realtime_attitude_period_p99_ms",
+                 "realtime_position_period_p99_ms", "state_to_actuator_latency_p99_ms"):
+        assert math.isfinite(figs[name]) and figs[name] > 0
