@@ -17,9 +17,10 @@ read (plant: decoded and matched), so a send stamp always precedes the peer's re
 
 - plant: ``tick`` (attitude tick), ``state_sent_ns`` (first send of that tick's state),
   ``actuator_received_ns`` (its matching HIL_ACTUATOR_CONTROLS decoded; one fewer than states
-  when the run ends on its duration: the last state gets no answer). Scalars: ``start_ns``
-  (the clock origin of the pacing: the state of tick k is due at ``start_ns + k / (attitude_hz
-  × speed)`` s), ``attitude_hz``, ``speed`` (0: as fast as possible).
+  when the run ends on its duration: the last state gets no answer), ``due_ns`` (when the
+  pacing wanted that state sent: ``start_ns + k / (attitude_hz × speed)`` s, moved on by the
+  wall time of every pause longer than ``--max-lag``). Scalars: ``start_ns`` (the clock
+  origin of the pacing), ``attitude_hz``, ``speed`` (0: as fast as possible).
 - autopilot: ``tick``, ``state_received_ns`` (the datagram holding that state read from the
   socket), ``actuator_sent_ns`` (the answer sent). Scalars: ``attitude_hz``, ``position_hz``.
 """
@@ -80,15 +81,19 @@ def latency_stats_ms(sent_ns: np.ndarray, received_ns: np.ndarray) -> dict[str, 
 
 def missed_deadlines(plant: dict[str, np.ndarray]) -> tuple[int, int]:
     """(missed, steps) for a paced plant run: a step misses its deadline when its state is sent
-    more than one attitude period after the wall-clock time it is due (``start_ns + tick /
-    (attitude_hz × speed)``). (0, steps) for an unpaced run."""
+    more than one attitude period after the wall-clock time it is due: the plant's recorded
+    ``due_ns`` (its schedule, taken up anew after a pause longer than ``--max-lag``), else
+    ``start_ns + tick / (attitude_hz × speed)``. (0, steps) for an unpaced run."""
     ticks = np.asarray(plant["tick"], dtype=np.int64)
     sent = np.asarray(plant["state_sent_ns"], dtype=np.int64)
     speed = float(plant["speed"])
     if speed <= 0 or ticks.size == 0:
         return 0, int(ticks.size)
     period_ns = 1e9 / (float(plant["attitude_hz"]) * speed)
-    due = int(plant["start_ns"]) + ticks * period_ns
+    if "due_ns" in plant:  # the plant's own schedule (it re-anchors after a pause)
+        due = np.asarray(plant["due_ns"], dtype=np.int64)[:ticks.size]
+    else:
+        due = int(plant["start_ns"]) + ticks * period_ns
     late = sent - due
     return int(np.count_nonzero(late > period_ns)), int(ticks.size)
 

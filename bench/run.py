@@ -389,16 +389,22 @@ def pacing_baseline(duration_s: float, hz: int = 500) -> dict:
     ``start + k / hz``) with no work and no sockets, in this process. Its misses (same
     definition as ``realtime_missed_deadlines``) are the machine's and its load's, not the
     pair's."""
+    from sitl_plant.process import MAX_LAG_S
     n = round(duration_s * hz)
     stamps = np.zeros(n, dtype=np.int64)
-    start = time.monotonic()
+    dues = np.zeros(n, dtype=np.int64)
+    start = pace = time.monotonic()
     for k in range(n):
-        delay = start + k / hz - time.monotonic()
+        due = pace + k / hz
+        delay = due - time.monotonic()
         if delay > 0:
             time.sleep(delay)
+        elif -delay > MAX_LAG_S:  # the plant's policy: take up the schedule anew
+            pace -= delay
         stamps[k] = time.monotonic_ns()
+        dues[k] = round(due * 1e9)
     rec = {"tick": np.arange(n), "state_sent_ns": stamps, "speed": 1.0, "attitude_hz": hz,
-           "start_ns": round(start * 1e9)}
+           "start_ns": round(start * 1e9), "due_ns": dues}
     missed, steps = timing.missed_deadlines(rec)
     stats = timing.period_stats_ms(stamps)
     return {"pacing_baseline_period_p99_ms": stats["p99"],
@@ -419,6 +425,12 @@ def realtime_figures(plant: dict, ap: dict) -> dict:
     out["realtime_missed_deadlines"] = missed
     out["realtime_missed_deadlines_fraction"] = missed / steps if steps else float("nan")
     out["realtime_steps"] = steps
+    if "due_ns" in plant and float(plant["speed"]) > 0:  # pauses taken up anew (--max-lag)
+        due = np.asarray(plant["due_ns"], dtype=np.int64)
+        period_ns = 1e9 / (hz * float(plant["speed"]))
+        jumps = np.diff(due) - period_ns
+        out["realtime_resyncs"] = int(np.count_nonzero(jumps > 0.5 * period_ns))
+        out["realtime_lag_s"] = float(jumps[jumps > 0.5 * period_ns].sum() / 1e9)
     lat = timing.latency_stats_ms(plant["state_sent_ns"], plant["actuator_received_ns"])
     out["state_to_actuator_latency_p50_ms"] = lat["p50"]
     out["state_to_actuator_latency_p99_ms"] = lat["p99"]

@@ -12,7 +12,12 @@ sent again (the controller answers a repeated stamp from its cache, without step
 after ``LINK_TIMEOUT_S`` the plant reports the controller lost and exits with status 3.
 
 ``--speed 0`` runs as fast as the pair can, ``--speed N`` paces simulated time at N × the wall
-clock. The flight is identical at any speed: only the waiting changes.
+clock. The flight is identical at any speed: only the waiting changes. When a paced run falls
+behind its schedule by more than ``--max-lag`` (default ``MAX_LAG_S``: the machine paused the
+process, a ground station hogged the CPU), it does not race to catch up — that would compress
+the lost time into a burst of late steps; it takes up the schedule from the late step on, as
+Gazebo and PX4's lockstep do, and counts the lost wall time in the summary (``resyncs``,
+``lag_s``). ``--max-lag 0`` catches up instead.
 """
 
 from __future__ import annotations
@@ -35,6 +40,8 @@ from sitl_plant.scenario import load_scenario
 PLANT_PORT_BASE = 4560
 PLANT_SYSTEM_ID = 1
 PLANT_COMPONENT_ID = mavlink2.MAV_COMP_ID_ALL  # the simulator, as PX4's simulator_mavlink
+MAX_LAG_S = 0.004
+"""Behind schedule by more than this (two 500 Hz periods), a paced run takes it up anew."""
 RESEND_S = 0.05
 LINK_TIMEOUT_S = 5.0
 EXIT_LINK_LOST = 3
@@ -43,7 +50,11 @@ EXIT_LINK_LOST = 3
 class PlantProcess:
     def __init__(self, scenario, host: str, port: int, speed: float, duration_s: float | None,
                  link_timeout_s: float = LINK_TIMEOUT_S, resend_s: float = RESEND_S,
-                 timing_enabled: bool = False) -> None:
+                 timing_enabled: bool = False, max_lag_s: float = 0.0) -> None:
+        self.max_lag_s = max_lag_s
+        self.resyncs = 0
+        self.lag_s = 0.0
+        self.pace_start = 0.0
         self.scenario = scenario
         self.plant = make_plant(scenario)
         self.codec = Codec(PLANT_SYSTEM_ID, PLANT_COMPONENT_ID)
@@ -66,11 +77,12 @@ class PlantProcess:
         self.timing = None
         if timing_enabled:
             self.timing = timing.TimingRecorder(
-                ("tick", "state_sent_ns", "actuator_received_ns"),
+                ("tick", "state_sent_ns", "actuator_received_ns", "due_ns"),
                 attitude_hz=self.attitude_hz, speed=speed, start_ns=0)
             self._t_tick = self.timing.append("tick")
             self._t_sent = self.timing.append("state_sent_ns")
             self._t_received = self.timing.append("actuator_received_ns")
+            self._t_due = self.timing.append("due_ns")
 
     def time_usec(self, tick: int) -> int:
         return tick * 1_000_000 // self.attitude_hz
@@ -141,22 +153,30 @@ class PlantProcess:
     def run(self) -> int:
         if not self.wait_for_controller():
             return 0
-        self.wall_start = time.monotonic()
+        self.wall_start = self.pace_start = time.monotonic()
         if self.timing is not None:  # --timing: the pacing's origin, on the stamps' clock
             self.timing.meta["start_ns"] = round(self.wall_start * 1e9)
         last_tick = None if self.duration_s is None else round(self.duration_s * self.attitude_hz)
         status = 0
+        due = 0.0
         while not self.stop_requested:
             if self.speed > 0:
-                due = self.wall_start + self.tick / self.attitude_hz / self.speed
+                due = self.pace_start + self.tick / self.attitude_hz / self.speed
                 delay = due - time.monotonic()
                 if delay > 0:
                     time.sleep(delay)
+                elif self.max_lag_s > 0 and -delay > self.max_lag_s:
+                    # fallen behind (the process was paused): take up the schedule from this
+                    # step rather than racing through the backlog
+                    self.pace_start -= delay
+                    self.lag_s -= delay
+                    self.resyncs += 1
             self.record()
             datagram = self.state_datagram()
             if self.timing is not None:  # --timing
                 self._t_sent(timing.now_ns())
                 self._t_tick(self.tick)
+                self._t_due(round(due * 1e9))
             self.endpoint.send(datagram, self.peer)
             if last_tick is not None and self.tick >= last_tick:
                 break
@@ -178,7 +198,8 @@ class PlantProcess:
         return {"sim_time_s": sim, "wall_time_s": wall,
                 "speed_factor": sim / wall if wall > 0 else None,
                 "lost_datagrams": self.resends, "duplicate_datagrams": self.duplicates,
-                "rx_errors": self.codec.rx_errors}
+                "rx_errors": self.codec.rx_errors, "resyncs": self.resyncs,
+                "lag_s": self.lag_s}
 
     def write_samples(self, path: str) -> None:
         rows = np.asarray(self.samples, dtype=float).reshape(-1, 13)
@@ -203,6 +224,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="give up on a silent flight controller after S wall seconds")
     p.add_argument("--samples", metavar="PATH.npz", help="write the true state per step here")
     p.add_argument("--summary", metavar="PATH.json", help="write the run's counters here")
+    p.add_argument("--max-lag", type=float, default=MAX_LAG_S, metavar="S",
+                   help=f"paced runs: fallen behind by more than S wall seconds, take up the "
+                        f"schedule from there instead of catching up (default {MAX_LAG_S:g}; "
+                        "0 always catches up)")
     p.add_argument("--timing", metavar="PATH.npz",
                    help="write wall-clock stamps per step here (state sent, actuator received;"
                         " autopilot.timing)")
@@ -220,8 +245,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"sitl-plant: error: {exc}", file=sys.stderr)
         return 2
     port = PLANT_PORT_BASE + args.instance if args.port is None else args.port
+    if args.max_lag < 0:
+        print("sitl-plant: error: --max-lag must be >= 0", file=sys.stderr)
+        return 2
     proc = PlantProcess(scenario, args.bind, port, args.speed, args.duration, args.link_timeout,
-                        timing_enabled=bool(args.timing))
+                        timing_enabled=bool(args.timing), max_lag_s=args.max_lag)
 
     def stop(_signum, _frame):
         proc.stop_requested = True

@@ -243,3 +243,32 @@ def test_cpu_pinning_of_the_pair():
             assert os.sched_getaffinity(child.proc.pid) == {cpu}
     finally:
         pair.stop()
+
+
+def test_a_paused_real_time_run_takes_up_its_schedule_instead_of_racing(tmp_path):
+    """--speed 1: the autopilot paused (SIGSTOP) for 0.3 s; the plant then goes on at real time
+    from where it was (one resync, about 0.3 s of lag), not 150 steps at full speed."""
+    summary = tmp_path / "plant.json"
+    pair = Pair("seed", speed=1, plant_port=0, gcs_port=0, gcs_remote="none", duration_s=1.5,
+                plant_extra=["--summary", str(summary)],
+                autopilot_extra=["--onboard-trajectory", "--no-log"], echo=False)
+    try:
+        pair.autopilot.wait_for_line(r"autopilot: parameters")
+        pair.plant.wait_for_line(r"flight controller at")
+        pid = pair.autopilot.proc.pid
+        os.kill(pid, signal.SIGSTOP)
+        try:
+            stopped = time.monotonic()
+            while time.monotonic() - stopped < 0.3:  # hold the pause (bounded busy wait)
+                pass
+        finally:
+            os.kill(pid, signal.SIGCONT)
+        assert pair.plant.wait(timeout_s=WAIT_S) == 0
+    finally:
+        pair.stop()
+    import json
+    counters = json.loads(summary.read_text())
+    assert counters["sim_time_s"] == pytest.approx(1.5)
+    assert counters["resyncs"] >= 1
+    assert 0.25 <= counters["lag_s"] <= 0.8
+    assert counters["speed_factor"] < 0.9   # the lost wall time is not made up
