@@ -80,7 +80,8 @@ def default_data_dir(instance: int) -> Path:
 class AutopilotProcess:
     def __init__(self, scenario, instance: int, sim_address, gcs_bind, gcs_remote, api_bind,
                  api_remote, telemetry_hz: int, onboard_trajectory: bool, hold_for_target: bool,
-                 data_dir: Path, log_path: Path | None, timing_enabled: bool = False) -> None:
+                 data_dir: Path, log_path: Path | None, timing_enabled: bool = False,
+                 keep_samples: bool = False) -> None:
         self.scenario = scenario
         self.system_id = instance + 1
         self.codec = Codec(self.system_id, COMPONENT_ID)
@@ -126,7 +127,8 @@ class AutopilotProcess:
         self.started = False
         self.now_s = 0.0
         self.stop_requested = False
-        self.samples: list[tuple] = []
+        # --samples: per-step controller samples (None when not asked: a long run must not grow)
+        self.samples: list[tuple] | None = [] if keep_samples else None
         # --timing: wall-clock stamps per step (autopilot.timing); None when off
         self.timing = None
         self._rx_ns = 0
@@ -223,9 +225,10 @@ class AutopilotProcess:
             controls = (r[0] * scale, r[1] * scale, r[2] * scale, r[3] * scale)
             self.last_thrust_N = out.thrust_N
             telemetry_setpoint = setpoint
-            err = out.attitude.error
-            self.samples.append((stamp, *err, out.thrust_N, *out.torque_Nm,
-                                 *setpoint.position_m))
+            if self.samples is not None:
+                err = out.attitude.error
+                self.samples.append((stamp, *err, out.thrust_N, *out.torque_Nm,
+                                     *setpoint.position_m))
         self.was_flying = setpoint is not None
         reply = self.codec.encode_actuators(stamp, controls, cmd.armed, lockstep=True)
         if self.timing is not None:  # --timing
@@ -415,7 +418,8 @@ def main(argv: list[str] | None = None) -> int:
                                 (args.gcs_bind, api_port),
                                 _remote(args.api_remote, API_REMOTE_PORT_BASE, i),
                                 args.telemetry_hz, args.onboard_trajectory, args.hold_for_target,
-                                data_dir, log_path, timing_enabled=bool(args.timing))
+                                data_dir, log_path, timing_enabled=bool(args.timing),
+                                keep_samples=bool(args.samples))
     except (ValueError, FileNotFoundError, OSError) as exc:
         print(f"autopilot: error: {exc}", file=sys.stderr)
         return 2

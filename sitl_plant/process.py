@@ -50,7 +50,8 @@ EXIT_LINK_LOST = 3
 class PlantProcess:
     def __init__(self, scenario, host: str, port: int, speed: float, duration_s: float | None,
                  link_timeout_s: float = LINK_TIMEOUT_S, resend_s: float = RESEND_S,
-                 timing_enabled: bool = False, max_lag_s: float = 0.0) -> None:
+                 timing_enabled: bool = False, max_lag_s: float = 0.0,
+                 keep_samples: bool = False) -> None:
         self.max_lag_s = max_lag_s
         self.resyncs = 0
         self.lag_s = 0.0
@@ -71,7 +72,8 @@ class PlantProcess:
         self.resends = 0
         self.duplicates = 0
         self.stop_requested = False
-        self.samples: list[tuple] = []
+        # --samples: the true state per step (None when not asked: a long run must not grow)
+        self.samples: list[tuple] | None = [] if keep_samples else None
         self.wall_start = 0.0
         # --timing: wall-clock stamps per step (autopilot.timing); None when off
         self.timing = None
@@ -145,6 +147,8 @@ class PlantProcess:
         return None
 
     def record(self) -> None:
+        if self.samples is None:
+            return
         st = self.plant.state
         self.samples.append((self.time_usec(self.tick), *st.position_m, *st.attitude,
                              self.plant.last_thrust_N, *self.plant.last_torque_Nm,
@@ -249,7 +253,8 @@ def main(argv: list[str] | None = None) -> int:
         print("sitl-plant: error: --max-lag must be >= 0", file=sys.stderr)
         return 2
     proc = PlantProcess(scenario, args.bind, port, args.speed, args.duration, args.link_timeout,
-                        timing_enabled=bool(args.timing), max_lag_s=args.max_lag)
+                        timing_enabled=bool(args.timing), max_lag_s=args.max_lag,
+                        keep_samples=bool(args.samples))
 
     def stop(_signum, _frame):
         proc.stop_requested = True
