@@ -27,6 +27,7 @@ from dataclasses import dataclass
 from pymavlink.dialects.v20 import common as mavlink2
 
 from autopilot import quaternion as quat
+from autopilot import signing
 from autopilot.control.types import PositionSetpoint, VehicleState
 from autopilot.quaternion import Quat
 from autopilot.vec import Vec3
@@ -245,19 +246,39 @@ class Codec:
     frame. Decoding uses a separate robust parser, fed one UDP datagram at a time by ``parse``.
     ``rx_errors`` counts receive error events (a run of bad prefix bytes, bad CRC, unknown id,
     truncated frame, MAVLink 1 frame, any parser exception): one datagram can add several.
+
+    signing_key : a 32-byte MAVLink 2 signing key (``autopilot.signing``): every frame encoded
+    is then signed (link id ``link_id``, timestamps from the wall clock in 10 µs units since
+    2015, strictly increasing) and the fast unsigned encoders are bypassed. None (the default):
+    unsigned, byte for byte as without this option. ``parse`` never checks signatures: it
+    returns signed frames (whole, signature block included, in ``get_msgbuf()``) and
+    ``autopilot.signing.SigningGate`` decides on them.
     """
 
-    def __init__(self, system_id: int, component_id: int) -> None:
+    def __init__(self, system_id: int, component_id: int, signing_key: bytes | None = None,
+                 link_id: int = 0) -> None:
         self.system_id = system_id
         self.component_id = component_id
         self._mav = mavlink2.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
         self._parser = mavlink2.MAVLink(None)
         self._parser.robust_parsing = True
         self.rx_errors = 0
+        self.signing_key = signing_key
+        if signing_key is not None:
+            if len(signing_key) != 32:
+                raise ValueError("a MAVLink signing key is 32 bytes")
+            sign = self._mav.signing
+            sign.secret_key = bytes(signing_key)
+            sign.sign_outgoing = True
+            sign.link_id = link_id
+            sign.timestamp = signing.timestamp_now()
 
     # --- framing -------------------------------------------------------------------------------
 
     def _pack(self, msg: mavlink2.MAVLink_message) -> bytes:
+        if self.signing_key is not None:  # keep the signing clock on the wall clock, monotonic
+            sign = self._mav.signing
+            sign.timestamp = max(sign.timestamp, signing.timestamp_now())
         frame = msg.pack(self._mav)
         self._mav.seq = (self._mav.seq + 1) % 256
         return bytes(frame)
@@ -284,14 +305,18 @@ class Codec:
 
         Each datagram is parsed on its own: bytes of a frame left incomplete at its end are
         discarded (counted as an error), so they cannot corrupt the next datagram. Bad data
-        (garbage, bad CRC, unknown message id) and MAVLink 1 frames are counted in ``rx_errors``
-        and dropped.
+        (garbage, bad CRC) and MAVLink 1 frames, and empty datagrams, are counted in
+        ``rx_errors`` and dropped. A well-formed frame of a message id this dialect does not
+        know is returned (as pymavlink's UNKNOWN_<id>) for the caller to count.
 
         A datagram of intact, unsigned frames of known messages (every datagram of a healthy
         link) takes ``parse_fast``; any other goes whole through pymavlink's parser, so what is
         returned and counted is pymavlink's in every case.
         """
         data = bytes(data)
+        if not data:  # a zero-length datagram: nothing to parse, but not nothing to count
+            self.rx_errors += 1
+            return []
         try:
             fast = parse_fast(data)
         except Exception:  # noqa: BLE001 - never trust the fast path with the odd case

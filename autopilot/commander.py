@@ -25,6 +25,14 @@ Modes (``autopilot.px4_modes.FlightMode``), frames NED, z down, metres:
   (AUTO.LOITER) for ``COM_FAIL_ACT_T`` and then does ``COM_OBL_RC_ACT`` (0 POSCTL, 4 AUTO.LAND,
   5 stay in AUTO.LOITER), each step announced.
 
+Data-link loss (PX4's ``NAV_DLL_ACT``): the process calls ``on_gcs_message(now_s)`` for every
+message from a ground station on any link. Once one has been heard, no message for
+``COM_DL_LOSS_T`` of simulation time while armed is data-link loss: announced, and with
+``NAV_DLL_ACT`` 1 the vehicle holds (AUTO.LOITER), with 3 it lands (AUTO.LAND; a landing
+already under way goes on), 0 only announces. Simulation time, as ``COM_OF_LOSS_T`` and PX4's
+lockstep clock: a paused or slowed simulation never trips it, and the same flight trips it at
+the same step. The next message is announced as the link regained; the mode stays.
+
 Land detector (PX4's idea, simplified for a vehicle with no ground sensor): airborne -> landed
 when for ``LAND_DETECT_S`` the speed stays below ``LAND_SPEED_MAX_M_S`` while the commanded
 thrust is below ``LAND_THRUST_FRACTION`` of the hover thrust (a vehicle in the air with so little
@@ -131,6 +139,8 @@ class Commander:
         self._target_times: deque[float] = deque(maxlen=64)
         self._failsafe_at: float | None = None
         self._offboard_lost = False
+        self._gcs_heard_s: float | None = None  # last ground-station message (sim time)
+        self.data_link_lost = False
 
     # --- inputs --------------------------------------------------------------------------------
 
@@ -138,6 +148,14 @@ class Commander:
         """A position target (NED, already in the local frame) from a ground station."""
         self._target_times.append(now_s)
         self.targets.accept(setpoint, stamp_ms, now_s)
+
+    def on_gcs_message(self, now_s: float) -> None:
+        """A message from a ground station (any link, any kind) arrived at simulation time
+        ``now_s``."""
+        self._gcs_heard_s = now_s
+        if self.data_link_lost:
+            self.data_link_lost = False
+            self.events.append((INFO, "Data link regained"))
 
     def stream_alive(self, now_s: float) -> bool:
         """The target stream is live: the last target came within COM_OF_LOSS_T and within
@@ -233,6 +251,8 @@ class Commander:
             mode = self.mode
             current = self._last_setpoint = self._setpoint(now_s, state)
             self._offboard_failsafe(now_s)
+            if self._gcs_heard_s is not None:
+                self._data_link_failsafe(now_s)
         if not self.armed:
             self._last_setpoint = None
             return None
@@ -400,6 +420,25 @@ class Commander:
                 self.mode = action
                 self._enter(action)
                 self.events.append((WARNING, f"Failsafe: Mode {action.px4_name}"))
+
+    def _data_link_failsafe(self, now_s: float) -> None:
+        """NAV_DLL_ACT after COM_DL_LOSS_T without a ground-station message (armed only)."""
+        if self.data_link_lost or now_s - self._gcs_heard_s <= float(  # type: ignore[operator]
+                self.params.get("COM_DL_LOSS_T")):
+            return
+        self.data_link_lost = True
+        choice = int(self.params.get("NAV_DLL_ACT"))
+        action = {1: FlightMode.LOITER, 3: FlightMode.LAND}.get(choice)
+        if action is None:
+            self.events.append((CRITICAL, "Connection to ground station lost"))
+            return
+        if self.mode is FlightMode.LAND or (self.landed and action is FlightMode.LAND):
+            action = self.mode  # already landing (or on the ground): nothing better to do
+        self.events.append((CRITICAL, f"Connection to ground station lost: Mode "
+                                      f"{action.px4_name}"))
+        if action is not self.mode:  # a pending offboard-loss action stays pending
+            self.mode = action
+            self._enter(action)
 
     def _failsafe_mode(self) -> FlightMode:
         action = int(self.params.get("COM_OBL_RC_ACT"))

@@ -33,14 +33,18 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import common as mavlink2
 
+from autopilot import geofence
 from autopilot import params as params_mod
 from autopilot import px4_modes
 from autopilot import quaternion as quat
-from autopilot.codec import Codec, GeoPoint
+from autopilot import signing
+from autopilot.codec import (_ACC_BITS, _POS_BITS, _VEL_BITS, FORCE_SET, YAW_IGNORE,
+                             YAW_RATE_IGNORE, Codec, GeoPoint)
 from autopilot.commander import (ACCEPTED, DENIED, FAILED, FORCE_MAGIC, CommandResult,
                                  Commander)
 from autopilot.control.types import PositionSetpoint
 from autopilot.px4_modes import FlightMode
+from autopilot.signing import SigningGate
 from autopilot.udp import Address, UdpEndpoint
 
 M = mavlink2
@@ -75,6 +79,62 @@ def _whole(x: float) -> int | None:
     return int(round(x)) if math.isfinite(x) else None
 
 
+REJECT_TEXT_INTERVAL_S = 1.0
+"""Wall time between two STATUSTEXTs about the same kind of refused position target: a stream
+of bad targets at 50 Hz is reported, not echoed 50 times a second (every one is counted)."""
+
+# Command parameters (0-based indices into param1..param7, COMMAND_INT's x, y, z being 4, 5, 6)
+# that the command uses: ``required`` must be finite numbers; ``optional`` may be NaN
+# (MAVLink's "unset": MAVSDK sends NaN for every parameter it does not use) but never ±inf.
+# Parameters a command does not use are not looked at, whatever they hold.
+COMMAND_PARAMS: dict[int, tuple[tuple[int, ...], tuple[int, ...]]] = {
+    M.MAV_CMD_COMPONENT_ARM_DISARM: ((0,), (1,)),
+    M.MAV_CMD_DO_SET_MODE: ((0, 1), (2,)),
+    M.MAV_CMD_NAV_TAKEOFF: ((), (6,)),
+    M.MAV_CMD_NAV_LAND: ((), ()),
+    M.MAV_CMD_NAV_LOITER_UNLIM: ((), ()),
+    M.MAV_CMD_REQUEST_MESSAGE: ((0,), ()),
+    M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: ((), ()),
+    M.MAV_CMD_GET_HOME_POSITION: ((), ()),
+    M.MAV_CMD_SET_MESSAGE_INTERVAL: ((0, 1), ()),
+    M.MAV_CMD_GET_MESSAGE_INTERVAL: ((0,), ()),
+}
+
+
+def nonfinite_param(command: int, p: tuple) -> str | None:
+    """The reason to refuse ``command`` for a NaN or ±inf in a parameter it uses; None if none
+    (or the command is not one of COMMAND_PARAMS: it is then refused as unsupported)."""
+    required, optional = COMMAND_PARAMS.get(command, ((), ()))
+    for i in required:
+        if not math.isfinite(p[i]):
+            return f"param{i + 1} is {p[i]!r}, not a number"
+    for i in optional:
+        if math.isinf(p[i]):
+            return f"param{i + 1} is {p[i]!r}"
+    return None
+
+
+def nonfinite_target_fields(msg, mask: int, setpoint: PositionSetpoint) -> list[str]:
+    """The fields of a (SET_)POSITION_TARGET_LOCAL_NED that its ``type_mask`` uses and that
+    hold NaN or ±inf. ``setpoint`` is ``Codec.decode_position_target``'s: a field the mask
+    ignores comes back NaN there, one it uses as sent, so a NaN in a used field is the
+    sender's. With FORCE_SET the afx.. fields (forces, not decoded) and yaw_rate (not part of a
+    setpoint) are checked on the message itself."""
+    bad = []
+    for names, bits, values in ((("x", "y", "z"), _POS_BITS, setpoint.position_m),
+                                (("vx", "vy", "vz"), _VEL_BITS, setpoint.velocity_m_s)):
+        bad += [n for n, bit, v in zip(names, bits, values)
+                if not mask & bit and not math.isfinite(v)]
+    accs = (msg.afx, msg.afy, msg.afz) if mask & FORCE_SET else setpoint.acceleration_m_s2
+    bad += [n for n, bit, v in zip(("afx", "afy", "afz"), _ACC_BITS, accs)
+            if not mask & bit and not math.isfinite(v)]
+    if not mask & YAW_IGNORE and not math.isfinite(setpoint.yaw_rad):
+        bad.append("yaw")
+    if not mask & YAW_RATE_IGNORE and not math.isfinite(msg.yaw_rate):
+        bad.append("yaw_rate")
+    return bad
+
+
 def default_rates_hz(telemetry_hz: float, smc_internals: bool) -> dict[int, float]:
     """The streams a link starts with (Hz of simulation time)."""
     rates = {msg_id: telemetry_hz for msg_id in FAST}
@@ -100,6 +160,9 @@ class Link:
     that has talked to the link. A learned peer silent for PEER_TIMEOUT_S (wall clock) is
     dropped, and when MAX_PEERS_PER_LINK are learned the longest silent makes room, so ground
     stations that come and go (a restarted MAVProxy on a new port) never lock a new one out.
+
+    signing : on a signed link (``--signing-passphrase-file``), the ``SigningGate`` every
+    received frame must pass before it is acted on, or even makes its sender a peer.
     """
 
     name: str
@@ -109,6 +172,7 @@ class Link:
     defaults: dict[int, int] = field(default_factory=dict)
     heard: dict[Address, float] = field(default_factory=dict)
     fixed: tuple[Address, ...] = ()
+    signing: SigningGate | None = None  # a signed link: only frames this gate accepts count
     _schedule: tuple[dict[int, int], int] | None = field(default=None, init=False, repr=False,
                                                           compare=False)
 
@@ -175,6 +239,8 @@ class GroundStationServer:
         self.received = 0
         self.ignored = 0
         self.rejected: dict[str, int] = {}
+        self.ignored_types: dict[str, int] = {}  # received, not handled: by message type
+        self._reject_text_s: dict[str, float] = {}  # kind -> wall time of its last STATUSTEXT
         self.now_s = 0.0
         self._statustext_id = 0
         for link in links:
@@ -341,7 +407,23 @@ class GroundStationServer:
     # --- receiving -----------------------------------------------------------------------------
 
     def handle(self, link: Link, msg, addr: Address) -> None:
-        """One message from ``addr`` on ``link``. Never raises."""
+        """One message from ``addr`` on ``link``. Never raises.
+
+        On a signed link a frame the link's gate refuses (unsigned, wrongly signed, replayed)
+        is counted in ``rejected`` under the reason and dropped before anything else: no
+        answer to its sender, no peer learned, no effect; the operator gets at most one
+        "... message refused" STATUSTEXT a second on the link."""
+        gate = link.signing
+        if gate is not None:
+            try:
+                refused = gate.check(msg.get_msgbuf())
+            except Exception:  # noqa: BLE001 - whatever it is, it is not correctly signed
+                refused = signing.BAD_SIGNATURE
+            if refused is not None:
+                self.rejected[refused] = self.rejected.get(refused, 0) + 1
+                if gate.notice_due(time.monotonic()):
+                    self.statustext(M.MAV_SEVERITY_WARNING, f"{refused} message refused")
+                return
         self.received += 1
         if link.add_peer(addr, time.monotonic()):
             self.heartbeat(self.link_ok())
@@ -350,6 +432,7 @@ class GroundStationServer:
         self._log(bytes(msg.get_msgbuf()))
         handler = self._handlers.get(msg.get_msgId())
         if handler is None:
+            self._unhandled(msg)
             return
         target_system = getattr(msg, "target_system", 0)
         target_component = getattr(msg, "target_component", 0)
@@ -364,9 +447,26 @@ class GroundStationServer:
                     msg.command, FAILED, msg.get_srcSystem(), msg.get_srcComponent()))
             self._reject("handler error", f"{msg.get_type()} refused: {exc}")
 
-    def _reject(self, kind: str, text: str) -> None:
-        self.rejected[kind] = self.rejected.get(kind, 0) + 1
+    def _reject(self, kind: str, text: str, rate_limited: bool = False) -> None:
+        """Count a refused message under ``kind`` and say why in a STATUSTEXT; with
+        ``rate_limited`` (streams: position targets) at most one STATUSTEXT per kind per
+        REJECT_TEXT_INTERVAL_S of wall time, every refusal still counted."""
+        count = self.rejected[kind] = self.rejected.get(kind, 0) + 1
+        if rate_limited:
+            now = time.monotonic()
+            last = self._reject_text_s.get(kind)
+            if last is not None and now - last < REJECT_TEXT_INTERVAL_S:
+                return
+            self._reject_text_s[kind] = now
+            if count > 1:
+                text = f"{text} ({count} refused)"
         self.statustext(M.MAV_SEVERITY_WARNING, text)
+
+    def _unhandled(self, msg) -> None:
+        """A message of a type this autopilot does not act on (a ground station's HEARTBEAT,
+        an unknown message id): counted by type in ``ignored_types``, nothing else."""
+        name = msg.get_type()
+        self.ignored_types[name] = self.ignored_types.get(name, 0) + 1
 
     def _ack(self, link: Link, msg, addr: Address, command: int, res: CommandResult) -> None:
         self.send_to(link, addr, self.codec.encode_command_ack(
@@ -390,6 +490,12 @@ class GroundStationServer:
         """Run one command; ``frame`` is COMMAND_INT's (None for COMMAND_LONG)."""
         cmd = self.commander
         name = M.enums["MAV_CMD"][command].name if command in M.enums["MAV_CMD"] else str(command)
+        if command not in COMMAND_PARAMS:
+            return CommandResult(UNSUPPORTED, f"Command {name} unsupported")
+        bad = nonfinite_param(command, p)
+        if bad is not None:
+            self.rejected["command_nonfinite"] = self.rejected.get("command_nonfinite", 0) + 1
+            return CommandResult(DENIED, f"{name.removeprefix('MAV_CMD_')} refused: {bad}")
         if command == M.MAV_CMD_COMPONENT_ARM_DISARM:
             force = _whole(p[1]) == FORCE_MAGIC  # NaN (MAVSDK's "unset") is no force
             if p[0] == 1.0:
@@ -409,7 +515,13 @@ class GroundStationServer:
                                                   "supported")
             return cmd.set_mode(mode)
         if command == M.MAV_CMD_NAV_TAKEOFF:
-            return cmd.takeoff(self._takeoff_altitude(p[6], frame))
+            altitude = self._takeoff_altitude(p[6], frame)
+            climb = float(self.params.get("MIS_TAKEOFF_ALT")) if altitude is None else altitude
+            fenced = geofence.altitude_violation(climb, float(self.params.get("GF_MAX_VER_DIST")))
+            if fenced is not None:
+                self.rejected["command_geofence"] = self.rejected.get("command_geofence", 0) + 1
+                return CommandResult(DENIED, fenced)
+            return cmd.takeoff(altitude)
         if command == M.MAV_CMD_NAV_LAND:
             return cmd.land()
         if command == M.MAV_CMD_NAV_LOITER_UNLIM:
@@ -426,7 +538,7 @@ class GroundStationServer:
             return CommandResult(ACCEPTED)
         if command == M.MAV_CMD_SET_MESSAGE_INTERVAL:
             msg_id, interval_us = _whole(p[0]), p[1]
-            if msg_id not in STREAMABLE or not math.isfinite(interval_us):
+            if msg_id not in STREAMABLE:
                 return CommandResult(UNSUPPORTED, f"Message interval: {msg_id} not streamed")
             if interval_us == -1:
                 link.periods[msg_id] = 0
@@ -439,6 +551,10 @@ class GroundStationServer:
             return CommandResult(ACCEPTED)
         if command == M.MAV_CMD_GET_MESSAGE_INTERVAL:
             msg_id = _whole(p[0])
+            if not 0 <= msg_id <= 0xFFFFFF:  # MAVLink 2 ids are 24-bit; MESSAGE_INTERVAL's 16
+                return CommandResult(DENIED, f"Message interval: no message id {msg_id}")
+            if msg_id > 0xFFFF:
+                return CommandResult(UNSUPPORTED, f"Message interval: {msg_id} not streamed")
             period = link.periods.get(msg_id, 0)
             interval = -1 if period <= 0 else round(period * 1e6 / self.attitude_hz)
             self.send_to(link, addr, self.codec.encode_message_interval(msg_id, interval))
@@ -542,15 +658,29 @@ class GroundStationServer:
     # --- position targets -------------------------------------------------------------------------
 
     def _on_position_target(self, link, msg, addr) -> None:
-        stamp_ms, setpoint, _mask, frame = Codec.decode_position_target(msg)
+        """A position target: refused (counted in ``rejected``, a rate-limited STATUSTEXT, no
+        effect at all, not even on the offboard stream's liveness) when its frame is not
+        supported, a field its type_mask uses is NaN or ±inf, or its position lies outside
+        the geofence."""
+        stamp_ms, setpoint, mask, frame = Codec.decode_position_target(msg)
+        if frame not in (M.MAV_FRAME_BODY_NED, M.MAV_FRAME_LOCAL_NED):
+            self._reject("frame", f"Position target frame {frame} unsupported: use "
+                         "LOCAL_NED (1) or BODY_NED (8)", rate_limited=True)
+            return
+        bad = nonfinite_target_fields(msg, mask, setpoint)
+        if bad:
+            self._reject("target_nonfinite", "Position target refused: "
+                         f"{', '.join(bad)} not finite (type_mask {mask:#06x} uses them)",
+                         rate_limited=True)
+            return
         if frame == M.MAV_FRAME_BODY_NED:
             setpoint = self._body_ned_to_local(setpoint)
-        elif frame != M.MAV_FRAME_LOCAL_NED:
-            self.rejected["frame"] = self.rejected.get("frame", 0) + 1
-            if self.rejected["frame"] == 1 or self.rejected["frame"] % 100 == 0:
-                self.statustext(M.MAV_SEVERITY_WARNING,
-                                f"Position target frame {frame} unsupported: use "
-                                "LOCAL_NED (1) or BODY_NED (8)")
+        fenced = geofence.violation(self.commander.home_m, setpoint.position_m,
+                                    float(self.params.get("GF_MAX_HOR_DIST")),
+                                    float(self.params.get("GF_MAX_VER_DIST")))
+        if fenced is not None:
+            self._reject("target_geofence", f"Position target refused: {fenced}",
+                         rate_limited=True)
             return
         self.commander.on_target(setpoint, stamp_ms, self.commander.now_s)
         if self.on_target is not None:

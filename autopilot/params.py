@@ -224,6 +224,17 @@ def build_table(controller: ControllerConfig, system_id: int) -> tuple[ParamSpec
              choices={0: "Position", 4: "Land", 5: "Hold"}),
         _float("COM_FAIL_ACT_T", 5.0, 0.0, 25.0, "s",
                "Hold position this long after a failsafe triggers before taking its action"),
+        # --- Data-link-loss failsafe (PX4 names and defaults; autopilot.commander)
+        _float("COM_DL_LOSS_T", 10.0, 5.0, 300.0, "s",
+               "No message from any ground station for this long (simulation time) counts as "
+               "data link loss"),
+        _int("NAV_DLL_ACT", 0, 0, 3, "Action on data link loss while armed",
+             choices={0: "Disabled", 1: "Hold", 3: "Land"}),
+        # --- Geofence (PX4 names): a cylinder about home that targets must stay inside
+        _float("GF_MAX_HOR_DIST", 0.0, 0.0, 10000.0, "m",
+               "Geofence: maximum horizontal distance of a target from home; 0 disables"),
+        _float("GF_MAX_VER_DIST", 0.0, 0.0, 10000.0, "m",
+               "Geofence: maximum height of a target or takeoff above home; 0 disables"),
         # --- Identity (what QGroundControl and MAVSDK read to recognise a PX4 multicopter)
         _int("MAV_SYS_ID", system_id, 1, 255, "MAVLink system id of this vehicle",
              read_only=True),

@@ -15,7 +15,9 @@ Links (UDP, MAVLink 2, each through the codec):
   (14580 + instance) sending to ``--api-remote`` (14540 + instance: MAVSDK). Both answer every
   address that talks to them. Modes, arming and failsafes: ``autopilot.commander``;
   parameters: ``autopilot.params``, saved in ``--data-dir``; every flight's telemetry log
-  (.tlog) goes to ``--data-dir``/logs unless ``--log`` says otherwise.
+  (.tlog) goes to ``--data-dir``/logs unless ``--log`` says otherwise. With
+  ``--signing-passphrase-file`` both links are MAVLink 2 signed (``autopilot.signing``): all
+  they send is signed, and only correctly signed, fresh messages are acted on.
 
 The setpoint comes from the commander's mode. In OFFBOARD it is the ground station's targets
 (before the first one, hold the position at start); with ``--onboard-trajectory``, the
@@ -49,6 +51,7 @@ from autopilot.control.cascade import Cascade
 from autopilot.gcs_server import GroundStationServer, Link
 from autopilot.params import Parameters, build_table
 from autopilot.px4_modes import parse_mode_name
+from autopilot.signing import SigningGate, key_from_file
 from autopilot.tlog import TlogWriter
 from autopilot.udp import UdpEndpoint, parse_address, wait_readable
 from sitl_plant.scenario import load_scenario
@@ -63,6 +66,7 @@ HEARTBEAT_PERIOD_S = 1.0
 SIM_HELLO_PERIOD_S = 0.2
 PLANT_LINK_TIMEOUT_S = 1.0
 HOLD_MAX_S = 2.0
+GCS_DATAGRAMS_PER_WAKE = 64
 MSG_ODOMETRY = mavlink2.MAVLINK_MSG_ID_ODOMETRY
 PREVIEW = (mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
            mavlink2.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
@@ -81,10 +85,15 @@ class AutopilotProcess:
     def __init__(self, scenario, instance: int, sim_address, gcs_bind, gcs_remote, api_bind,
                  api_remote, telemetry_hz: int, onboard_trajectory: bool, hold_for_target: bool,
                  data_dir: Path, log_path: Path | None, timing_enabled: bool = False,
-                 keep_samples: bool = False) -> None:
+                 keep_samples: bool = False, signing_key: bytes | None = None) -> None:
         self.scenario = scenario
         self.system_id = instance + 1
         self.codec = Codec(self.system_id, COMPONENT_ID)
+        # the ground-station links' codec: the same one unsigned; signed, one of their own (the
+        # simulator link is never signed)
+        self.gcs_codec = (self.codec if signing_key is None else
+                          Codec(self.system_id, COMPONENT_ID, signing_key=signing_key))
+        self.signing = signing_key is not None
         self.base_config = scenario.controller
         self.attitude_hz = scenario.controller.attitude_hz
         self.thrust_scale_N = scenario.vehicle.thrust_max_N
@@ -106,10 +115,13 @@ class AutopilotProcess:
         self.sim_address = sim_address
         self.links = [Link("gcs", UdpEndpoint(*gcs_bind), [gcs_remote] if gcs_remote else []),
                       Link("api", UdpEndpoint(*api_bind), [api_remote] if api_remote else [])]
+        if signing_key is not None:
+            for link in self.links:
+                link.signing = SigningGate(signing_key)
         self.log_path = log_path
         self.log = TlogWriter(log_path) if log_path is not None else None
         self.server = GroundStationServer(
-            self.codec, self.commander, self.params, self.links, self.attitude_hz, telemetry_hz,
+            self.gcs_codec, self.commander, self.params, self.links, self.attitude_hz, telemetry_hz,
             PX4_SITL_HOME, self.log, self.plant_link_ok,
             thrust_total_N=4 * self.thrust_scale_N)
         self.server.on_target = self.release_pending
@@ -161,8 +173,9 @@ class AutopilotProcess:
                 self.pending_since = time.monotonic()
                 if cmd.state is None:
                     cmd.update(self.now_s, state, 0.0)  # take the state: hold it until targets
-                self.server.on_step(0, stamp, state, cmd.targets.setpoint(self.now_s),
-                                    only=PREVIEW)  # show the clock to the waiting stream
+            # show the clock to the waiting stream, again at each resend of the held state (a
+            # lost preview would otherwise stall the pair for HOLD_MAX_S)
+            self.server.on_step(0, stamp, state, cmd.targets.setpoint(self.now_s), only=PREVIEW)
             self.pending = (stamp, state)
             return
         self.pending = None
@@ -256,6 +269,10 @@ class AutopilotProcess:
               f"{self.sim_address[0]}:{self.sim_address[1]}; offboard-API link udp "
               f"{api[0]}:{api[1]}; ground-station link udp {gcs[0]}:{gcs[1]}"
               + (f" (sending {sends})" if sends else ""), flush=True)
+        print(f"autopilot: MAVLink 2 signing "
+              + ("on: ground-station links accept only correctly signed messages" if self.signing
+                 else "off: anything that reaches the ground-station ports commands the vehicle"),
+              flush=True)
         print(f"autopilot: parameters {self.params.path} ({len(self.params)}); log "
               f"{self.log_path or 'off'}", flush=True)
         for warning in self.param_warnings:
@@ -268,6 +285,8 @@ class AutopilotProcess:
                 now = time.monotonic()
                 if now >= next_heartbeat:
                     self.server.heartbeat(self.plant_link_ok())
+                    if self.plant_link_lost:
+                        self.send_sys_status()
                     next_heartbeat = now + HEARTBEAT_PERIOD_S
                 if not self.started and now >= next_hello:
                     self.sim.send(self.codec.encode_heartbeat(), self.sim_address)
@@ -299,14 +318,21 @@ class AutopilotProcess:
             got = self.sim.recv()
 
     def drain_link(self, link: Link) -> None:
+        """Handle what waits on a ground-station link, at most GCS_DATAGRAMS_PER_WAKE at a time
+        (a flood must not starve the simulator link: the loop comes back to both)."""
         got = link.endpoint.recv()
+        budget = GCS_DATAGRAMS_PER_WAKE
         while got is not None:
             data, addr = got
-            for msg in self.codec.parse(data):
+            for msg in self.gcs_codec.parse(data):
+                accepted = self.server.received
                 self.server.handle(link, msg, addr)
+                if self.server.received != accepted:  # past the signing gate: a live station
+                    self.commander.on_gcs_message(self.now_s)
             if self.commander.events:
                 self.announce(self.server.flush_events())
-            got = link.endpoint.recv()
+            budget -= 1
+            got = link.endpoint.recv() if budget > 0 else None
 
     def check_plant_link(self, now: float) -> None:
         if self.last_state_wall is None:
@@ -316,10 +342,22 @@ class AutopilotProcess:
             self.plant_link_lost = True
             print(f"autopilot: plant link lost: no state for {PLANT_LINK_TIMEOUT_S:g} s "
                   f"(last t = {self.now_s:.3f} s)", file=sys.stderr, flush=True)
+            self.server.statustext(mavlink2.MAV_SEVERITY_CRITICAL, "Simulator link lost: no "
+                                   f"vehicle state for {PLANT_LINK_TIMEOUT_S:g} s")
+            self.server.heartbeat(False)  # system_status CRITICAL now, not up to 1 s later
+            self.send_sys_status()
         elif not silent and self.plant_link_lost:
             self.plant_link_lost = False
             print(f"autopilot: plant link back at t = {self.now_s:.3f} s", file=sys.stderr,
                   flush=True)
+            self.server.statustext(mavlink2.MAV_SEVERITY_INFO, "Simulator link regained")
+
+    def send_sys_status(self) -> None:
+        """SYS_STATUS (sensors unhealthy) to every ground station: while the plant is silent no
+        step carries the telemetry, so the process sends it once a second of wall time."""
+        data = self.server._one_message(mavlink2.MAVLINK_MSG_ID_SYS_STATUS)
+        if data:
+            self.server.broadcast(data)
 
     def write_samples(self, path: str) -> None:
         rows = np.asarray(self.samples, dtype=float).reshape(-1, 12)
@@ -377,6 +415,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--timing", metavar="PATH.npz",
                    help="write wall-clock stamps per step here (state received, actuator "
                         "sent; autopilot.timing)")
+    p.add_argument("--signing-passphrase-file", metavar="PATH", default=None,
+                   help="MAVLink 2 signing on the ground-station links: the key is SHA-256 of "
+                        "the passphrase in PATH (one trailing newline ignored), as MAVProxy's "
+                        "'signing setup PASSPHRASE' and QGroundControl derive it. Telemetry "
+                        "goes out signed; unsigned, wrongly signed and replayed messages are "
+                        "refused. Default: no signing")
     p.add_argument("--list-params", action="store_true",
                    help="print the parameter table (name, type, default, range, unit, "
                         "description) for the scenario as Markdown, and exit")
@@ -409,6 +453,8 @@ def main(argv: list[str] | None = None) -> int:
         gcs_port = GCS_LOCAL_PORT_BASE + i if args.gcs_port is None else args.gcs_port
         api_port = API_LOCAL_PORT_BASE + i if args.api_port is None else args.api_port
         data_dir = Path(args.data_dir) if args.data_dir else default_data_dir(i)
+        signing_key = (key_from_file(args.signing_passphrase_file)
+                       if args.signing_passphrase_file else None)
         log_path = None
         if not args.no_log:
             stamp = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d_%H-%M-%S")
@@ -419,7 +465,7 @@ def main(argv: list[str] | None = None) -> int:
                                 _remote(args.api_remote, API_REMOTE_PORT_BASE, i),
                                 args.telemetry_hz, args.onboard_trajectory, args.hold_for_target,
                                 data_dir, log_path, timing_enabled=bool(args.timing),
-                                keep_samples=bool(args.samples))
+                                keep_samples=bool(args.samples), signing_key=signing_key)
     except (ValueError, FileNotFoundError, OSError) as exc:
         print(f"autopilot: error: {exc}", file=sys.stderr)
         return 2

@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from autopilot.signing import key_from_file
 from gcs_tools import commands
 from gcs_tools.client import GCS_PORT_BASE, ParamError, Vehicle, default_master
 
@@ -41,6 +42,10 @@ def _common(timeout_flags=("--timeout",)) -> argparse.ArgumentParser:
     group.add_argument(*timeout_flags, dest="timeout", type=float, default=DEFAULT_TIMEOUT_S,
                        metavar="S", help="bound on every wait: the vehicle's heartbeat, each "
                                          f"acknowledgement, --wait (default {DEFAULT_TIMEOUT_S:g})")
+    group.add_argument("--signing-passphrase-file", metavar="PATH", default=None,
+                       help="sign with MAVLink 2 signing, the key SHA-256 of the passphrase in "
+                            "PATH (the vehicle's --signing-passphrase-file); unsigned or "
+                            "wrongly signed messages from the vehicle are then ignored")
     return common
 
 
@@ -156,8 +161,16 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "takes_vehicle", False):  # registered elsewhere (gcs_tools.report)
         return args.func(args)
     echo = sys.stderr if getattr(args, "json", False) else sys.stdout
+    key = None
+    if getattr(args, "signing_passphrase_file", None):
+        try:
+            key = key_from_file(args.signing_passphrase_file)
+        except (OSError, ValueError) as exc:
+            print(f"gcs: error: signing passphrase: {exc}", file=sys.stderr)
+            return 2
     try:
-        vehicle = Vehicle(args.master or default_master(args.instance), echo=echo)
+        vehicle = Vehicle(args.master or default_master(args.instance), echo=echo,
+                          signing_key=key)
     except ValueError as exc:
         print(f"gcs: error: {exc}", file=sys.stderr)
         return 2

@@ -32,6 +32,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from autopilot import px4_modes
 from autopilot.codec import Codec
 from autopilot.px4_modes import FlightMode
+from autopilot.signing import SigningGate
 from autopilot.udp import UdpEndpoint, parse_address, wait_readable
 
 GCS_SYSTEM_ID = 255
@@ -186,14 +187,19 @@ class Vehicle:
 
     master : ``udpin:HOST:PORT`` or ``udpout:HOST:PORT`` (ValueError otherwise)
     echo : stream STATUSTEXTs are printed to (None: not printed)
+    signing_key : a MAVLink 2 signing key (``autopilot.signing.key_from_file``): everything
+    sent is signed, and only the vehicle's correctly signed, fresh messages are taken
+    (the others are counted in ``refused``). None: unsigned, as before.
     """
 
-    def __init__(self, master: str, echo=sys.stdout) -> None:
+    def __init__(self, master: str, echo=sys.stdout, signing_key: bytes | None = None) -> None:
         kind, _, rest = master.partition(":")
         if kind not in ("udpin", "udpout") or not rest:
             raise ValueError(f"--master {master!r}: expected udpin:HOST:PORT or udpout:HOST:PORT")
         address = parse_address(rest)
-        self.codec = Codec(GCS_SYSTEM_ID, GCS_COMPONENT_ID)
+        self.codec = Codec(GCS_SYSTEM_ID, GCS_COMPONENT_ID, signing_key=signing_key)
+        self.signing = None if signing_key is None else SigningGate(signing_key)
+        self.refused: dict[str, int] = {}
         self._mav = self.codec._mav  # for messages the codec has no helper for
         if kind == "udpin":
             self.endpoint = UdpEndpoint(address[0], address[1])
@@ -256,6 +262,11 @@ class Vehicle:
             for msg in self.codec.parse(data):
                 if msg.get_srcComponent() != VEHICLE_COMPONENT_ID:
                     continue
+                if self.signing is not None:
+                    reason = self.signing.check(msg.get_msgbuf())
+                    if reason is not None:
+                        self.refused[reason] = self.refused.get(reason, 0) + 1
+                        continue
                 if self.system_id is not None and msg.get_srcSystem() != self.system_id:
                     continue
                 self.peer = addr

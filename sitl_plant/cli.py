@@ -65,13 +65,16 @@ def cmd_run(args) -> int:
         import tempfile
         scratch = tempfile.TemporaryDirectory(prefix="sitl-data-")  # fresh parameters, no clutter
         args.data_dir = scratch.name
+    signed = args.signing_passphrase_file
     if args.free_ports:
         pair = Pair(args.scenario, instance=args.instance, speed=args.speed, plant_port=0,
                     gcs_port=0, gcs_remote="none", api_port=0, api_remote="none",
-                    data_dir=args.data_dir, autopilot_extra=extra, cpu=cpu)
+                    data_dir=args.data_dir, autopilot_extra=extra, cpu=cpu,
+                    signing_passphrase_file=signed)
     else:
         pair = Pair(args.scenario, instance=args.instance, speed=args.speed,
-                    data_dir=args.data_dir, autopilot_extra=extra, cpu=cpu)
+                    data_dir=args.data_dir, autopilot_extra=extra, cpu=cpu,
+                    signing_passphrase_file=signed)
     i = args.instance
     print(f"sitl: sitl-plant pid {pair.plant.proc.pid}, autopilot pid "
           f"{pair.autopilot.proc.pid}", flush=True)
@@ -149,6 +152,11 @@ def build_parser() -> argparse.ArgumentParser:
                           "lockstep step over without waking another (faster; bench/README.md)")
     run.add_argument("--bind", metavar="ADDRESS", default=None,
                      help="bind the ground-station links here (default 127.0.0.1)")
+    run.add_argument("--signing-passphrase-file", metavar="PATH", default=None,
+                     help="MAVLink 2 signing on the ground-station links, the key SHA-256 of "
+                          "the passphrase in PATH (as MAVProxy's 'signing setup' and "
+                          "QGroundControl): only correctly signed messages command the vehicle. "
+                          "Default: unsigned, anyone who reaches the ports can")
     run.add_argument("--speed", type=float, default=1.0,
                      help="N x real time (default 1); 0 runs as fast as possible")
     run.add_argument("--instance", type=int, default=0,

@@ -9,7 +9,11 @@ HIL_ACTUATOR_CONTROLS stamped with that same time has arrived (lockstep). Its ro
 
 A lost or late datagram never deadlocks the pair: after ``RESEND_S`` of silence the state is
 sent again (the controller answers a repeated stamp from its cache, without stepping again), and
-after ``LINK_TIMEOUT_S`` the plant reports the controller lost and exits with status 3.
+after ``LINK_TIMEOUT_S`` the plant reports the controller lost and exits with status 3. A flight
+controller restarted within that time greets it (HEARTBEAT) from a new address: when the step
+has gone unanswered for ``RESEND_S`` the plant adopts it and sends it the state it is waiting
+on, so the flight goes on (``tests/test_faults.py``). ``--resend`` shortens ``RESEND_S`` (tests
+that lose 30 % of the datagrams through ``sitl_plant.relay``).
 
 ``--speed 0`` runs as fast as the pair can, ``--speed N`` paces simulated time at N × the wall
 clock. The flight is identical at any speed: only the waiting changes. When a paced run falls
@@ -124,6 +128,13 @@ class PlantProcess:
                 while got is not None:
                     data, addr = got
                     for msg in self.codec.parse(data):
+                        if (msg.get_msgId() == mavlink2.MAVLINK_MSG_ID_HEARTBEAT
+                                and addr != self.peer
+                                and time.monotonic() - last_heard > self.resend_s):
+                            # the step went unanswered and a new flight controller greets
+                            self.adopt(addr, datagram)
+                            last_heard = last_sent = time.monotonic()
+                            continue
                         if msg.get_msgId() != mavlink2.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS:
                             continue
                         stamp, controls, _armed = Codec.decode_actuators(msg)
@@ -145,6 +156,15 @@ class PlantProcess:
                 self.resends += 1
             last_sent = now
         return None
+
+    def adopt(self, addr, datagram: bytes) -> None:
+        """A flight controller greets from a new address (it was restarted): send it the
+        state of the step in progress; the lockstep goes on with it."""
+        print(f"sitl-plant: flight controller now at {addr[0]}:{addr[1]} (was "
+              f"{self.peer[0]}:{self.peer[1]}) at t = {self.tick / self.attitude_hz:.3f} s",
+              flush=True)
+        self.peer = addr
+        self.endpoint.send(datagram, addr)
 
     def record(self) -> None:
         if self.samples is None:
@@ -226,6 +246,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="stop after S simulated seconds (default: run until stopped)")
     p.add_argument("--link-timeout", type=float, default=LINK_TIMEOUT_S, metavar="S",
                    help="give up on a silent flight controller after S wall seconds")
+    p.add_argument("--resend", type=float, default=RESEND_S, metavar="S",
+                   help=f"resend the state after S wall seconds without the actuator message "
+                        f"(default {RESEND_S:g}; tests through a lossy relay use less)")
     p.add_argument("--samples", metavar="PATH.npz", help="write the true state per step here")
     p.add_argument("--summary", metavar="PATH.json", help="write the run's counters here")
     p.add_argument("--max-lag", type=float, default=MAX_LAG_S, metavar="S",
@@ -252,8 +275,12 @@ def main(argv: list[str] | None = None) -> int:
     if args.max_lag < 0:
         print("sitl-plant: error: --max-lag must be >= 0", file=sys.stderr)
         return 2
+    if not args.resend > 0:
+        print("sitl-plant: error: --resend must be > 0", file=sys.stderr)
+        return 2
     proc = PlantProcess(scenario, args.bind, port, args.speed, args.duration, args.link_timeout,
-                        timing_enabled=bool(args.timing), max_lag_s=args.max_lag,
+                        resend_s=args.resend, timing_enabled=bool(args.timing),
+                        max_lag_s=args.max_lag,
                         keep_samples=bool(args.samples))
 
     def stop(_signum, _frame):

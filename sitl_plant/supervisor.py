@@ -132,14 +132,16 @@ class Pair:
     autopilot's ground-station and offboard-API ports (host, port); ``sim_address`` the plant's.
     ``data_dir``: the autopilot's parameters and logs (None: its per-instance default; with
     ``gcs_port=0`` a fresh temporary directory, and the offboard-API link on a free port too).
-    ``cpu``: pin both processes to this CPU (see ``Child``)."""
+    ``cpu``: pin both processes to this CPU (see ``Child``). ``signing_passphrase_file``: the
+    autopilot's ``--signing-passphrase-file`` (MAVLink 2 signing on its ground-station links)."""
 
     def __init__(self, scenario: str, instance: int = 0, speed: float = 0.0,
                  plant_port: int | None = None, gcs_port: int | None = None,
                  gcs_remote: str | None = None, duration_s: float | None = None,
                  plant_extra: list[str] | None = None, autopilot_extra: list[str] | None = None,
                  echo=None, api_port: int | None = None, api_remote: str | None = None,
-                 data_dir: str | None = None, cpu: int | None = None) -> None:
+                 data_dir: str | None = None, cpu: int | None = None,
+                 signing_passphrase_file: str | None = None) -> None:
         self.cpu = cpu
         self._scratch = None
         if gcs_port == 0:  # free ports (tests, demos): nothing fixed, nothing shared
@@ -171,6 +173,8 @@ class Pair:
                 ap_args += ["--api-remote", api_remote]
             if data_dir is not None:
                 ap_args += ["--data-dir", str(data_dir)]
+            if signing_passphrase_file is not None:
+                ap_args += ["--signing-passphrase-file", str(signing_passphrase_file)]
             self.autopilot = Child("autopilot", python_module("autopilot", *ap_args,
                                                               *(autopilot_extra or [])), echo,
                                    cpu)

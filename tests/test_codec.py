@@ -245,7 +245,8 @@ def test_fast_parse_is_pymavlink_parse_for_every_odd_datagram(plant):
         fast, slow = Codec(1, 191), Codec(1, 191)
         got, want = fast.parse(data), slow._parse_slow(data)
         assert _summary(got) == _summary(want), name
-        assert fast.rx_errors == slow.rx_errors, name
+        # one departure from pymavlink: an empty datagram is counted (pymavlink sees nothing)
+        assert fast.rx_errors == slow.rx_errors + (name == "empty"), name
 
 
 def test_fast_parse_takes_only_the_plain_case(plant):
