@@ -15,6 +15,7 @@ Two halves:
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import socket
@@ -433,13 +434,13 @@ class Monitor(threading.Thread):
         raise AssertionError(f"simulation time never reached {ms} ms")
 
 
-@pytest.fixture(scope="module")
-def hover(tmp_path_factory):
+@contextlib.contextmanager
+def hovering_pair(data_dir):
     """The seed in OFFBOARD on its onboard trajectory at real time (--speed 1), with a
-    Monitor on its offboard-API link, settled (tracking within 1 mm)."""
+    Monitor on its offboard-API link, settled (tracking within 1 mm): (pair, monitor)."""
     pair = Pair("seed", speed=1, plant_port=0, gcs_port=0, gcs_remote="none", duration_s=300.0,
-                autopilot_extra=["--onboard-trajectory", "--no-log"],
-                data_dir=str(tmp_path_factory.mktemp("bad_input")), echo=False)
+                autopilot_extra=["--onboard-trajectory", "--no-log"], data_dir=str(data_dir),
+                echo=False)
     mon = Monitor(pair.api_address)
     mon.start()
     try:
@@ -449,6 +450,13 @@ def hover(tmp_path_factory):
     finally:
         mon.close()
         pair.stop()
+
+
+@pytest.fixture(scope="module")
+def hover(tmp_path_factory):
+    """One hovering pair for the module's garbage cases."""
+    with hovering_pair(tmp_path_factory.mktemp("bad_input")) as running:
+        yield running
 
 
 def gcs_frames() -> dict[str, bytes]:
@@ -594,18 +602,8 @@ targets and commands for another system. Prints {"sent", "lost" (send errors), "
 @pytest.fixture
 def fresh_hover(tmp_path):
     """As ``hover``, a pair of its own (the flood saturates SYS_STATUS errors_comm at 65535)."""
-    pair = Pair("seed", speed=1, plant_port=0, gcs_port=0, gcs_remote="none", duration_s=300.0,
-                autopilot_extra=["--onboard-trajectory", "--no-log"], data_dir=str(tmp_path),
-                echo=False)
-    mon = Monitor(pair.api_address)
-    mon.start()
-    try:
-        mon.wait_sim_ms(SETTLED_MS)
-        mon.wait_errors_comm(lambda v: True)
-        yield pair, mon
-    finally:
-        mon.close()
-        pair.stop()
+    with hovering_pair(tmp_path) as running:
+        yield running
 
 
 def cpu_s(pid: int) -> float:
