@@ -531,7 +531,7 @@ class GroundStationServer:
             msg_id = {M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: M.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
                       M.MAV_CMD_GET_HOME_POSITION: M.MAVLINK_MSG_ID_HOME_POSITION}.get(
                           command, _whole(p[0]) if _whole(p[0]) is not None else -1)
-            data = self._one_message(msg_id)
+            data = self.one_message(msg_id)
             if data is None:
                 return CommandResult(UNSUPPORTED, f"Request message: {msg_id} not available")
             self.send_to(link, addr, data)
@@ -571,7 +571,8 @@ class GroundStationServer:
             return float(z)
         return float(z) - self.home.alt_m
 
-    def _one_message(self, msg_id: int) -> bytes | None:
+    def one_message(self, msg_id: int) -> bytes | None:
+        """Message ``msg_id`` once, as MAV_CMD_REQUEST_MESSAGE gets it (None: not available)."""
         c = self.codec
         if msg_id == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             major, minor, patch = VERSION

@@ -355,7 +355,7 @@ class AutopilotProcess:
     def send_sys_status(self) -> None:
         """SYS_STATUS (sensors unhealthy) to every ground station: while the plant is silent no
         step carries the telemetry, so the process sends it once a second of wall time."""
-        data = self.server._one_message(mavlink2.MAVLINK_MSG_ID_SYS_STATUS)
+        data = self.server.one_message(mavlink2.MAVLINK_MSG_ID_SYS_STATUS)
         if data:
             self.server.broadcast(data)
 
