@@ -54,7 +54,8 @@ CAPABILITIES = (M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_C
                 | M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
                 | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED)
 """What this autopilot implements: MAVLink 2, COMMAND_INT, bytewise parameters, local position
-targets. Not claimed: missions, FTP, attitude targets, global targets, terrain, signing."""
+targets. Not claimed: missions, FTP, attitude targets, global targets, terrain (signing has no
+capability bit)."""
 
 SENSORS = (M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL
            | M.MAV_SYS_STATUS_SENSOR_3D_MAG | M.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
