@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import signal
 import sys
 import time
@@ -57,6 +58,7 @@ class PlantProcess:
                  timing_enabled: bool = False, max_lag_s: float = 0.0,
                  keep_samples: bool = False) -> None:
         self.max_lag_s = max_lag_s
+        self.bad_actuators = 0
         self.resyncs = 0
         self.lag_s = 0.0
         self.pace_start = 0.0
@@ -211,6 +213,11 @@ class PlantProcess:
             scale = self.thrust_scale_N
             rotors = (controls[0] * scale, controls[1] * scale, controls[2] * scale,
                       controls[3] * scale)
+            if not all(map(math.isfinite, rotors)):
+                # NaN or ±inf from the controller: that rotor stops (its safe output) rather
+                # than poisoning the state; counted in the summary
+                rotors = tuple(r if math.isfinite(r) else 0.0 for r in rotors)
+                self.bad_actuators += 1
             for _ in range(self.substeps):
                 self.plant.step(rotors)
             self.tick += 1
@@ -222,7 +229,8 @@ class PlantProcess:
         return {"sim_time_s": sim, "wall_time_s": wall,
                 "speed_factor": sim / wall if wall > 0 else None,
                 "lost_datagrams": self.resends, "duplicate_datagrams": self.duplicates,
-                "rx_errors": self.codec.rx_errors, "resyncs": self.resyncs,
+                "rx_errors": self.codec.rx_errors, "bad_actuators": self.bad_actuators,
+                "resyncs": self.resyncs,
                 "lag_s": self.lag_s}
 
     def write_samples(self, path: str) -> None:

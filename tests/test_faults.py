@@ -487,3 +487,57 @@ def test_flight_log_survives_sigkill_up_to_a_second_before(tmp_path):
     gap_s = killed - last._timestamp
     print(f"last logged message {gap_s:.3f} s before the kill")
     assert 0.0 <= gap_s <= 1.0
+
+
+def test_non_finite_actuator_commands_stop_their_rotor_and_are_counted(tmp_path):
+    """A controller that sends NaN or ±inf rotor commands: the plant applies 0 N on those rotors
+    (their safe output), counts each such step, and its state stays finite."""
+    import json
+    import math
+
+    import numpy as np
+
+    from autopilot.codec import Codec
+    from autopilot.udp import UdpEndpoint, wait_readable
+    from sitl_plant.supervisor import ENDPOINT, Child, python_module
+
+    summary, samples = tmp_path / "plant.json", tmp_path / "plant.npz"
+    plant = Child("sitl-plant", python_module(
+        "sitl_plant", "--scenario", "seed", "--port", "0", "--duration", "0.2", "--summary",
+        str(summary), "--samples", str(samples)), echo=False)
+    ap = UdpEndpoint("127.0.0.1", 0)
+    codec = Codec(1, 1)
+    bad = [math.nan, math.inf, -math.inf]
+    sent_bad = 0
+    try:
+        m = plant.wait_for_line(r"waiting for the flight controller on " + ENDPOINT)
+        peer = (m.group(1), int(m.group(2)))
+        ap.send(codec.encode_heartbeat(), peer)
+        deadline = time.monotonic() + 30.0
+        answered: set[int] = set()
+        while plant.alive() and time.monotonic() < deadline:
+            if not wait_readable([ap], 0.2):
+                continue
+            got = ap.recv()
+            if got is None:
+                continue
+            for msg in codec.parse(got[0]):
+                if msg.get_type() != "ODOMETRY":
+                    continue
+                stamp, _ = Codec.decode_odometry(msg)
+                k = stamp // 2000  # attitude tick at 500 Hz
+                controls = [0.3] * 4
+                if k % 10 < 3:  # 30 % of the steps carry a non-finite command on one rotor
+                    controls[k % 4] = bad[k % 3]
+                    if stamp not in answered and k < 100:  # the plant stops at tick 100:
+                        sent_bad += 1                      # that answer is never applied
+                answered.add(stamp)
+                ap.send(codec.encode_actuators(stamp, controls, True, lockstep=True), peer)
+        assert plant.wait(timeout_s=30.0) == 0
+    finally:
+        plant.stop()
+        ap.close()
+    counters = json.loads(summary.read_text())
+    assert sent_bad > 0 and counters["bad_actuators"] == sent_bad
+    state = np.load(samples)
+    assert np.all(np.isfinite(state["position_m"])) and np.all(np.isfinite(state["attitude"]))
