@@ -21,6 +21,10 @@ Protocol, as PX4 (the MAVLink common set is the reference):
 - parameters: PARAM_REQUEST_LIST, PARAM_REQUEST_READ (by name or index), PARAM_SET answered by
   PARAM_VALUE (INT32 values bytewise, as PX4); a refused set answers the unchanged value plus a
   STATUSTEXT; every accepted set is echoed to every link.
+- every refusal (command, parameter, target, mission) is counted in ``rejected``, and its
+  STATUSTEXT, which goes to every peer, is rationed: at most one per reason (``_reject``'s
+  key) per REJECT_TEXT_INTERVAL_S, so a flood of bad requests is reported, not echoed. The
+  per-message answer (COMMAND_ACK, PARAM_VALUE, MISSION_ACK) is never rationed.
 - missions: none held; MISSION_REQUEST_LIST -> MISSION_COUNT 0 of the same mission type.
 - telemetry at per-link rates (MAV_CMD_SET_MESSAGE_INTERVAL), stamped in simulation time.
 """
@@ -81,8 +85,11 @@ def _whole(x: float) -> int | None:
 
 
 REJECT_TEXT_INTERVAL_S = 1.0
-"""Wall time between two STATUSTEXTs about the same kind of refused position target: a stream
-of bad targets at 50 Hz is reported, not echoed 50 times a second (every one is counted)."""
+"""Wall time between two STATUSTEXTs about the same reason of refusal (``_reject``'s key): a
+stream of bad targets at 50 Hz, or a flood of bad commands, is reported, not echoed to every
+peer at its own rate (every refusal is counted, every command still ACKed). The keys come from a
+bounded set (a kind of refusal, a command this autopilot knows with its result, a parameter of
+the table), so a flood of varied requests cannot multiply the texts either."""
 
 # Command parameters (0-based indices into param1..param7, COMMAND_INT's x, y, z being 4, 5, 6)
 # that the command uses: ``required`` must be finite numbers; ``optional`` may be NaN
@@ -241,7 +248,8 @@ class GroundStationServer:
         self.ignored = 0
         self.rejected: dict[str, int] = {}
         self.ignored_types: dict[str, int] = {}  # received, not handled: by message type
-        self._reject_text_s: dict[str, float] = {}  # kind -> wall time of its last STATUSTEXT
+        self._reject_text_s: dict[str, float] = {}  # key -> wall time of its last STATUSTEXT
+        self._reject_counts: dict[str, int] = {}    # key -> refusals under it so far
         self.now_s = 0.0
         self._statustext_id = 0
         for link in links:
@@ -448,20 +456,23 @@ class GroundStationServer:
                     msg.command, FAILED, msg.get_srcSystem(), msg.get_srcComponent()))
             self._reject("handler error", f"{msg.get_type()} refused: {exc}")
 
-    def _reject(self, kind: str, text: str, rate_limited: bool = False) -> None:
-        """Count a refused message under ``kind`` and say why in a STATUSTEXT; with
-        ``rate_limited`` (streams: position targets) at most one STATUSTEXT per kind per
-        REJECT_TEXT_INTERVAL_S of wall time, every refusal still counted."""
-        count = self.rejected[kind] = self.rejected.get(kind, 0) + 1
-        if rate_limited:
-            now = time.monotonic()
-            last = self._reject_text_s.get(kind)
-            if last is not None and now - last < REJECT_TEXT_INTERVAL_S:
-                return
-            self._reject_text_s[kind] = now
-            if count > 1:
-                text = f"{text} ({count} refused)"
-        self.statustext(M.MAV_SEVERITY_WARNING, text)
+    def _reject(self, kind: str, text: str, key: str | None = None,
+                severity: int = M.MAV_SEVERITY_WARNING) -> None:
+        """Count a refused request in ``rejected[kind]`` and say why in a STATUSTEXT: at most
+        one per ``key`` (the reason; ``kind`` when None) per REJECT_TEXT_INTERVAL_S of wall
+        time, each after the first with the running count of its key ("... (51 refused)").
+        Every refusal is counted, whether its text goes out or not."""
+        self.rejected[kind] = self.rejected.get(kind, 0) + 1
+        key = kind if key is None else key
+        count = self._reject_counts[key] = self._reject_counts.get(key, 0) + 1
+        now = time.monotonic()
+        last = self._reject_text_s.get(key)
+        if last is not None and now - last < REJECT_TEXT_INTERVAL_S:
+            return
+        self._reject_text_s[key] = now
+        if count > 1:
+            text = f"{text} ({count} refused)"
+        self.statustext(severity, text)
 
     def _unhandled(self, msg) -> None:
         """A message of a type this autopilot does not act on (a ground station's HEARTBEAT,
@@ -473,9 +484,13 @@ class GroundStationServer:
         self.send_to(link, addr, self.codec.encode_command_ack(
             command, res.result, msg.get_srcSystem(), msg.get_srcComponent()))
         if not res.accepted:
-            self.rejected["command"] = self.rejected.get("command", 0) + 1
-            self.statustext(M.MAV_SEVERITY_WARNING if res.result != UNSUPPORTED
-                            else M.MAV_SEVERITY_INFO, res.reason or "Command refused")
+            # the reason's key: the command and its result for a command we know, one key for
+            # every other (an unknown id is unsupported whatever it is)
+            key = (f"command {command} {res.result}" if command in COMMAND_PARAMS
+                   else "command unsupported")
+            self._reject("command", res.reason or "Command refused", key,
+                         M.MAV_SEVERITY_WARNING if res.result != UNSUPPORTED
+                         else M.MAV_SEVERITY_INFO)
 
     def _on_command_long(self, link, msg, addr) -> None:
         p = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
@@ -518,6 +533,10 @@ class GroundStationServer:
         if command == M.MAV_CMD_NAV_TAKEOFF:
             altitude = self._takeoff_altitude(p[6], frame)
             climb = float(self.params.get("MIS_TAKEOFF_ALT")) if altitude is None else altitude
+            absurd = geofence.altitude_out_of_range(climb)
+            if absurd is not None:
+                self.rejected["command_range"] = self.rejected.get("command_range", 0) + 1
+                return CommandResult(DENIED, absurd)
             fenced = geofence.altitude_violation(climb, float(self.params.get("GF_MAX_VER_DIST")))
             if fenced is not None:
                 self.rejected["command_geofence"] = self.rejected.get("command_geofence", 0) + 1
@@ -605,13 +624,14 @@ class GroundStationServer:
         params = self.params
         if msg.param_index >= 0:
             if msg.param_index >= len(params):
-                self._reject("param", f"Parameter index {msg.param_index} out of range")
+                self._reject("param", f"Parameter index {msg.param_index} out of range",
+                             "param index")
                 return
             name = params.spec(msg.param_index).name
         else:
             name = Codec.param_id(msg)
             if name not in params.names():
-                self._reject("param", f"Unknown parameter {name}")
+                self._reject("param", f"Unknown parameter {name}", "param unknown")
                 return
         self.send_to(link, addr, self._param_value(name))
 
@@ -619,7 +639,7 @@ class GroundStationServer:
         params = self.params
         name = Codec.param_id(msg)
         if name not in params.names():
-            self._reject("param", f"Unknown parameter {name}")
+            self._reject("param", f"Unknown parameter {name}", "param unknown")
             return
         spec = params.spec(name)
         if spec.kind == "int" and msg.param_type == M.MAV_PARAM_TYPE_REAL32:
@@ -629,7 +649,7 @@ class GroundStationServer:
         result = params.set(name, value)
         self.broadcast(self._param_value(name))
         if not result.ok:
-            self._reject("param", result.reason)
+            self._reject("param", result.reason, f"param {name}")
         elif self.check_params is not None:
             for warning in self.check_params():
                 self.statustext(M.MAV_SEVERITY_WARNING, warning)
@@ -662,27 +682,31 @@ class GroundStationServer:
     def _on_position_target(self, link, msg, addr) -> None:
         """A position target: refused (counted in ``rejected``, a rate-limited STATUSTEXT, no
         effect at all, not even on the offboard stream's liveness) when its frame is not
-        supported, a field its type_mask uses is NaN or ±inf, or its position lies outside
-        the geofence."""
+        supported, a field its type_mask uses is NaN or ±inf, it breaks the hard limits that
+        hold with the fence off (``geofence.out_of_range``: 10 km from home, 100 m/s,
+        100 m/s^2), or its position lies outside the geofence."""
         stamp_ms, setpoint, mask, frame = Codec.decode_position_target(msg)
         if frame not in (M.MAV_FRAME_BODY_NED, M.MAV_FRAME_LOCAL_NED):
             self._reject("frame", f"Position target frame {frame} unsupported: use "
-                         "LOCAL_NED (1) or BODY_NED (8)", rate_limited=True)
+                         "LOCAL_NED (1) or BODY_NED (8)")
             return
         bad = nonfinite_target_fields(msg, mask, setpoint)
         if bad:
             self._reject("target_nonfinite", "Position target refused: "
-                         f"{', '.join(bad)} not finite (type_mask {mask:#06x} uses them)",
-                         rate_limited=True)
+                         f"{', '.join(bad)} not finite (type_mask {mask:#06x} uses them)")
             return
         if frame == M.MAV_FRAME_BODY_NED:
             setpoint = self._body_ned_to_local(setpoint)
+        absurd = geofence.out_of_range(self.commander.home_m, setpoint.position_m,
+                                       setpoint.velocity_m_s, setpoint.acceleration_m_s2)
+        if absurd is not None:
+            self._reject("target_range", f"Position target refused: {absurd}")
+            return
         fenced = geofence.violation(self.commander.home_m, setpoint.position_m,
                                     float(self.params.get("GF_MAX_HOR_DIST")),
                                     float(self.params.get("GF_MAX_VER_DIST")))
         if fenced is not None:
-            self._reject("target_geofence", f"Position target refused: {fenced}",
-                         rate_limited=True)
+            self._reject("target_geofence", f"Position target refused: {fenced}")
             return
         self.commander.on_target(setpoint, stamp_ms, self.commander.now_s)
         if self.on_target is not None:

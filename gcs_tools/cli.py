@@ -127,7 +127,10 @@ def build_parser() -> argparse.ArgumentParser:
                "  gcs lissajous --takeover --z-direction up   # OFFBOARD + arm, then fly",
                commands.cmd_lissajous)
     lis.add_argument("--rate", type=float, default=50.0, help="targets per simulated second")
-    lis.add_argument("--duration", type=float, default=20.0, help="simulated seconds to fly")
+    lis.add_argument("--duration", type=float, default=20.0,
+                     help="simulated seconds to fly; done when the vehicle's clock shows the "
+                          "end, or, every target sent, once its clock has stood still for "
+                          f"{commands.END_CLOCK_WAIT_S:g} s (the telemetry of the end lost)")
     lis.add_argument("--origin", default="0,0,0", help="trajectory origin north,east,down (m)")
     lis.add_argument("--z-direction", choices=("down", "up"), default="down",
                      help="the seed's z = 0.5 t points down (NED); 'up' climbs")

@@ -5,6 +5,10 @@ sends; ``udpout:HOST:PORT`` sends first), speaks as system 255, component
 MAV_COMP_ID_MISSIONPLANNER, sends a GCS HEARTBEAT at 1 Hz and keeps the vehicle's latest
 HEARTBEAT (mode, armed), LOCAL_POSITION_NED, POSITION_TARGET_LOCAL_NED, EXTENDED_SYS_STATE
 (landed state) and HOME_POSITION; every STATUSTEXT is printed as it arrives ("vehicle: ...").
+The vehicle's clock (``vehicle_time_ms``) is the ``time_boot_ms`` of the last message that
+carries it (``CLOCK_MESSAGES``; HEARTBEAT does not), and ``clock_heard_at`` the wall time
+(monotonic) at which it last changed: a vehicle still heard whose clock stands still has
+stopped, or its telemetry is being lost.
 
 Every wait has a timeout: nothing here sleeps for a fixed time. Commands are retransmitted
 every ``RETRY_PERIOD_S`` until their COMMAND_ACK (COMMAND_LONG with ``confirmation`` + 1 each
@@ -47,7 +51,11 @@ FORCE_ARM_MAGIC = 21196
 INT32_MAX = 2**31 - 1
 PARAM_ID_LEN = 16
 CLOCK_MESSAGES = {mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
-                  mavlink2.MAVLINK_MSG_ID_ATTITUDE_QUATERNION}
+                  mavlink2.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
+                  mavlink2.MAVLINK_MSG_ID_ATTITUDE, mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+                  mavlink2.MAVLINK_MSG_ID_SYSTEM_TIME}
+"""Messages whose ``time_boot_ms`` is the vehicle's clock (PX4's boot time; here simulation
+time): the 50 Hz state, the 10 Hz attitude and position, the 1 Hz SYSTEM_TIME."""
 
 # Integer MAV_PARAM_TYPEs that fit the 4-byte union, with their struct format.
 _INT_FORMATS = {mavlink2.MAV_PARAM_TYPE_UINT8: "<B", mavlink2.MAV_PARAM_TYPE_INT8: "<b",
@@ -211,6 +219,7 @@ class Vehicle:
         self.system_id: int | None = None
         self.heartbeat_msg = None
         self.vehicle_time_ms: int | None = None
+        self.clock_heard_at: float | None = None  # monotonic s when vehicle_time_ms last changed
         self.local_position = None      # (time_boot_ms, position_m NED, velocity_m_s NED)
         self.position_target = None     # (time_boot_ms, PositionSetpoint, type_mask, frame)
         self.landed_state: int | None = None
@@ -279,8 +288,9 @@ class Vehicle:
 
     def _track(self, msg) -> None:
         msg_id = msg.get_msgId()
-        if msg_id in CLOCK_MESSAGES:
+        if msg_id in CLOCK_MESSAGES and msg.time_boot_ms != self.vehicle_time_ms:
             self.vehicle_time_ms = msg.time_boot_ms
+            self.clock_heard_at = time.monotonic()
         if msg_id == mavlink2.MAVLINK_MSG_ID_HEARTBEAT:
             self.heartbeat_msg = msg
         elif msg_id == mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED:

@@ -25,6 +25,12 @@ REASON_LINGER_S = 0.3      # after a refusal, how long to listen for its STATUST
 TAKEOFF_TOLERANCE_M = 0.2
 LANDED_STATE_WAIT_S = 2.0   # watch: how long the first line waits for a landed state
 OFFBOARD_PRESTREAM_S = 0.5  # PX4 wants a live setpoint stream before it enters OFFBOARD
+END_CLOCK_WAIT_S = 1.0
+"""lissajous: once the last target is sent, how long (wall time) the vehicle's clock may stand
+still before the flight counts as over without the telemetry of its final time: that datagram
+was lost, or the simulation stopped there (a lockstep pair whose plant ran its duration). A
+vehicle still flying sends its clock 50 times a simulated second, so any later message ends
+the wait at once; heartbeats carry no clock and do not prolong it."""
 MIS_TAKEOFF_ALT = "MIS_TAKEOFF_ALT"
 
 
@@ -236,6 +242,11 @@ class TargetStream:
         self.t0_s = t0_s
         self.end_ms = round((t0_s + duration_s) * 1000.0)
 
+    @property
+    def done(self) -> bool:
+        """Every target up to the end has been sent."""
+        return self.end_ms is not None and self.next_ms > self.end_ms
+
     def __call__(self) -> None:
         v = self.vehicle
         if v.vehicle_time_ms is None:
@@ -299,16 +310,25 @@ def cmd_lissajous(args, vehicle: Vehicle) -> int:
     print(f"gcs: flying the Lissajous on system {vehicle.system_id} from t = {t0_s:.3f} s for "
           f"{args.duration:g} s, {args.rate:g} Hz targets", flush=True)
     worst_after_3s_m = 0.0
+    stood_still = False
     progress = Progress("gcs", args.duration, "s", lines=args.progress)
     while True:
-        if time.monotonic() - vehicle.last_heard > LINK_TIMEOUT_S:
+        now = time.monotonic()
+        if now - vehicle.last_heard > LINK_TIMEOUT_S:
             print(f"gcs: error: vehicle silent for {LINK_TIMEOUT_S:g} s", file=sys.stderr)
             return 1
         stream()
         progress.update_to(vehicle.vehicle_time_ms / 1000.0 - t0_s)
         if vehicle.vehicle_time_ms >= stream.end_ms:
             break
-        for msg in vehicle.pump(0.5):
+        slice_s = 0.5
+        if stream.done:  # only the end is left to see; a clock standing still will not show it
+            still_s = now - vehicle.clock_heard_at
+            if still_s >= END_CLOCK_WAIT_S:
+                stood_still = True
+                break
+            slice_s = min(slice_s, END_CLOCK_WAIT_S - still_s)
+        for msg in vehicle.pump(slice_s):
             if msg.get_msgId() != mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
                 continue
             t_s = msg.time_boot_ms / 1000.0 - t0_s
@@ -317,6 +337,11 @@ def cmd_lissajous(args, vehicle: Vehicle) -> int:
                 target = trajectory.setpoint(t_s).position_m
                 worst_after_3s_m = max(worst_after_3s_m, math.dist(position, target))
     progress.close()
+    if stood_still:
+        print(f"gcs: every target sent; the vehicle's clock stood still at t = "
+              f"{vehicle.vehicle_time_ms / 1000.0:.3f} s for {END_CLOCK_WAIT_S:g} s, short of "
+              f"the end at {stream.end_ms / 1000.0:.3f} s (its telemetry there lost, or the "
+              "simulation stopped): done", flush=True)
     print(f"gcs: sent {stream.sent} targets; vehicle at t = {vehicle.vehicle_time_ms / 1000.0:.3f}"
           f" s; largest tracking error after the first 3 s (from telemetry): "
           f"{worst_after_3s_m * 1000.0:.3f} mm", flush=True)

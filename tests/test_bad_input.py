@@ -11,6 +11,10 @@ Two halves:
   onboard trajectory, ``--speed 1``): garbage datagrams of every kind and a flood of more than
   10,000 datagrams per second, while the vehicle keeps tracking within 5 cm, both processes stay
   alive and the codec's receive-error counter (SYS_STATUS ``errors_comm``) grows.
+- over real UDP against a pair that flies a ground station's targets (``holding``: the seed in
+  OFFBOARD holding its start point, no onboard trajectory): a flood of refused commands (every
+  one ACKed and counted, the STATUSTEXTs bounded) and finite but absurd targets (refused,
+  counted, no effect), the vehicle within 5 cm.
 """
 
 from __future__ import annotations
@@ -28,7 +32,7 @@ from pymavlink.dialects.v20 import common as M
 from autopilot import geofence, px4_modes
 from autopilot.codec import PX4_SITL_HOME, Codec
 from autopilot.commander import Commander
-from autopilot.gcs_server import GroundStationServer, Link
+from autopilot.gcs_server import REJECT_TEXT_INTERVAL_S, GroundStationServer, Link
 from autopilot.params import Parameters, build_table
 from autopilot.px4_modes import FlightMode
 from autopilot.udp import UdpEndpoint, wait_readable
@@ -95,6 +99,12 @@ class Bench:
                     frame=M.MAV_FRAME_GLOBAL_RELATIVE_ALT):
         return self.send(self.mav.command_int_encode(VEHICLE_SYS, 1, frame, command, 0, 0,
                                                      p1, p2, p3, p4, x, y, z))
+
+    def a_second_later(self) -> None:
+        """As if REJECT_TEXT_INTERVAL_S of wall time had passed since every refusal's last
+        STATUSTEXT (the rationing clock is the wall clock)."""
+        for key in self.server._reject_text_s:
+            self.server._reject_text_s[key] -= 2.0 * REJECT_TEXT_INTERVAL_S
 
     def target(self, x=0.0, y=0.0, z=-1.0, vx=NAN, vy=NAN, vz=NAN, afx=NAN, afy=NAN, afz=NAN,
                yaw=0.0, yaw_rate=NAN, mask=POS_YAW_MASK, frame=M.MAV_FRAME_LOCAL_NED, ts=1,
@@ -177,7 +187,7 @@ def test_refused_targets_are_reported_at_most_once_a_second_but_all_counted(benc
         replies += b.target(z=NAN)
     assert b.server.rejected["target_nonfinite"] == 50
     assert len(texts(replies)) == 1
-    b.server._reject_text_s["target_nonfinite"] -= 2.0  # a second later (wall time)
+    b.a_second_later()
     [text] = texts(b.target(z=NAN))
     assert "(51 refused)" in text
 
@@ -234,6 +244,52 @@ def test_nan_in_unused_command_params_stays_accepted(bench):
     assert "command_nonfinite" not in b.server.rejected
 
 
+def test_a_flood_of_refused_commands_is_acked_and_counted_but_explained_once_a_second(bench):
+    """Every refused command gets its COMMAND_ACK and is counted; the STATUSTEXT (to every
+    peer) goes out once per reason and REJECT_TEXT_INTERVAL_S, then carries the count."""
+    b = bench
+    n = 200
+    replies = []
+    for _ in range(n):
+        replies += b.command_long(31999)                                     # unknown
+        replies += b.command_int(31998)                                      # unknown
+        replies += b.command_long(M.MAV_CMD_COMPONENT_ARM_DISARM, NAN)       # non-finite
+        replies += b.command_long(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                                  px4_modes.MAIN_AUTO, px4_modes.SUB_AUTO_MISSION)  # unsupported
+    got = [(a.command, a.result) for a in acks(replies)]
+    assert got == [(31999, M.MAV_RESULT_UNSUPPORTED), (31998, M.MAV_RESULT_UNSUPPORTED),
+                   (M.MAV_CMD_COMPONENT_ARM_DISARM, M.MAV_RESULT_DENIED),
+                   (M.MAV_CMD_DO_SET_MODE, M.MAV_RESULT_UNSUPPORTED)] * n
+    assert b.server.rejected == {"command": 4 * n, "command_nonfinite": n}
+    said = texts(replies)
+    assert len(said) == 3, said          # one per reason: unknown, arm param1, AUTO.MISSION
+    assert "31999" in said[0] and "param1" in said[1] and "AUTO.MISSION" in said[2], said
+    b.a_second_later()
+    [text] = texts(b.command_int(31997))
+    assert f"({2 * n + 1} refused)" in text, text
+    [text] = texts(b.command_long(M.MAV_CMD_COMPONENT_ARM_DISARM, INF))
+    assert f"({n + 1} refused)" in text, text
+    # a refusal for another reason is not held back by the flood
+    [text] = texts(b.command_long(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, NAN, NAN, NAN, NAN))
+    assert "arm first" in text
+    assert not b.commander.armed and b.commander.mode is FlightMode.POSCTL
+
+
+def test_refused_parameter_requests_are_explained_once_a_second_per_parameter(bench):
+    b = bench
+    replies = []
+    for _ in range(50):
+        replies += b.send(b.mav.param_set_encode(VEHICLE_SYS, 1, b"NO_SUCH_PARAM", 1.0,
+                                                 M.MAV_PARAM_TYPE_REAL32))
+        replies += b.send(b.mav.param_set_encode(VEHICLE_SYS, 1, b"SMC_K1", 1e9,
+                                                 M.MAV_PARAM_TYPE_REAL32))
+    echoes = [m for m in replies if m.get_type() == "PARAM_VALUE"]
+    assert len(echoes) == 50 and all(m.param_value == 2.0 for m in echoes)  # every set answered
+    assert b.server.rejected == {"param": 100}
+    said = texts(replies)
+    assert len(said) == 2 and "NO_SUCH_PARAM" in said[0] and "SMC_K1" in said[1], said
+
+
 # --- geofence --------------------------------------------------------------------------------
 
 
@@ -267,7 +323,7 @@ def test_targets_outside_the_geofence_are_refused(bench):
     assert accepted_targets(b) == 1
     [text] = texts(b.target(x=8.0, y=8.0, z=-1.0))
     assert "GF_MAX_HOR_DIST" in text
-    b.server._reject_text_s.clear()
+    b.a_second_later()
     [text] = texts(b.target(z=-5.5))
     assert "GF_MAX_VER_DIST" in text
     # BODY_NED positions are local ones (PX4): fenced the same
@@ -276,11 +332,73 @@ def test_targets_outside_the_geofence_are_refused(bench):
     assert accepted_targets(b) == 1
 
 
+ABSURD_TARGETS = {   # finite, but no flight plan (the fence is off)
+    "x 1e38 m": dict(x=1e38),
+    "z -1e38 m": dict(z=-1e38),
+    "10.001 km away": dict(x=6000.0, y=8000.0, z=-150.0),
+    "20 km, z only": dict(x=NAN, y=NAN, z=-2e4, mask=POS_YAW_MASK | 0b11),
+    "velocity 1e38 m/s": dict(vx=1e38, vy=0.0, vz=0.0, mask=POS_YAW_MASK & ~0b111000),
+    "speed 101 m/s": dict(vx=0.0, vy=-101.0, vz=0.0, mask=POS_YAW_MASK & ~0b111000),
+    "acceleration 1e38 m/s^2": dict(afx=0.0, afy=0.0, afz=-1e38,
+                                    mask=POS_YAW_MASK & ~0b111000000),
+    "body-frame velocity 1e38 m/s": dict(vx=1e38, vy=0.0, vz=0.0, frame=M.MAV_FRAME_BODY_NED,
+                                         mask=POS_YAW_MASK & ~0b111000),
+}
+
+
+def test_geofence_hard_limits_pure_function():
+    home = (1.0, 2.0, -0.5)
+    none3 = (NAN, NAN, NAN)
+    assert geofence.MAX_TARGET_DISTANCE_M == 10_000.0
+    assert geofence.out_of_range(home, (1.0, 2.0 + 10_000.0, -0.5), none3, none3) is None
+    assert "from home" in geofence.out_of_range(home, (1.0, 2.0 + 10_000.1, -0.5), none3, none3)
+    assert "from home" in geofence.out_of_range(home, (NAN, NAN, 1e38), none3, none3)
+    assert geofence.out_of_range(home, none3, (60.0, 80.0, 0.0), none3) is None   # 100 m/s
+    assert "speed" in geofence.out_of_range(home, none3, (60.0, 80.1, 0.0), none3)
+    assert geofence.out_of_range(home, none3, none3, (0.0, 0.0, -100.0)) is None
+    assert "acceleration" in geofence.out_of_range(home, none3, none3, (0.0, 0.0, -100.1))
+    assert geofence.out_of_range(home, none3, none3, none3) is None
+    assert geofence.altitude_out_of_range(10_000.0) is None
+    assert "beyond" in geofence.altitude_out_of_range(1e30)
+
+
+@pytest.mark.parametrize("case", list(ABSURD_TARGETS))
+def test_finite_but_absurd_targets_are_refused_with_the_fence_off(bench, case):
+    b = bench
+    assert b.params.get("GF_MAX_HOR_DIST") == 0.0 and b.params.get("GF_MAX_VER_DIST") == 0.0
+    replies = b.target(**ABSURD_TARGETS[case])
+    assert accepted_targets(b) == 0
+    assert not b.commander._target_times  # not even the stream's liveness
+    assert b.server.rejected == {"target_range": 1}
+    [text] = texts(replies)
+    assert "Position target refused" in text and "beyond" in text, text
+
+
+def test_targets_just_inside_the_hard_limits_are_accepted(bench):
+    b = bench
+    vel = POS_YAW_MASK & ~0b111000
+    acc = POS_YAW_MASK & ~0b111000000
+    assert b.target(x=6000.0, y=7999.0, z=-1.0) == []
+    assert b.target(vx=0.0, vy=-99.0, vz=0.0, mask=vel) == []
+    assert b.target(afx=0.0, afy=0.0, afz=-99.0, mask=acc) == []
+    assert accepted_targets(b) == 3 and b.server.rejected == {}
+
+
+def test_takeoff_to_an_absurd_altitude_is_denied_with_the_fence_off(bench):
+    b = bench
+    replies = b.command_int(M.MAV_CMD_NAV_TAKEOFF, NAN, NAN, NAN, NAN, z=1e30)
+    [ack] = acks(replies)
+    assert ack.result == M.MAV_RESULT_DENIED
+    assert any("beyond" in t for t in texts(replies)), texts(replies)
+    assert b.server.rejected == {"command": 1, "command_range": 1}
+
+
 def test_takeoff_above_the_vertical_fence_is_denied(bench):
     b = bench
     b.params.set("GF_MAX_VER_DIST", 2.0)
     [ack] = acks(b.command_int(M.MAV_CMD_NAV_TAKEOFF, z=3.0))
     assert ack.result == M.MAV_RESULT_DENIED
+    b.a_second_later()
     # no altitude: MIS_TAKEOFF_ALT (2.5 m) is above the fence too
     replies = b.command_long(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, NAN, NAN, NAN, NAN)
     [ack] = acks(replies)
@@ -288,7 +406,9 @@ def test_takeoff_above_the_vertical_fence_is_denied(bench):
     assert any("GF_MAX_VER_DIST" in t for t in texts(replies))
     assert b.server.rejected["command_geofence"] == 2
     # within: the commander decides (here: denied as disarmed, not by the fence)
+    b.a_second_later()
     replies = b.command_int(M.MAV_CMD_NAV_TAKEOFF, z=1.5)
+    assert any("arm first" in t for t in texts(replies)), texts(replies)
     assert "GF_MAX_VER_DIST" not in " ".join(texts(replies))
     assert b.server.rejected["command_geofence"] == 2
 
@@ -435,12 +555,14 @@ class Monitor(threading.Thread):
 
 
 @contextlib.contextmanager
-def hovering_pair(data_dir):
-    """The seed in OFFBOARD on its onboard trajectory at real time (--speed 1), with a
-    Monitor on its offboard-API link, settled (tracking within 1 mm): (pair, monitor)."""
+def hovering_pair(data_dir, onboard: bool = True):
+    """The seed in OFFBOARD at real time (--speed 1), with a Monitor on its offboard-API link,
+    settled (tracking within 1 mm): (pair, monitor). ``onboard``: flying its onboard
+    trajectory; else holding its start point for the ground station's targets (none come: an
+    accepted target would move it)."""
+    extra = ["--onboard-trajectory"] if onboard else []
     pair = Pair("seed", speed=1, plant_port=0, gcs_port=0, gcs_remote="none", duration_s=300.0,
-                autopilot_extra=["--onboard-trajectory", "--no-log"], data_dir=str(data_dir),
-                echo=False)
+                autopilot_extra=[*extra, "--no-log"], data_dir=str(data_dir), echo=False)
     mon = Monitor(pair.api_address)
     mon.start()
     try:
@@ -653,3 +775,177 @@ def test_a_flood_of_datagrams_leaves_tracking_and_the_loop_rate_intact(fresh_hov
     assert worst < TRACK_LIMIT_M
     mon.wait_errors_comm(lambda v: v > errors_before, timeout_s=5.0)
     assert sp_flood > FLOOD_MIN_SPEED, f"control loop slowed to {sp_flood:.2f} x real time"
+
+
+# --- over real UDP: refused commands and absurd targets at a vehicle that flies targets --------
+
+COMMAND_WINDOW = 32   # commands in flight at once: a flood, yet within the socket's buffer
+ABSURD_S = 1.5        # how long the absurd targets stream, at 50 Hz
+
+
+@pytest.fixture(scope="module")
+def holding(tmp_path_factory):
+    """The seed in OFFBOARD holding its start point, waiting for targets (no onboard
+    trajectory, so an accepted target would move it): (pair, monitor)."""
+    with hovering_pair(tmp_path_factory.mktemp("holding"), onboard=False) as running:
+        yield running
+
+
+class Station:
+    """A ground station of the test's own on the ground-station link: ``gcs_tools``' client
+    (GCS HEARTBEATs, STATUSTEXT chunks joined) sending raw pymavlink frames, keeping every
+    COMMAND_ACK and every STATUSTEXT with its arrival time (wall clock)."""
+
+    def __init__(self, address) -> None:
+        from gcs_tools.client import Vehicle
+        host, port = address
+        self.vehicle = Vehicle(f"udpout:{host}:{port}", echo=None)
+        self.mav = M.MAVLink(None, srcSystem=ME_SYS, srcComponent=ME_COMP)
+        self.acks: list = []
+        self.texts: list[tuple[float, str]] = []
+
+    def close(self) -> None:
+        self.vehicle.close()
+
+    def send(self, msg) -> None:
+        self.vehicle.send(bytes(msg.pack(self.mav)))
+
+    def poll(self, timeout_s: float) -> None:
+        seen = len(self.vehicle.statustexts)
+        for m in self.vehicle.pump(timeout_s):
+            if m.get_type() == "COMMAND_ACK":
+                self.acks.append(m)
+        now = time.monotonic()
+        self.texts += [(now, t) for t in self.vehicle.statustexts[seen:]]
+
+    def texts_since(self, wall: float, needle: str = "") -> list[str]:
+        return [t for at, t in self.texts if at >= wall and needle in t]
+
+    def wait_text(self, needle: str, since: float, timeout_s: float = WAIT_S) -> str:
+        deadline = time.monotonic() + timeout_s
+        while not (found := self.texts_since(since, needle)):
+            assert time.monotonic() < deadline, f"no STATUSTEXT with {needle!r}"
+            self.poll(0.05)
+        return found[0]
+
+    def quiet_until_rationing_ends(self) -> None:
+        """Listen until REJECT_TEXT_INTERVAL_S has passed since the last STATUSTEXT arrived
+        (the vehicle sent it no later), so the next refusal of any reason is explained."""
+        if self.texts:
+            end = self.texts[-1][0] + REJECT_TEXT_INTERVAL_S
+            while (left := end - time.monotonic()) > 0:
+                self.poll(min(left, 0.05))
+
+    def fresh_heartbeat(self):
+        self.vehicle.heartbeat_msg = None
+        self.vehicle.wait_heartbeat(WAIT_S)
+        return self.vehicle.heartbeat_msg
+
+
+def assert_still_holding_in_offboard(st: Station, mon: Monitor) -> None:
+    hb = st.fresh_heartbeat()
+    assert px4_modes.decode_custom_mode(hb.custom_mode) == FlightMode.OFFBOARD.value
+    assert hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
+    with mon.lock:
+        said = list(mon.texts)
+    assert not any("ffboard" in t or "isarm" in t for t in said), said
+
+
+def test_a_flood_of_bad_commands_gets_every_ack_and_a_bounded_number_of_statustexts(holding):
+    """1500 refused commands (COMMAND_LONG and COMMAND_INT, unknown ids and a NaN arm), as fast
+    as the vehicle answers: 1500 COMMAND_ACKs to the sender, every one counted, at most one
+    STATUSTEXT per reason a second, and the vehicle holds its point."""
+    pair, mon = holding
+    st = Station(pair.gcs_address)
+    try:
+        st.vehicle.wait_heartbeat(WAIT_S)
+        frames = [st.mav.command_long_encode(VEHICLE_SYS, 1, 31999, 0, *[0.0] * 7),
+                  st.mav.command_int_encode(VEHICLE_SYS, 1, 0, 31998, 0, 0, 0, 0, 0, 0, 0, 0,
+                                            0.0),
+                  st.mav.command_long_encode(VEHICLE_SYS, 1, M.MAV_CMD_COMPONENT_ARM_DISARM,
+                                             0, NAN, *[0.0] * 6)]
+        n = 1500
+        start = time.monotonic()
+        deadline = start + WAIT_S
+        sent = 0
+        while len(st.acks) < n:
+            assert time.monotonic() < deadline, f"{len(st.acks)} ACKs for {sent} commands"
+            while sent < n and sent - len(st.acks) < COMMAND_WINDOW:
+                st.send(frames[sent % len(frames)])
+                sent += 1
+            st.poll(0.05)
+        flood_s = time.monotonic() - start
+        st.poll(0.05)
+        n_acks = len(st.acks)
+        got = sorted((a.command, a.result) for a in st.acks)
+        assert got == sorted([(31999, M.MAV_RESULT_UNSUPPORTED),
+                              (31998, M.MAV_RESULT_UNSUPPORTED),
+                              (M.MAV_CMD_COMPONENT_ARM_DISARM, M.MAV_RESULT_DENIED)] * (n // 3))
+        assert all((a.target_system, a.target_component) == (ME_SYS, ME_COMP) for a in st.acks)
+        during = st.texts_since(start)
+        bound = 2 * (math.floor(flood_s / REJECT_TEXT_INTERVAL_S) + 1)  # two reasons
+        assert 2 <= len(during) <= bound, during
+        assert st.texts_since(start, "unsupported") and st.texts_since(start, "param1")
+        # every one was counted: the next text of each reason carries its running count
+        st.quiet_until_rationing_ends()
+        probe = time.monotonic()
+        st.send(st.mav.command_int_encode(VEHICLE_SYS, 1, 0, 31997, 0, 0, 0, 0, 0, 0, 0, 0, 0.0))
+        st.send(frames[2])
+        unknown = st.wait_text("unsupported", probe)
+        arm = st.wait_text("param1", probe)
+        assert f"({2 * n // 3 + 1} refused)" in unknown, unknown
+        assert f"({n // 3 + 1} refused)" in arm, arm
+        worst, samples = max_error_since(mon, start, mon.latest_ms() + 1000)
+        assert_alive(pair)
+        assert_still_holding_in_offboard(st, mon)
+    finally:
+        st.close()
+    print(f"bad commands: {n} in {flood_s:.2f} s ({n / flood_s:.0f}/s), {n_acks} ACKs, "
+          f"{len(during)} STATUSTEXTs during the flood (bound {bound}); then {unknown!r}, "
+          f"{arm!r}; worst tracking error {worst * 1e3:.3f} mm over {samples} samples")
+    assert worst < TRACK_LIMIT_M
+
+
+def test_finite_but_absurd_targets_are_refused_over_udp_and_change_nothing(holding):
+    """Every case of ABSURD_TARGETS in turn at 50 Hz for ABSURD_S, the geofence off: refused
+    (no target accepted, so no offboard stream that could be lost), counted, explained at most
+    once a second, and the vehicle holds its point within 5 cm."""
+    pair, mon = holding
+    st = Station(pair.gcs_address)
+    try:
+        st.vehicle.wait_heartbeat(WAIT_S)
+        frames = []
+        for case in ABSURD_TARGETS.values():
+            f = dict(x=0.0, y=0.0, z=-1.0, vx=NAN, vy=NAN, vz=NAN, afx=NAN, afy=NAN, afz=NAN,
+                     yaw=0.0, yaw_rate=NAN, mask=POS_YAW_MASK, frame=M.MAV_FRAME_LOCAL_NED)
+            f.update(case)
+            frames.append(st.mav.set_position_target_local_ned_encode(
+                0, VEHICLE_SYS, 1, f["frame"], f["mask"], f["x"], f["y"], f["z"], f["vx"],
+                f["vy"], f["vz"], f["afx"], f["afy"], f["afz"], f["yaw"], f["yaw_rate"]))
+        start = next_send = time.monotonic()
+        sent = 0
+        while (now := time.monotonic()) < start + ABSURD_S:
+            if now >= next_send:
+                st.send(frames[sent % len(frames)])
+                sent += 1
+                next_send += 0.02
+            st.poll(max(0.0, min(next_send - time.monotonic(), 0.02)))
+        flood_s = time.monotonic() - start
+        st.poll(0.05)
+        during = st.texts_since(start, "Position target refused")
+        assert 1 <= len(during) <= math.floor(flood_s / REJECT_TEXT_INTERVAL_S) + 1, during
+        assert len(st.texts_since(start)) == len(during), st.texts_since(start)
+        st.quiet_until_rationing_ends()
+        probe = time.monotonic()
+        st.send(frames[0])
+        sent += 1
+        text = st.wait_text("Position target refused", probe)
+        assert f"({sent} refused)" in text, text   # every one counted
+        worst, samples = max_error_since(mon, start, mon.latest_ms() + 1000)
+        assert_alive(pair)
+        assert_still_holding_in_offboard(st, mon)
+    finally:
+        st.close()
+    print(f"absurd targets: {sent} in {flood_s:.2f} s, {len(during)} STATUSTEXTs during, then "
+          f"{text!r}; worst tracking error {worst * 1e3:.3f} mm over {samples} samples")
+    assert worst < TRACK_LIMIT_M

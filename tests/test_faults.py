@@ -13,7 +13,6 @@ import math
 import os
 import re
 import signal
-import subprocess
 import time
 
 import numpy as np
@@ -27,6 +26,7 @@ from autopilot.params import Parameters, build_table
 from autopilot.px4_modes import FlightMode
 from autopilot.trajectory import Lissajous
 from autopilot.udp import UdpEndpoint, wait_readable
+from gcs_tools.commands import END_CLOCK_WAIT_S
 from sitl_plant.demo import merge_samples
 from sitl_plant.metrics import compute_metrics
 from sitl_plant.relay import Faults, LossyRelay
@@ -219,13 +219,12 @@ def test_lissajous_stream_through_a_lossy_ground_station_link(tmp_path, loss):
         assert pair.plant.wait(timeout_s=60) == 0
         flown_s = time.monotonic() - started
         assert pair.autopilot.alive()
-        # `gcs lissajous` ends when it sees the vehicle's clock reach the end; the one datagram
-        # that shows it may be lost (and heartbeats keep the vehicle "heard"), so it may still
-        # be waiting: alive or done, never crashed
-        try:
-            assert gcs.wait(timeout_s=3.0) == 0
-        except subprocess.TimeoutExpired:
-            assert gcs.alive()
+        # `gcs lissajous` ends when it sees the vehicle's clock reach the end, or, when the
+        # datagram that shows it was lost (the plant has stopped: no later one comes, only
+        # heartbeats), END_CLOCK_WAIT_S after the clock stood still: done either way
+        plant_done = time.monotonic()
+        assert gcs.wait(timeout_s=END_CLOCK_WAIT_S + 5.0) == 0
+        gcs_after_s = time.monotonic() - plant_done
     finally:
         if gcs is not None:
             gcs.stop()
@@ -236,7 +235,7 @@ def test_lissajous_stream_through_a_lossy_ground_station_link(tmp_path, loss):
                               transport="udp", scenario="seed")
     print(f"loss {loss}: {metrics['max_pos_err_after_3s_m'] * 1000:.4f} mm after 3 s, "
           f"dropped {counters['forward']['dropped']} of {counters['forward']['received']}; "
-          f"flight {flown_s:.1f} s of wall time")
+          f"flight {flown_s:.1f} s of wall time; gcs done {gcs_after_s:.2f} s after the plant")
     assert metrics["sim_time_s"] == pytest.approx(20.0, abs=0.01)
     assert metrics["max_pos_err_after_3s_m"] <= 1.0e-3  # the seed's claim holds
 

@@ -288,7 +288,9 @@ def test_every_command_gets_exactly_one_ack_addressed_to_its_sender(gcs):
     texts = [m.text for m in g.heard if m.get_type() == "STATUSTEXT"]
     assert any("31999" in t and "unsupported" in t.lower() for t in texts), texts
     assert any("AUTO.MISSION" in t for t in texts), texts
-    assert sum("offboard" in t.lower() for t in texts) >= 2, texts
+    # OFFBOARD denied twice within the second (COMMAND_LONG, then COMMAND_INT): the reason is
+    # said once, its STATUSTEXT rationed (at most one per reason a second); both are ACKed
+    assert sum("offboard" in t.lower() for t in texts) >= 1, texts
 
 
 def test_a_command_for_another_system_gets_no_ack_and_changes_nothing(gcs):

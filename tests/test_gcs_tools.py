@@ -212,6 +212,98 @@ def test_param_list_re_requests_a_lost_value_by_index():
     assert fake.read_by_index and set(fake.read_by_index) == {LossyParamVehicle.LOST}
 
 
+class ClockVehicle:
+    """A stand-in vehicle for `gcs lissajous`: once the gcs has talked to it, it shows its clock
+    by LOCAL_POSITION_NED every 20 ms of vehicle time at ``speed`` times real time, from 0 to
+    ``last_ms``, and then no more (the datagram of the final time lost, the simulation stopped)
+    while its 1 Hz HEARTBEAT goes on; with ``later_ms``, 0.2 s after that one SYSTEM_TIME of
+    that time (a vehicle still running, whose state datagram at the end was lost). Keeps the
+    stamps of the targets it gets."""
+
+    def __init__(self, last_ms: int, later_ms: int | None = None, speed: float = 2.0) -> None:
+        self.endpoint = UdpEndpoint("127.0.0.1", 0)
+        self.codec = Codec(1, mavlink2.MAV_COMP_ID_AUTOPILOT1)
+        self.last_ms, self.later_ms, self.speed = last_ms, later_ms, speed
+        self.target_ms: list[int] = []
+        self.stopped_at: float | None = None   # monotonic s of the last clock message
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+
+    def _run(self) -> None:
+        peer, clock_ms, next_clock, next_hb, later_at = None, 0, 0.0, 0.0, None
+        while not self.stop.is_set():
+            now = time.monotonic()
+            if peer is not None:
+                if now >= next_hb:
+                    self.endpoint.send(self.codec.encode_heartbeat(
+                        autopilot=mavlink2.MAV_AUTOPILOT_PX4), peer)
+                    next_hb = now + 1.0
+                if clock_ms <= self.last_ms and now >= next_clock:
+                    self.endpoint.send(self.codec.encode_local_position_ned(
+                        clock_ms, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)), peer)
+                    if clock_ms == self.last_ms:
+                        self.stopped_at = time.monotonic()
+                        later_at = self.stopped_at + 0.2
+                    clock_ms += 20
+                    next_clock = now + 0.020 / self.speed
+                if self.later_ms is not None and later_at is not None and now >= later_at:
+                    self.endpoint.send(self.codec.encode_system_time(0, self.later_ms), peer)
+                    later_at = None
+            if not wait_readable([self.endpoint], 0.005):
+                continue
+            while (got := self.endpoint.recv()) is not None:
+                data, peer = got
+                for msg in self.codec.parse(data):
+                    if msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED":
+                        self.target_ms.append(msg.time_boot_ms)
+
+    def close(self) -> None:
+        self.stop.set()
+        self.thread.join(timeout=5)
+        self.endpoint.close()
+
+
+def fly_lissajous_at(fake: ClockVehicle, duration_s: str) -> tuple[subprocess.CompletedProcess,
+                                                                  float]:
+    """`gcs lissajous` from t = 0 against ``fake``: (its result, wall s from the fake's last
+    clock message to the gcs's exit). A hang fails the test (subprocess timeout)."""
+    host, port = fake.endpoint.address
+    try:
+        out = gcs("lissajous", "--master", f"udpout:{host}:{port}", "--t0", "0", "--duration",
+                  duration_s, "--timeout", "10", timeout_s=30)
+        ended = time.monotonic()
+    finally:
+        fake.close()
+    assert fake.stopped_at is not None, explain(out)
+    return out, ended - fake.stopped_at
+
+
+def test_lissajous_ends_when_the_telemetry_of_its_final_time_is_lost():
+    """The vehicle's clock stops 20 ms short of the end (that datagram lost) while its
+    heartbeats keep it heard: `gcs lissajous` ends END_CLOCK_WAIT_S after the clock stood
+    still, every target sent, status 0 (before, it waited for ever)."""
+    from gcs_tools.commands import END_CLOCK_WAIT_S
+    fake = ClockVehicle(last_ms=980)
+    out, after_s = fly_lissajous_at(fake, "1")
+    assert out.returncode == 0, explain(out)
+    assert "clock stood still at t = 0.980 s" in out.stdout, explain(out)
+    assert max(fake.target_ms) == 1000      # the stream went to its end
+    print(f"lost final telemetry: gcs exited {after_s:.2f} s after the vehicle's clock stopped")
+    assert END_CLOCK_WAIT_S - 0.05 <= after_s < END_CLOCK_WAIT_S + 5.0
+
+
+def test_lissajous_ends_on_a_later_clock_message_than_its_lost_final_state():
+    """The state at the end is lost but the vehicle runs on: a later SYSTEM_TIME (any message
+    with the vehicle's time) ends the flight at once, as reached."""
+    fake = ClockVehicle(last_ms=980, later_ms=1500)
+    out, after_s = fly_lissajous_at(fake, "1")
+    assert out.returncode == 0, explain(out)
+    assert "stood still" not in out.stdout, explain(out)
+    assert "vehicle at t = 1.500 s" in out.stdout, explain(out)
+    assert max(fake.target_ms) == 1000
+
+
 # --- against a pair: looking --------------------------------------------------------------------
 
 def test_watch_prints_count_lines(shared_pair):
