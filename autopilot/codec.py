@@ -165,11 +165,11 @@ def _layout(msg_id: int) -> _Layout | None:
     return _LAYOUTS[msg_id]
 
 
-def parse_fast(data: bytes) -> list[mavlink2.MAVLink_message] | None:
-    """The messages of a datagram made only of intact, unsigned MAVLink 2 frames of known
-    messages, decoded exactly as pymavlink decodes them; None for anything else (garbage,
-    MAVLink 1, a signed or flagged frame, an unknown id, a bad CRC, a truncated frame, an empty
-    datagram): ``Codec.parse`` then gives the whole datagram to pymavlink."""
+def _plain_frames(data: bytes) -> list[tuple[_Layout, int, bytes]] | None:
+    """(layout, frame start, payload padded to the message's size) of each frame of a datagram
+    made only of intact, unsigned MAVLink 2 frames of known messages; None for anything else
+    (garbage, MAVLink 1, a signed or flagged frame, an unknown id, a bad CRC, a truncated
+    frame, an empty datagram). The checks of ``parse_fast`` and of the fast decoders."""
     n = len(data)
     i = 0
     out = []
@@ -178,12 +178,11 @@ def parse_fast(data: bytes) -> list[mavlink2.MAVLink_message] | None:
     while i < n:
         if n - i < _V2_HEADER_LEN + _CRC_LEN or data[i] != mavlink2.PROTOCOL_MARKER_V2:
             return None
-        magic, mlen, incompat, compat, seq, sys_id, comp_id, id_low, id_high = \
-            _V2_HEADER.unpack_from(data, i)
+        mlen, incompat = data[i + 1], data[i + 2]
         end = i + _V2_HEADER_LEN + mlen + _CRC_LEN
         if incompat != 0 or end > n:
             return None
-        msg_id = id_low | id_high << 16
+        msg_id = data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
         layout = layouts.get(msg_id) or _layout(msg_id)
         if layout is None:
             return None
@@ -194,20 +193,36 @@ def parse_fast(data: bytes) -> list[mavlink2.MAVLink_message] | None:
         size = layout.size
         if len(payload) < size:  # MAVLink 2 trims trailing zero bytes: restore them
             payload += bytes(size - len(payload))
+        out.append((layout, i, payload[:size]))
+        i = end
+    return out or None
+
+
+def parse_fast(data: bytes) -> list[mavlink2.MAVLink_message] | None:
+    """The messages of a datagram made only of intact, unsigned MAVLink 2 frames of known
+    messages, decoded exactly as pymavlink decodes them; None for anything else (see
+    ``_plain_frames``): ``Codec.parse`` then gives the whole datagram to pymavlink."""
+    frames = _plain_frames(data)
+    if frames is None:
+        return None
+    out = []
+    for layout, i, payload in frames:
         try:
-            msg = layout.type(*layout.fields(payload[:size]))
+            msg = layout.type(*layout.fields(payload))
         except Exception:  # noqa: BLE001 - pymavlink's decode calls this a bad frame
             return None
+        magic, mlen, incompat, compat, seq, sys_id, comp_id, id_low, id_high = \
+            _V2_HEADER.unpack_from(data, i)
+        end = i + _V2_HEADER_LEN + mlen + _CRC_LEN
         msgbuf = bytearray(data[i:end])
         msg._signed = False
         msg._msgbuf = msgbuf
         msg._payload = msgbuf[6:-2]  # sic: what pymavlink's decode stores
-        msg._crc = crc
-        msg._header = mavlink2.MAVLink_header(msg_id, incompat, compat, mlen, seq, sys_id,
-                                              comp_id)
+        msg._crc = data[end - 2] | data[end - 1] << 8
+        msg._header = mavlink2.MAVLink_header(id_low | id_high << 16, incompat, compat, mlen,
+                                              seq, sys_id, comp_id)
         out.append(msg)
-        i = end
-    return out or None
+    return out
 
 
 def xyzw_to_wxyz(q: Sequence[float]) -> tuple[float, float, float, float]:
@@ -222,6 +237,24 @@ def wxyz_to_xyzw(q: Sequence[float]) -> Quat:
 
 def _vec3(v: Sequence[float]) -> Vec3:
     return (float(v[0]), float(v[1]), float(v[2]))
+
+
+def _odometry(time_usec, frame_id, child_frame_id, x, y, z, q_wxyz, vx, vy, vz, rollspeed,
+              pitchspeed, yawspeed) -> tuple[int, VehicleState]:
+    """ODOMETRY's fields -> (time_usec, VehicleState); see ``Codec.decode_odometry``."""
+    if frame_id != mavlink2.MAV_FRAME_LOCAL_NED:
+        raise ValueError(f"ODOMETRY frame_id {frame_id} is not MAV_FRAME_LOCAL_NED")
+    attitude = quat.normalize(wxyz_to_xyzw(q_wxyz))
+    velocity = (float(vx), float(vy), float(vz))
+    if child_frame_id == mavlink2.MAV_FRAME_BODY_FRD:
+        velocity = quat.rotate(attitude, velocity)
+    elif child_frame_id != mavlink2.MAV_FRAME_LOCAL_NED:
+        raise ValueError(f"ODOMETRY child_frame_id {child_frame_id} not supported")
+    return time_usec, VehicleState(
+        position_m=(float(x), float(y), float(z)),
+        velocity_m_s=velocity,
+        attitude=attitude,
+        body_rate_rad_s=(float(rollspeed), float(pitchspeed), float(yawspeed)))
 
 
 @dataclass(frozen=True, slots=True)
@@ -398,19 +431,26 @@ class Codec:
         the latter rotated to NED with the message's attitude. Raises ValueError for other
         frames and for an invalid quaternion (e.g. NaN = attitude unknown).
         """
-        if msg.frame_id != mavlink2.MAV_FRAME_LOCAL_NED:
-            raise ValueError(f"ODOMETRY frame_id {msg.frame_id} is not MAV_FRAME_LOCAL_NED")
-        attitude = quat.normalize(wxyz_to_xyzw(msg.q))
-        velocity = (float(msg.vx), float(msg.vy), float(msg.vz))
-        if msg.child_frame_id == mavlink2.MAV_FRAME_BODY_FRD:
-            velocity = quat.rotate(attitude, velocity)
-        elif msg.child_frame_id != mavlink2.MAV_FRAME_LOCAL_NED:
-            raise ValueError(f"ODOMETRY child_frame_id {msg.child_frame_id} not supported")
-        return msg.time_usec, VehicleState(
-            position_m=(float(msg.x), float(msg.y), float(msg.z)),
-            velocity_m_s=velocity,
-            attitude=attitude,
-            body_rate_rad_s=(float(msg.rollspeed), float(msg.pitchspeed), float(msg.yawspeed)))
+        return _odometry(msg.time_usec, msg.frame_id, msg.child_frame_id, msg.x, msg.y, msg.z,
+                         msg.q, msg.vx, msg.vy, msg.vz, msg.rollspeed, msg.pitchspeed,
+                         msg.yawspeed)
+
+    @staticmethod
+    def decode_state_datagram(data: bytes) -> tuple[int, VehicleState] | None:
+        """The plant's datagram (ODOMETRY, alone or followed by HIL_SENSOR) -> what
+        ``decode_odometry`` gives for its ODOMETRY, without building message objects: the
+        autopilot's receive path at every step. None for any other datagram, and for an
+        ODOMETRY that ``decode_odometry`` would refuse: the caller then takes ``parse``."""
+        frames = _plain_frames(data)
+        if frames is None or frames[0][0].type is not _ODOMETRY or not (
+                len(frames) == 1 or (len(frames) == 2 and frames[1][0].type is _HIL_SENSOR)):
+            return None
+        f = frames[0][0].unpacker.unpack(frames[0][2])  # wire order (see encode_odometry)
+        try:
+            return _odometry(f[0], f[56], f[57], f[1], f[2], f[3], f[4:8], f[8], f[9], f[10],
+                             f[11], f[12], f[13])
+        except ValueError:
+            return None
 
     # --- HIL_SENSOR: an IMU sample --------------------------------------------------------------
 
@@ -461,6 +501,17 @@ class Codec:
         """HIL_ACTUATOR_CONTROLS -> (time_usec, the 16 controls, armed)."""
         armed = bool(msg.mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
         return msg.time_usec, tuple(map(float, msg.controls)), armed
+
+    @staticmethod
+    def decode_actuators_datagram(data: bytes) -> tuple[int, tuple[float, ...], bool] | None:
+        """A datagram of one HIL_ACTUATOR_CONTROLS -> what ``decode_actuators`` gives for it,
+        without building a message object: the plant's receive path at every step. None for
+        any other datagram (the caller then takes ``parse``)."""
+        frames = _plain_frames(data)
+        if frames is None or len(frames) != 1 or frames[0][0].type is not _HIL_ACTUATOR_CONTROLS:
+            return None
+        f = _HIL_ACTUATOR_CONTROLS.unpacker.unpack(frames[0][2])  # time, flags, 16 controls, mode
+        return f[0], f[2:18], bool(f[18] & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
 
     # --- position targets ------------------------------------------------------------------------
 

@@ -24,8 +24,9 @@ The setpoint comes from the commander's mode. In OFFBOARD it is the ground stati
 scenario's trajectory as a function of simulation time (a source inside the lockstep: runs
 repeat bit for bit). ``--hold-for-target`` puts the ground station into the lockstep: in
 OFFBOARD, the actuator message for time t is withheld until a target stamped t or later has
-arrived (for at most ``HOLD_MAX_S`` of wall time, then the setpoint is extrapolated as usual), so
-the clock starts with the stream and never outruns it — ``sitl demo`` uses it, and its runs
+arrived (for at most ``HOLD_MAX_S`` of wall time, then the setpoint is extrapolated as usual and
+no step is held again until a new target arrives: a stream that ended does not slow the rest of
+the flight), so the clock starts with the stream and never outruns it — ``sitl demo`` uses it, and its runs
 repeat bit for bit however loaded the machine is.
 
 MAVLink system id: instance + 1 (PX4's convention), component 1 (autopilot).
@@ -37,6 +38,7 @@ import argparse
 import datetime
 import os
 import signal
+import socket
 import sys
 import time
 from pathlib import Path
@@ -113,6 +115,10 @@ class AutopilotProcess:
         self.sim = UdpEndpoint("127.0.0.1" if sim_address[0] in ("127.0.0.1", "localhost")
                                else "0.0.0.0", 0)
         self.sim_address = sim_address
+        # where the plant's datagrams come from (its one port): states from anywhere else are
+        # not the vehicle's and are ignored, counted in foreign_states
+        self.sim_peer = (socket.gethostbyname(sim_address[0]), sim_address[1])
+        self.foreign_states = 0
         self.links = [Link("gcs", UdpEndpoint(*gcs_bind), [gcs_remote] if gcs_remote else []),
                       Link("api", UdpEndpoint(*api_bind), [api_remote] if api_remote else [])]
         if signing_key is not None:
@@ -130,9 +136,12 @@ class AutopilotProcess:
         self.hold_for_target = hold_for_target and not onboard_trajectory
         self.pending = None
         self.pending_since = 0.0
+        # targets.received when a hold was given up (HOLD_MAX_S): no hold until it changes
+        self.released_at_received: int | None = None
         self.last_stamp_usec = -1
         self.last_reply = b""
-        self.last_state_wall = None
+        self.last_state_wall = None  # monotonic time of the last state from the plant
+        self.bad_states = 0  # ODOMETRY on the simulator link that could not be flown on
         self.last_thrust_N = 0.0
         self.was_flying = False
         self.plant_link_lost = False
@@ -156,8 +165,10 @@ class AutopilotProcess:
         return self.last_state_wall is not None and not self.plant_link_lost
 
     # --- simulator link -------------------------------------------------------------------
-    def on_state(self, msg) -> None:
-        stamp, state = Codec.decode_odometry(msg)
+    def on_state(self, stamp: int, state) -> None:
+        """The plant's state for ``stamp`` (µs of simulation time): step, answer a resend from
+        the cache, or hold it for the target stream (``--hold-for-target``)."""
+        self.last_state_wall = time.monotonic()
         if stamp == self.last_stamp_usec:
             self.sim.send(self.last_reply, self.sim_address)
             return
@@ -167,7 +178,8 @@ class AutopilotProcess:
         self.started = True
         cmd = self.commander
         waiting = (self.hold_for_target and cmd.armed and cmd.mode.name == "OFFBOARD"
-                   and not cmd.targets.covers(self.now_s))
+                   and not cmd.targets.covers(self.now_s)
+                   and cmd.targets.received != self.released_at_received)
         if waiting:
             if self.pending is None or self.pending[0] != stamp:
                 self.pending_since = time.monotonic()
@@ -210,6 +222,8 @@ class AutopilotProcess:
         stamp, state = self.pending
         if force or self.commander.targets.covers(stamp / 1e6):
             self.pending = None
+            if force:  # the stream stopped: hold no step for it again until a new target comes
+                self.released_at_received = self.commander.targets.received
             self.step(stamp, state)
 
     def step(self, stamp: int, state) -> None:
@@ -285,6 +299,8 @@ class AutopilotProcess:
                 now = time.monotonic()
                 if now >= next_heartbeat:
                     self.server.heartbeat(self.plant_link_ok())
+                    if self.started:  # still here (the plant adopts no other while it hears us)
+                        self.sim.send(self.codec.encode_heartbeat(), self.sim_address)
                     if self.plant_link_lost:
                         self.send_sys_status()
                     next_heartbeat = now + HEARTBEAT_PERIOD_S
@@ -304,18 +320,41 @@ class AutopilotProcess:
         finally:
             if self.log is not None:
                 self.log.close()
+            if self.foreign_states or self.bad_states:
+                print(f"autopilot: simulator link: ignored {self.foreign_states} datagrams "
+                      f"from elsewhere than the plant, {self.bad_states} bad ODOMETRY",
+                      file=sys.stderr, flush=True)
         return 0
 
     def drain_sim(self) -> None:
+        """One datagram from the plant (the main loop comes back at once when more wait)."""
         got = self.sim.recv()
-        while got is not None:
-            if self.timing is not None:  # --timing
-                self._rx_ns = timing.now_ns()
-            self.last_state_wall = time.monotonic()
-            for msg in self.codec.parse(got[0]):
-                if msg.get_msgId() == MSG_ODOMETRY:
-                    self.on_state(msg)
-            got = self.sim.recv()
+        if got is None:
+            return
+        if got[1] != self.sim_peer:
+            self.foreign_states += 1
+            if self.foreign_states == 1:
+                print(f"autopilot: ignoring datagrams on the simulator link from "
+                      f"{got[1][0]}:{got[1][1]}, not the plant at {self.sim_peer[0]}:"
+                      f"{self.sim_peer[1]}; counting the rest", file=sys.stderr, flush=True)
+            return
+        if self.timing is not None:  # --timing
+            self._rx_ns = timing.now_ns()
+        fast = Codec.decode_state_datagram(got[0])
+        if fast is not None:  # the plain case, without message objects
+            self.on_state(*fast)
+            return
+        for msg in self.codec.parse(got[0]):
+            if msg.get_msgId() == MSG_ODOMETRY:
+                try:
+                    decoded = Codec.decode_odometry(msg)
+                except ValueError as exc:  # a frame or attitude we cannot fly on: not a state
+                    self.bad_states += 1
+                    if self.bad_states == 1:
+                        print(f"autopilot: ignoring a bad ODOMETRY on the simulator link "
+                              f"({exc}); counting the rest", file=sys.stderr, flush=True)
+                    continue
+                self.on_state(*decoded)
 
     def drain_link(self, link: Link) -> None:
         """Handle what waits on a ground-station link, at most GCS_DATAGRAMS_PER_WAKE at a time

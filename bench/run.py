@@ -148,9 +148,7 @@ def measure_traffic(scenario_name: str = "seed", ticks: int = TRAFFIC_TICKS) -> 
                 datagram = plant.state_datagram()
                 sizes["state"].append(len(datagram))
                 n_sim, n_gcs = len(sim.sent), len(gcs.sent)
-                for msg in ap.codec.parse(datagram):
-                    if msg.get_msgId() == mavlink2.MAVLINK_MSG_ID_ODOMETRY:
-                        ap.on_state(msg)
+                ap.on_state(*Codec.decode_state_datagram(datagram))
                 replies = sim.sent[n_sim:]
                 if len(replies) != 1:
                     raise RuntimeError(f"tick {tick}: {len(replies)} actuator replies")
@@ -249,6 +247,39 @@ def _floor_gcs(sock, peer, target, n_telemetry, cpu, conn) -> None:
         conn.send(("error", repr(exc)))
 
 
+def _forked(jobs, timeout_s: float, label: str) -> list:
+    """Run each (target, args) of ``jobs`` in a forked process, called as ``target(*args,
+    conn)``, where ``conn`` is the pipe on which it sends ("ok", value) or ("error", text).
+    Returns the values in the jobs' order; raises when one failed or when they have not all
+    answered within ``timeout_s``. Every process is joined (killed if it must be)."""
+    ctx = multiprocessing.get_context("fork")
+    conns, procs = [], []
+    try:
+        for target, args in jobs:
+            parent, child = ctx.Pipe(duplex=False)
+            proc = ctx.Process(target=target, args=(*args, child), daemon=True)
+            proc.start()
+            child.close()
+            conns.append(parent)
+            procs.append(proc)
+        deadline = time.monotonic() + timeout_s
+        values = []
+        for conn in conns:
+            if not conn.poll(max(0.0, deadline - time.monotonic())):
+                raise TimeoutError(f"{label}: a process did not finish in time")
+            status, value = conn.recv()
+            if status != "ok":
+                raise RuntimeError(f"{label}: {value}")
+            values.append(value)
+        return values
+    finally:
+        for proc in procs:
+            proc.join(timeout=5.0)
+            if proc.is_alive():
+                proc.kill()
+                proc.join(timeout=5.0)
+
+
 def socket_floor(traffic: dict, round_trips: int, with_gcs: bool = True,
                  cpus: tuple[int | None, int | None, int | None] = (None, None, None),
                  warmup: int = 500) -> dict:
@@ -260,7 +291,6 @@ def socket_floor(traffic: dict, round_trips: int, with_gcs: bool = True,
     beyond the socket calls. ``cpus``: the CPU of the plant, autopilot and ground-station
     process (None: wherever the scheduler puts it, as the pair runs). Returns round trips per
     wall second and the speed factor."""
-    ctx = multiprocessing.get_context("fork")
     k = len(traffic["state"])
     states = [b"s" * n for n in traffic["state"]]
     actuators = [b"a" * n for n in traffic["actuator"]]
@@ -271,43 +301,108 @@ def socket_floor(traffic: dict, round_trips: int, with_gcs: bool = True,
     gcs_sock = ap_gcs_sock = None
     if with_gcs:
         gcs_sock, ap_gcs_sock = _udp(), _udp()
-    conns, procs = [], []
+    jobs = [(_floor_autopilot, (ap_sock, plant_sock.getsockname(), ap_gcs_sock,
+                                gcs_sock.getsockname() if with_gcs else None, actuators, tele,
+                                total, cpus[1]))]
+    if with_gcs:
+        jobs.append((_floor_gcs, (gcs_sock, ap_gcs_sock.getsockname(), b"g" * traffic["target"],
+                                  n_tele, cpus[2])))
+    jobs.append((_floor_plant, (plant_sock, ap_sock.getsockname(), states, warmup, round_trips,
+                                cpus[0])))
     try:
-        def start(target, *args):
-            parent, child = ctx.Pipe(duplex=False)
-            p = ctx.Process(target=target, args=(*args, child), daemon=True)
-            p.start()
-            child.close()
-            conns.append(parent)
-            procs.append(p)
-        start(_floor_autopilot, ap_sock, plant_sock.getsockname(), ap_gcs_sock,
-              gcs_sock.getsockname() if with_gcs else None, actuators, tele, total, cpus[1])
-        if with_gcs:
-            start(_floor_gcs, gcs_sock, ap_gcs_sock.getsockname(), b"g" * traffic["target"],
-                  n_tele, cpus[2])
-        start(_floor_plant, plant_sock, ap_sock.getsockname(), states, warmup, round_trips,
-              cpus[0])
-        deadline = time.monotonic() + FLOOR_WALL_TIMEOUT_S
-        results = []
-        for conn in conns:
-            if not conn.poll(max(0.0, deadline - time.monotonic())):
-                raise TimeoutError("socket floor: a process did not finish in time")
-            results.append(conn.recv())
-        for status, value in results:
-            if status != "ok":
-                raise RuntimeError(f"socket floor: {value}")
-        wall_ns = results[-1][1]
+        wall_ns = _forked(jobs, FLOOR_WALL_TIMEOUT_S, "socket floor")[-1]
     finally:
-        for p in procs:
-            p.join(timeout=5.0)
-            if p.is_alive():
-                p.kill()
-                p.join(timeout=5.0)
         for s in (plant_sock, ap_sock, gcs_sock, ap_gcs_sock):
             if s is not None:
                 s.close()
     rate = round_trips / (wall_ns / 1e9)
     return {"round_trips_per_s": rate, "speed_factor": rate / traffic["attitude_hz"]}
+
+
+# --- the bare pair: the same computation over bare sockets -------------------------------
+
+BARE_STATE = struct.Struct("<13d")   # position, velocity, attitude (x, y, z, w), body rate
+BARE_ROTORS = struct.Struct("<4d")   # rotor thrusts, N
+
+
+def _bare_plant(sock, peer, ticks, cpu, barrier, conn) -> None:
+    """The plant's side of the bare pair: the seed's physics, the state as 13 doubles."""
+    try:
+        from sitl_plant.runner import make_plant
+        from sitl_plant.scenario import load_scenario
+        _blocking(sock, peer, cpu)
+        scenario = load_scenario("seed")
+        plant = make_plant(scenario)
+        substeps = scenario.physics_steps_per_attitude_step
+        send, recv, pack, unpack = sock.send, sock.recv, BARE_STATE.pack, BARE_ROTORS.unpack
+        barrier.wait(FLOOR_WALL_TIMEOUT_S)
+        t0 = time.monotonic_ns()
+        for _ in range(ticks):
+            st = plant.state
+            send(pack(*st.position_m, *st.velocity_m_s, *st.attitude, *st.body_rate_rad_s))
+            rotors = unpack(recv(64))
+            for _ in range(substeps):
+                plant.step(rotors)
+        conn.send(("ok", (t0, time.monotonic_ns(), plant.state.position_m,
+                          plant.state.attitude)))
+    except BaseException as exc:  # noqa: BLE001 - reported to the parent
+        conn.send(("error", repr(exc)))
+
+
+def _bare_controller(sock, peer, ticks, cpu, conn) -> None:
+    """The controller's side: the seed's cascade on the received state, the rotor thrusts
+    back as 4 doubles; the seed's trajectory as the setpoint."""
+    try:
+        from autopilot.control.cascade import Cascade
+        from autopilot.control.types import VehicleState
+        from sitl_plant.scenario import load_scenario
+        _blocking(sock, peer, cpu)
+        scenario = load_scenario("seed")
+        cascade = Cascade(scenario.controller)
+        trajectory = scenario.trajectory()
+        hz, divider = scenario.controller.attitude_hz, cascade.position_divider
+        send, recv, pack, unpack = sock.send, sock.recv, BARE_ROTORS.pack, BARE_STATE.unpack
+        setpoint = None
+        for tick in range(ticks):
+            v = unpack(recv(256))
+            state = VehicleState(v[0:3], v[3:6], v[6:10], v[10:13])
+            if tick == 0:
+                cascade.reset(state)
+            if tick % divider == 0:
+                setpoint = trajectory.setpoint(tick / hz)
+            send(pack(*cascade.step(tick, state, setpoint).rotor_thrust_N))
+        conn.send(("ok", None))
+    except BaseException as exc:  # noqa: BLE001
+        conn.send(("error", repr(exc)))
+
+
+def bare_pairs(n: int, duration_s: float, cpus: list[int | None]) -> dict:
+    """``n`` bare pairs side by side, pair i on CPU ``cpus[i % len(cpus)]`` (both processes),
+    each flying ``duration_s`` of the seed: the in-process flight's physics and cascade split
+    over two forked processes that exchange the state and the rotor thrusts as packed doubles
+    over connected loopback UDP, once per attitude step; no MAVLink, no commander, no ground
+    station, no logging. All start together (a barrier). Returns ``speed_factor``, the
+    aggregate: simulated seconds of all pairs over the wall time from the first start to the
+    last end; and ``final``, each pair's (position, attitude) at its end (the in-process
+    flight's, bit for bit: ``tests/test_bench.py``)."""
+    from sitl_plant.scenario import load_scenario
+    hz = load_scenario("seed").controller.attitude_hz
+    ticks = round(duration_s * hz)
+    barrier = multiprocessing.get_context("fork").Barrier(n)
+    jobs, socks = [], []
+    for i in range(n):
+        cpu = cpus[i % len(cpus)]
+        plant_sock, ctl_sock = _udp(), _udp()
+        socks += [plant_sock, ctl_sock]
+        jobs.append((_bare_controller, (ctl_sock, plant_sock.getsockname(), ticks, cpu)))
+        jobs.append((_bare_plant, (plant_sock, ctl_sock.getsockname(), ticks, cpu, barrier)))
+    try:
+        spans = _forked(jobs, FLOOR_WALL_TIMEOUT_S + n * duration_s, "bare pairs")[1::2]
+    finally:
+        for sock in socks:
+            sock.close()
+    wall_s = (max(span[1] for span in spans) - min(span[0] for span in spans)) / 1e9
+    return {"speed_factor": n * ticks / hz / wall_s, "final": [span[2:] for span in spans]}
 
 
 # --- lockstep, in-process -----------------------------------------------------------------
@@ -511,6 +606,22 @@ def instances_run(n: int, duration_s: float) -> dict:
 
 # --- the table ------------------------------------------------------------------------------
 
+def ceilings(fig: dict) -> dict:
+    """``floor_fraction_ceiling`` (and ``_unpinned``): the floor fraction the pair would reach
+    if everything it does beyond the in-process flight's physics and cascade (MAVLink, the
+    commander, the ground-station server, the process loops, the logging) cost nothing and
+    each exchange cost what the bare socket floor's does: a step then takes 1 / (500 x
+    inprocess) + 1 / (500 x floor) of wall time, so the fraction is inprocess / (floor +
+    inprocess). An upper bound, from the medians; empty when a section did not run."""
+    out = {}
+    inproc = fig.get("inprocess_speed_factor")
+    for suffix in ("", "_unpinned"):
+        floor = fig.get(f"socket_floor{suffix}_speed_factor")
+        if inproc and floor:
+            out[f"floor_fraction_ceiling{suffix}"] = inproc / (floor + inproc)
+    return out
+
+
 def _target_checks(fig: dict) -> list[tuple[str, str, bool | None]]:
     """(figure, target text, pass) for issue 5's targets."""
     def get(name):
@@ -709,12 +820,15 @@ def main(argv: list[str] | None = None) -> int:
                     r = instances_run(n, instances_s)
                     add(f"instances_speed_factor_{n}", r["batch"])
                     add(f"instances_steady_speed_factor_{n}", r["steady"])
+                    bare = bare_pairs(n, instances_s, usable)["speed_factor"]
+                    add(f"instances_bare_speed_factor_{n}", bare)
                     log(f"instances {i + 1}/{repeats['instances']}: {n} pair(s) x "
                         f"{instances_s:g} s: {r['batch']:.2f}x aggregate ({r['steady']:.2f}x "
-                        f"while all run)")
+                        f"while all run); {n} bare pair(s): {bare:.2f}x")
         guarded("instances", instances)
 
     fig = summarize(samples)
+    fig.update(ceilings(fig))
     checks = _target_checks(fig)
     print(table(fig, checks))
     print(f"\n{machine['cpu']}, {machine['cores']} cores, Python {machine['python']}, "

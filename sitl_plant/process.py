@@ -7,13 +7,16 @@ and HIL_SENSOR (IMU) in one datagram — and advances the physics only when the
 HIL_ACTUATOR_CONTROLS stamped with that same time has arrived (lockstep). Its rotor commands are
 ``controls[0:4]`` as a fraction of the vehicle's ``thrust_max_N`` (unbounded for ``ideal``).
 
-A lost or late datagram never deadlocks the pair: after ``RESEND_S`` of silence the state is
-sent again (the controller answers a repeated stamp from its cache, without stepping again), and
-after ``LINK_TIMEOUT_S`` the plant reports the controller lost and exits with status 3. A flight
-controller restarted within that time greets it (HEARTBEAT) from a new address: when the step
-has gone unanswered for ``RESEND_S`` the plant adopts it and sends it the state it is waiting
-on, so the flight goes on (``tests/test_faults.py``). ``--resend`` shortens ``RESEND_S`` (tests
-that lose 30 % of the datagrams through ``sitl_plant.relay``).
+A lost or late datagram never deadlocks the pair: after ``RESEND_FIRST_S`` (2 ms) of silence
+the state is sent again, ``RESEND_QUICK`` + 1 times at that pace, then after twice as long each
+time up to ``RESEND_S`` (50 ms, ``--resend``); the controller answers a repeated stamp from its
+cache, without stepping again. A resend whose step's first answer turns up after all was not
+needed: ``lost_datagrams`` in the summary counts the others (``resends`` all of them). After ``LINK_TIMEOUT_S`` without an answer the plant
+reports the controller lost and exits with status 3. A flight controller restarted within that
+time greets it (HEARTBEAT) from a new address: once the old one has been silent for
+``PEER_SILENT_S`` (a live autopilot greets its plant every second, even while it holds the clock
+for a ground station) the plant adopts the new one and sends it the state it is waiting on, so
+the flight goes on (``tests/test_faults.py``).
 
 ``--speed 0`` runs as fast as the pair can, ``--speed N`` paces simulated time at N × the wall
 clock. The flight is identical at any speed: only the waiting changes. When a paced run falls
@@ -27,6 +30,7 @@ Gazebo and PX4's lockstep do, and counts the lost wall time in the summary (``re
 from __future__ import annotations
 
 import argparse
+import collections
 import json
 import math
 import signal
@@ -47,9 +51,26 @@ PLANT_SYSTEM_ID = 1
 PLANT_COMPONENT_ID = mavlink2.MAV_COMP_ID_ALL  # the simulator, as PX4's simulator_mavlink
 MAX_LAG_S = 0.004
 """Behind schedule by more than this (two 500 Hz periods), a paced run takes it up anew."""
+RESEND_FIRST_S = 0.002
+"""The state goes out again after this much silence, ``RESEND_QUICK`` + 1 times (a datagram
+lost at random comes back at once), then after twice as long each time ..."""
+RESEND_QUICK = 4
 RESEND_S = 0.05
+"""... up to this (``--resend``): a controller holding the clock, or gone, is not flooded."""
+RESENT_KEPT = 64
+"""How many recently resent steps are remembered, to recognise their late answers."""
+PEER_SILENT_S = 1.5
+"""A new flight controller takes over only from one silent this long: a live autopilot greets
+its plant every second (HEARTBEAT), even while it holds the clock for a ground station."""
 LINK_TIMEOUT_S = 5.0
 EXIT_LINK_LOST = 3
+
+
+def resend_wait_s(resent: int, cap_s: float = RESEND_S) -> float:
+    """How long the plant waits for the answer after ``resent`` resends of the same step (0:
+    after the first send): ``RESEND_FIRST_S`` for the first ``RESEND_QUICK`` + 1 waits, then
+    doubling, never more than ``cap_s``."""
+    return min(RESEND_FIRST_S * 2.0 ** max(0, resent - RESEND_QUICK), cap_s)
 
 
 class PlantProcess:
@@ -76,7 +97,13 @@ class PlantProcess:
         self.peer = None
         self.tick = 0
         self.resends = 0
+        self.needless_resends = 0  # resends whose step's first answer came after all
+        # steps resent lately -> how many of their resends no answer has shown needless yet
+        self._resent_usec: collections.OrderedDict[int, int] = collections.OrderedDict()
         self.duplicates = 0
+        self.peer_heard = 0.0  # monotonic time of the last datagram from the flight controller
+        self.foreign_greetings = 0  # HEARTBEATs of other flight controllers while it was live
+        self._refused: set = set()
         self.stop_requested = False
         # --samples: the true state per step (None when not asked: a long run must not grow)
         self.samples: list[tuple] | None = [] if keep_samples else None
@@ -113,39 +140,55 @@ class PlantProcess:
             data, addr = got
             if self.codec.parse(data):
                 self.peer = addr
+                self.peer_heard = time.monotonic()
                 print(f"sitl-plant: flight controller at {addr[0]}:{addr[1]}", flush=True)
                 return True
         return False
 
     def await_actuators(self, expected_usec: int, datagram: bytes) -> tuple | None:
         """Wait for HIL_ACTUATOR_CONTROLS stamped ``expected_usec``; resend the state on
-        silence. Returns the 16 controls, or None when the link is lost or a stop was asked."""
+        silence (after ``resend_wait_s``). Returns the 16 controls, or None when the link is
+        lost or a stop was asked."""
         last_heard = time.monotonic()
         last_sent = last_heard
+        resent = 0
+        wait_s = resend_wait_s(0, self.resend_s)
+        endpoint = self.endpoint
         while not self.stop_requested:
             now = time.monotonic()
-            wait = min(last_sent + self.resend_s, last_heard + self.link_timeout_s) - now
-            if wait_readable([self.endpoint], wait):
-                got = self.endpoint.recv()
+            wait = min(last_sent + wait_s, last_heard + self.link_timeout_s) - now
+            if wait_readable([endpoint], wait):
+                got = endpoint.recv()
                 while got is not None:
                     data, addr = got
+                    if addr == self.peer:
+                        self.peer_heard = time.monotonic()
+                        fast = Codec.decode_actuators_datagram(data)
+                        if fast is not None:  # the plain case, without message objects
+                            if fast[0] == expected_usec:
+                                return self._received(fast[1])
+                            self._duplicate(fast[0])
+                            got = endpoint.recv()
+                            continue
                     for msg in self.codec.parse(data):
                         if (msg.get_msgId() == mavlink2.MAVLINK_MSG_ID_HEARTBEAT
-                                and addr != self.peer
-                                and time.monotonic() - last_heard > self.resend_s):
-                            # the step went unanswered and a new flight controller greets
-                            self.adopt(addr, datagram)
-                            last_heard = last_sent = time.monotonic()
+                                and addr != self.peer):
+                            if time.monotonic() - self.peer_heard > PEER_SILENT_S:
+                                # the flight controller went silent and a new one greets
+                                self.adopt(addr, datagram)
+                                last_heard = last_sent = time.monotonic()
+                                resent = 0
+                                wait_s = resend_wait_s(0, self.resend_s)
+                            else:
+                                self.refuse(addr)
                             continue
                         if msg.get_msgId() != mavlink2.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS:
                             continue
                         stamp, controls, _armed = Codec.decode_actuators(msg)
                         if stamp == expected_usec:
-                            if self.timing is not None:  # --timing
-                                self._t_received(timing.now_ns())
-                            return controls
-                        self.duplicates += 1
-                    got = self.endpoint.recv()
+                            return self._received(controls)
+                        self._duplicate(stamp)
+                    got = endpoint.recv()
                 continue
             now = time.monotonic()
             if now - last_heard >= self.link_timeout_s:
@@ -153,11 +196,41 @@ class PlantProcess:
                       f"{self.link_timeout_s:g} s at t = {expected_usec / 1e6:.3f} s",
                       file=sys.stderr, flush=True)
                 return None
-            self.endpoint.send(datagram, self.peer)
+            endpoint.send(datagram, self.peer)
             if self.tick > 0:  # at t = 0 the controller may hold the clock for its first target
                 self.resends += 1
+                kept = self._resent_usec
+                kept[expected_usec] = kept.get(expected_usec, 0) + 1
+                if len(kept) > RESENT_KEPT:
+                    kept.popitem(last=False)
             last_sent = now
+            resent += 1
+            wait_s = resend_wait_s(resent, self.resend_s)
         return None
+
+    def _received(self, controls: tuple) -> tuple:
+        if self.timing is not None:  # --timing
+            self._t_received(timing.now_ns())
+        return controls
+
+    def _duplicate(self, stamp: int) -> None:
+        """An actuator message of another step: a late or duplicated one. Each extra answer
+        of a step resent lately shows one of its resends needless (its first answer was slow,
+        not lost)."""
+        self.duplicates += 1
+        left = self._resent_usec.get(stamp, 0)
+        if left > 0:
+            self.needless_resends += 1
+            self._resent_usec[stamp] = left - 1
+
+    def refuse(self, addr) -> None:
+        """A second flight controller greets while the one flying is live: it is ignored
+        (said once per address, counted in the summary as ``foreign_greetings``)."""
+        self.foreign_greetings += 1
+        if addr not in self._refused:
+            self._refused.add(addr)
+            print(f"sitl-plant: ignoring a flight controller at {addr[0]}:{addr[1]}: the one at "
+                  f"{self.peer[0]}:{self.peer[1]} is live", flush=True)
 
     def adopt(self, addr, datagram: bytes) -> None:
         """A flight controller greets from a new address (it was restarted): send it the
@@ -166,6 +239,7 @@ class PlantProcess:
               f"{self.peer[0]}:{self.peer[1]}) at t = {self.tick / self.attitude_hz:.3f} s",
               flush=True)
         self.peer = addr
+        self.peer_heard = time.monotonic()
         self.endpoint.send(datagram, addr)
 
     def record(self) -> None:
@@ -228,7 +302,10 @@ class PlantProcess:
         sim = self.tick / self.attitude_hz
         return {"sim_time_s": sim, "wall_time_s": wall,
                 "speed_factor": sim / wall if wall > 0 else None,
-                "lost_datagrams": self.resends, "duplicate_datagrams": self.duplicates,
+                "lost_datagrams": self.resends - self.needless_resends,
+                "resends": self.resends, "needless_resends": self.needless_resends,
+                "duplicate_datagrams": self.duplicates,
+                "foreign_greetings": self.foreign_greetings,
                 "rx_errors": self.codec.rx_errors, "bad_actuators": self.bad_actuators,
                 "resyncs": self.resyncs,
                 "lag_s": self.lag_s}
@@ -255,8 +332,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--link-timeout", type=float, default=LINK_TIMEOUT_S, metavar="S",
                    help="give up on a silent flight controller after S wall seconds")
     p.add_argument("--resend", type=float, default=RESEND_S, metavar="S",
-                   help=f"resend the state after S wall seconds without the actuator message "
-                        f"(default {RESEND_S:g}; tests through a lossy relay use less)")
+                   help=f"longest wait for the actuator message before the state is resent: "
+                        f"the first {RESEND_QUICK + 1} resends come {RESEND_FIRST_S:g} s apart "
+                        f"(or S when less), each next one twice as long after the last, up to "
+                        f"S (default {RESEND_S:g})")
     p.add_argument("--samples", metavar="PATH.npz", help="write the true state per step here")
     p.add_argument("--summary", metavar="PATH.json", help="write the run's counters here")
     p.add_argument("--max-lag", type=float, default=MAX_LAG_S, metavar="S",

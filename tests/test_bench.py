@@ -100,3 +100,25 @@ def test_timing_stamps_of_a_pair(bench, tmp_path):
     for name in ("realtime_plant_period_p99_ms", "realtime_attitude_period_p99_ms",
                  "realtime_position_period_p99_ms", "state_to_actuator_latency_p99_ms"):
         assert math.isfinite(figs[name]) and figs[name] > 0
+
+
+def test_bare_pairs_fly_the_in_process_flight_bit_for_bit(bench):
+    """The bare pair (the physics and the cascade over bare sockets, the bench's measure of
+    what the machine gives two such processes side by side) computes the in-process flight."""
+    from sitl_plant.runner import run_inprocess
+    scenario = load_scenario("seed")
+    cpu = sorted(os.sched_getaffinity(0))[0]
+    out = bench.bare_pairs(2, 0.2, [cpu])
+    ticks = round(0.2 * scenario.controller.attitude_hz)
+    ref = run_inprocess(scenario).samples
+    want = (tuple(ref["position_m"][ticks]), tuple(ref["attitude"][ticks]))
+    assert out["speed_factor"] > 0
+    assert [tuple(map(tuple, f)) for f in out["final"]] == [want, want]
+
+
+def test_floor_fraction_ceiling_is_inprocess_over_floor_plus_inprocess(bench):
+    fig = {"inprocess_speed_factor": 80.0, "socket_floor_speed_factor": 320.0,
+           "socket_floor_unpinned_speed_factor": 40.0}
+    assert bench.ceilings(fig) == {"floor_fraction_ceiling": 0.2,
+                                   "floor_fraction_ceiling_unpinned": 80.0 / 120.0}
+    assert bench.ceilings({"inprocess_speed_factor": 80.0}) == {}

@@ -1,0 +1,243 @@
+"""The lockstep link between plant and autopilot: when the plant resends a state, how it tells a
+needless resend from a lost datagram, which flight controller it follows, and how long the
+autopilot holds the clock for a ground station. Real ``sitl-plant`` and
+``autopilot`` processes; where a test needs a controller that misbehaves on purpose, a socket in
+the test speaks real MAVLink 2 bytes through ``autopilot.codec``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+
+from autopilot.codec import Codec
+from autopilot.process import HEARTBEAT_PERIOD_S, HOLD_MAX_S
+from autopilot.udp import UdpEndpoint, wait_readable
+from sitl_plant.process import (PEER_SILENT_S, RESEND_FIRST_S, RESEND_QUICK, RESEND_S,
+                                resend_wait_s)
+from sitl_plant.supervisor import Child, Pair, python_module
+
+WAIT_S = 30.0
+
+
+def _plant(*extra: str) -> tuple[Child, tuple[str, int]]:
+    plant = Child("sitl-plant", python_module(
+        "sitl_plant", "--scenario", "seed", "--port", "0", "--speed", "0", *extra), echo=False)
+    m = plant.wait_for_line(r"flight controller on udp (\S+):(\d+)")
+    return plant, (m.group(1), int(m.group(2)))
+
+
+def _states(endpoint: UdpEndpoint, codec: Codec, until_s: float):
+    """(arrival time, stamp) of each state datagram until ``until_s`` (monotonic)."""
+    while (left := until_s - time.monotonic()) > 0:
+        if not wait_readable([endpoint], left):
+            continue
+        while (got := endpoint.recv()) is not None:
+            fast = Codec.decode_state_datagram(got[0])
+            assert fast is not None, "the plant sends plain ODOMETRY + HIL_SENSOR datagrams"
+            yield time.monotonic(), fast[0]
+
+
+def test_resends_come_quick_then_back_off_to_the_cap_then_the_link_is_lost(tmp_path):
+    """A controller that greets and then never answers: the state comes again after 2 ms five
+    times, then after 4, 8, 16, 32 ms and every 50 ms (never earlier), until the link
+    timeout."""
+    summary = tmp_path / "plant.json"
+    plant, address = _plant("--link-timeout", "0.6", "--summary", str(summary))
+    ctl, codec = UdpEndpoint(), Codec(1, 1)
+    try:
+        ctl.send(codec.encode_heartbeat(), address)
+        arrivals = []
+        for t, stamp in _states(ctl, codec, time.monotonic() + WAIT_S):
+            assert stamp == 0  # t = 0 is never answered, so it is the only step
+            arrivals.append(t)
+            if plant.proc.poll() is not None or len(arrivals) >= 16:
+                break
+        assert plant.wait(timeout_s=WAIT_S) == 3  # link lost
+    finally:
+        ctl.close()
+        plant.stop()
+    gaps = [b - a for a, b in zip(arrivals, arrivals[1:])]
+    nominal = [resend_wait_s(k) for k in range(len(gaps))]
+    print("resend gaps (ms):", [round(g * 1e3, 2) for g in gaps])
+    assert nominal[:10] == [0.002] * 5 + [0.004, 0.008, 0.016, 0.032, RESEND_S]
+    assert len(gaps) >= 12
+    # Receive times are noisy (this process is scheduled too), so sums of gaps, not single
+    # ones, and lateness allowed (a timer fires late on a loaded machine, never early).
+    quick, backoff, capped = gaps[:5], gaps[5:9], gaps[9:]
+    assert 5 * RESEND_FIRST_S - 2e-3 <= sum(quick) < RESEND_S  # quick first
+    assert sum(backoff) >= sum(nominal[5:9]) - 2e-3
+    assert 0.9 * RESEND_S <= sum(capped) / len(capped) <= 1.5 * RESEND_S
+    # at t = 0 the controller may hold the clock for its first target: nothing counted
+    assert json.loads(summary.read_text())["resends"] == 0
+
+
+def test_a_slow_answer_makes_a_needless_resend_not_a_lost_datagram(tmp_path):
+    """A controller that answers every state it receives 8 ms late: each step is resent at
+    2, 4 and 6 ms, its first answer arrives at 8 ms, the answers to the resends after it. The
+    plant counts those resends as needless, not as lost datagrams."""
+    summary = tmp_path / "plant.json"
+    plant, address = _plant("--duration", "0.1", "--summary", str(summary))
+    ctl, codec = UdpEndpoint(), Codec(1, 1)
+    delay_s = 0.008
+    try:
+        ctl.send(codec.encode_heartbeat(), address)
+        due: list[tuple[float, int]] = []  # (when to answer, stamp)
+        deadline = time.monotonic() + WAIT_S
+        while plant.proc.poll() is None and time.monotonic() < deadline:
+            wait = (due[0][0] if due else deadline) - time.monotonic()
+            if wait_readable([ctl], min(max(0.0, wait), 0.2)):
+                while (got := ctl.recv()) is not None:
+                    stamp = Codec.decode_state_datagram(got[0])[0]
+                    due.append((time.monotonic() + delay_s, stamp))
+            while due and due[0][0] <= time.monotonic():
+                _, stamp = due.pop(0)
+                ctl.send(codec.encode_actuators(stamp, (0.25,) * 4, True, lockstep=True),
+                         address)
+        assert plant.wait(timeout_s=WAIT_S) == 0
+    finally:
+        ctl.close()
+        plant.stop()
+    s = json.loads(summary.read_text())
+    print(f"8 ms answers: {s}")
+    assert s["sim_time_s"] == 0.1
+    assert s["resends"] > 0
+    # the last step's later answers come after the plant has ended: not seen, so not told
+    last_step = RESEND_QUICK
+    assert s["lost_datagrams"] <= last_step
+    assert s["needless_resends"] >= s["resends"] - last_step
+
+
+def test_a_live_autopilot_holding_the_clock_keeps_the_plant_from_a_second_one(tmp_path):
+    """The first autopilot holds t = 0 for a target stream that never comes
+    (``--hold-for-target``); a second one greets the plant all the while. The plant stays with
+    the live one; once that one is killed and silent for ``PEER_SILENT_S`` the second takes
+    the flight over and flies it to the end."""
+    summary = tmp_path / "plant.json"
+    plant, address = _plant("--duration", "1", "--summary", str(summary))
+    sim = f"{address[0]}:{address[1]}"
+    first = second = None
+
+    def autopilot(name: str, *extra: str) -> Child:
+        return Child(name, python_module(
+            "autopilot", "--scenario", "seed", "--sim", sim, "--gcs-port", "0", "--api-port",
+            "0", "--gcs-remote", "none", "--api-remote", "none", "--no-log",
+            "--data-dir", str(tmp_path / name), *extra), echo=False)
+    try:
+        first = autopilot("first", "--hold-for-target")
+        m = plant.wait_for_line(r"flight controller at (\S+):(\d+)", WAIT_S)
+        first_address = f"{m.group(1)}:{m.group(2)}"
+        second = autopilot("second", "--onboard-trajectory")
+        m = plant.wait_for_line(r"ignoring a flight controller at (\S+):(\d+): the one at "
+                                r"(\S+) is live|flight controller now at", WAIT_S)
+        assert m.group(0).startswith("ignoring"), "the plant left a live autopilot"
+        assert m.group(3) == first_address
+        second_address = f"{m.group(1)}:{m.group(2)}"
+        killed = time.monotonic()
+        first.proc.kill()
+        first.wait()
+        m = plant.wait_for_line(r"flight controller now at (\S+):(\d+)", WAIT_S)
+        taken = time.monotonic()
+        assert f"{m.group(1)}:{m.group(2)}" == second_address
+        # not before the first fell silent: its last greeting came at most a period before
+        assert taken - killed >= PEER_SILENT_S - HEARTBEAT_PERIOD_S
+        assert plant.wait(timeout_s=WAIT_S) == 0
+        assert second.alive()
+    finally:
+        for child in (second, first, plant):
+            if child is not None:
+                child.stop()
+    s = json.loads(summary.read_text())
+    print(f"taken over {taken - killed:.2f} s after the kill; plant {s}")
+    assert s["sim_time_s"] == 1.0 and s["foreign_greetings"] > 0
+
+
+def test_a_target_stream_that_ends_early_holds_the_clock_once_not_every_step(tmp_path):
+    """``--hold-for-target`` with a stream that stops at 1 s of a 3 s flight: the step after
+    the stream's end is held for ``HOLD_MAX_S`` of wall time, then the flight goes on at full
+    speed (it held every later step for as long before)."""
+    summary = tmp_path / "plant.json"
+    pair = Pair("seed", plant_port=0, gcs_port=0, gcs_remote="none", duration_s=3.0,
+                plant_extra=["--summary", str(summary)],
+                autopilot_extra=["--hold-for-target", "--no-log"], echo=False)
+    gcs = None
+    try:
+        host, port = pair.gcs_address
+        gcs = Child("gcs", python_module(
+            "gcs_tools", "lissajous", "--master", f"udpout:{host}:{port}", "--t0", "0",
+            "--duration", "1"), echo=False)
+        assert gcs.wait(timeout_s=WAIT_S) == 0
+        ended = time.monotonic()
+        assert pair.plant.wait(timeout_s=WAIT_S) == 0
+        took = time.monotonic() - ended
+    finally:
+        if gcs is not None:
+            gcs.stop()
+        pair.stop()
+    s = json.loads(summary.read_text())
+    print(f"the plant ended {took:.2f} s after the stream; plant {s}")
+    assert s["sim_time_s"] == 3.0
+    # one hold of HOLD_MAX_S, then 2 s of flight at full speed (held at every step, it was
+    # minutes); 2 x HOLD_MAX_S leaves room for a loaded machine
+    assert took < 2 * HOLD_MAX_S + 2.0
+
+
+def _bad_odometry(codec: Codec, stamp: int, state, **changes) -> bytes:
+    """An ODOMETRY through the codec, fields in ``changes`` overriding the good ones."""
+    from pymavlink.dialects.v20 import common as mavlink2
+    fields = dict(time_usec=stamp, frame_id=mavlink2.MAV_FRAME_LOCAL_NED,
+                  child_frame_id=mavlink2.MAV_FRAME_LOCAL_NED, x=0.0, y=0.0, z=-1.0,
+                  q=[1.0, 0.0, 0.0, 0.0], vx=0.0, vy=0.0, vz=0.0, rollspeed=0.0,
+                  pitchspeed=0.0, yawspeed=0.0, pose_covariance=[math.nan] + [0.0] * 20,
+                  velocity_covariance=[math.nan] + [0.0] * 20)
+    fields.update(changes)
+    return codec._pack(codec._mav.odometry_encode(**fields))
+
+
+def test_the_autopilot_flies_only_on_good_states_from_its_plant(tmp_path):
+    """The test is the plant here. Bad ODOMETRY from the plant's address (NaN attitude, a
+    frame it does not fly in) and a good one from another address get no actuator answer and
+    leave the autopilot running; then a good state from the plant is answered at once."""
+    plant, other, codec = UdpEndpoint(), UdpEndpoint(), Codec(1, 0)
+    sim = f"{plant.address[0]}:{plant.address[1]}"
+    ap = Child("autopilot", python_module(
+        "autopilot", "--scenario", "seed", "--sim", sim, "--gcs-port", "0", "--api-port", "0",
+        "--gcs-remote", "none", "--api-remote", "none", "--no-log", "--onboard-trajectory",
+        "--data-dir", str(tmp_path / "data")), echo=False)
+    try:
+        ap.wait_for_line(r"ground-station link udp")
+        deadline = time.monotonic() + WAIT_S
+        ap_address = None
+        while ap_address is None and time.monotonic() < deadline:  # its hello (HEARTBEAT)
+            if wait_readable([plant], 0.2) and (got := plant.recv()) is not None:
+                ap_address = got[1]
+        assert ap_address is not None
+        good = _bad_odometry(codec, 0, None)
+        for data in (_bad_odometry(codec, 0, None, q=[math.nan, 0.0, 0.0, 0.0]),
+                     _bad_odometry(codec, 0, None, frame_id=8),       # BODY_NED pose
+                     _bad_odometry(codec, 0, None, child_frame_id=9)):  # BODY_OFFSET_NED
+            plant.send(data, ap_address)
+        other.send(good, ap_address)  # a good state, but not from the plant
+        m = ap.wait_for_line(r"ignoring datagrams on the simulator link from (\S+):(\d+)")
+        assert (m.group(1), int(m.group(2))) == other.address
+        plant.send(good, ap_address)
+        answers = []
+        end = time.monotonic() + WAIT_S
+        while not answers and time.monotonic() < end:
+            if wait_readable([plant, other], 0.2):
+                for endpoint in (plant, other):
+                    while (got := endpoint.recv()) is not None:
+                        fast = Codec.decode_actuators_datagram(got[0])
+                        if fast is not None:
+                            answers.append((endpoint is plant, fast[0]))
+        # the one answer: to the plant, for the good state (t = 0); none for the others
+        assert answers == [(True, 0)]
+        assert ap.alive()
+    finally:
+        ap.stop()
+        plant.close()
+        other.close()
+    out = "".join(ap.output)
+    assert "ignoring a bad ODOMETRY on the simulator link" in out
+    assert "ignored 1 datagrams from elsewhere than the plant, 3 bad ODOMETRY" in out
