@@ -200,10 +200,22 @@ def test_loss_duplication_reordering_and_delay_on_the_plant_link(tmp_path, lossl
 
 # --- the ground-station link through the relay -----------------------------------------------
 
-@pytest.mark.parametrize("loss", [0.0, 0.1, 0.3])
-def test_lissajous_stream_through_a_lossy_ground_station_link(tmp_path, loss):
-    """`gcs lissajous` (50 Hz targets) through a relay losing ``loss`` each way; the clock is
-    held for the stream as in `sitl demo`. A lost target is bridged by the next one."""
+GCS_LINK_FAULTS = {
+    "lossless": (0.0, []),
+    "loss10": (0.1, []),
+    "loss30": (0.3, []),
+    "mixed": (0.1, ["--duplicate", "0.1", "--reorder", "0.1", "--delay-ms", "5",
+                    "--jitter-ms", "2"]),
+}
+
+
+@pytest.mark.parametrize("case", list(GCS_LINK_FAULTS))
+def test_lissajous_stream_through_a_lossy_ground_station_link(tmp_path, case):
+    """`gcs lissajous` (50 Hz targets) through a relay losing ``loss`` each way (and, "mixed",
+    duplicating and reordering 10 % and delaying every datagram 5 ± 2 ms); the clock is held
+    for the stream as in `sitl demo`. A lost target is bridged by the next one, a duplicated
+    or late one changes nothing."""
+    loss, extra = GCS_LINK_FAULTS[case]
     plant_npz, ap_npz = tmp_path / "plant.npz", tmp_path / "ap.npz"
     pair = Pair("seed", plant_port=0, gcs_port=0, gcs_remote="none", duration_s=20.0,
                 plant_extra=["--samples", str(plant_npz)],
@@ -211,7 +223,8 @@ def test_lissajous_stream_through_a_lossy_ground_station_link(tmp_path, loss):
                 echo=False)
     relay = gcs = None
     try:
-        relay, address = _start_relay(pair.gcs_address, "--loss", str(loss), "--seed", "5")
+        relay, address = _start_relay(pair.gcs_address, "--loss", str(loss), *extra,
+                                      "--seed", "5")
         gcs = Child("gcs", python_module("gcs_tools", "lissajous", "--master",
                                          f"udpout:{address}", "--t0", "0", "--duration", "20"),
                     echo=False)
@@ -233,8 +246,11 @@ def test_lissajous_stream_through_a_lossy_ground_station_link(tmp_path, loss):
     assert counters["forward"]["dropped"] >= 0.5 * loss * counters["forward"]["received"]
     metrics = compute_metrics(merge_samples(plant_npz, ap_npz, Lissajous()), wall_time_s=1.0,
                               transport="udp", scenario="seed")
-    print(f"loss {loss}: {metrics['max_pos_err_after_3s_m'] * 1000:.4f} mm after 3 s, "
-          f"dropped {counters['forward']['dropped']} of {counters['forward']['received']}; "
+    if extra:
+        assert counters["forward"]["duplicated"] > 0 and counters["forward"]["reordered"] > 0
+        assert counters["back"]["delayed"] > 0
+    print(f"{case}: {metrics['max_pos_err_after_3s_m'] * 1000:.4f} mm after 3 s, "
+          f"relay {counters}; "
           f"flight {flown_s:.1f} s of wall time; gcs done {gcs_after_s:.2f} s after the plant")
     assert metrics["sim_time_s"] == pytest.approx(20.0, abs=0.01)
     assert metrics["max_pos_err_after_3s_m"] <= 1.0e-3  # the seed's claim holds
