@@ -105,7 +105,8 @@ def cmd_demo(args) -> int:
     from sitl_plant.supervisor import pick_cpu
     metrics, _ = run_demo(args.scenario, gcs_rate_hz=args.rate,
                           echo=False if args.quiet else sys.stdout, log_path=log_path,
-                          cpu=pick_cpu(args.cpu))
+                          cpu=pick_cpu(args.cpu),
+                          signing_passphrase_file=args.signing_passphrase_file)
     report(metrics, f"scenario {metrics['scenario']} over UDP (lockstep, full speed, "
                     f"gcs lissajous at {args.rate:g} Hz)", metrics["speed_factor"], "over UDP",
            args.json, ("lost_datagrams", "speed_factor"))
@@ -175,6 +176,9 @@ def build_parser() -> argparse.ArgumentParser:
                       help="pin the three processes to one CPU: auto (default: the first CPU "
                            "available), a CPU number, or none. One CPU hands each "
                            "lockstep step over without waking another (faster; bench/README.md)")
+    demo.add_argument("--signing-passphrase-file", metavar="PATH", default=None,
+                      help="MAVLink 2 signing between the autopilot and the demo's gcs "
+                           "lissajous, the key SHA-256 of the passphrase in PATH (as sitl run)")
     demo.add_argument("--out", metavar="DIR", default="sitl-demo",
                       help="where the telemetry log (flight.tlog), the report's pictures and "
                            "claims.md, and metrics.json go (default ./sitl-demo)")

@@ -76,11 +76,14 @@ def _show_progress(gcs: Child, plant: Child, duration_s: float) -> None:
 
 def run_demo(scenario_name: str = "seed", gcs_rate_hz: float = 50.0, echo=None,
              workdir: Path | None = None, log_path: Path | None = None,
-             cpu: int | None = None) -> tuple[dict, dict[str, np.ndarray]]:
+             cpu: int | None = None,
+             signing_passphrase_file: str | None = None) -> tuple[dict, dict[str, np.ndarray]]:
     """Fly the demo; return (figures, merged samples). ``log_path``: the autopilot's telemetry
     log (None: none). The autopilot's parameters start from the scenario's (a fresh data
     directory), so a gain tuned in an earlier session never changes the demo. ``cpu``: run the
-    three processes on this one CPU (``sitl demo --cpu``; None: unpinned)."""
+    three processes on this one CPU (``sitl demo --cpu``; None: unpinned).
+    ``signing_passphrase_file``: MAVLink 2 signing between the autopilot and ``gcs lissajous``
+    (both given the file; the flight is the same, bit for bit)."""
     scenario = load_scenario(scenario_name)
     duration = scenario.duration_s
     tmp = tempfile.TemporaryDirectory(prefix="sitl-demo-") if workdir is None else None
@@ -91,13 +94,16 @@ def run_demo(scenario_name: str = "seed", gcs_rate_hz: float = 50.0, echo=None,
     pair = Pair(scenario_name, plant_port=0, gcs_port=0, gcs_remote="none", duration_s=duration,
                 plant_extra=["--samples", str(plant_npz), "--summary", str(summary)],
                 autopilot_extra=["--hold-for-target", "--samples", str(ap_npz), *log_args],
-                echo=echo, api_port=0, api_remote="none", data_dir=str(work / "data"), cpu=cpu)
+                echo=echo, api_port=0, api_remote="none", data_dir=str(work / "data"), cpu=cpu,
+                signing_passphrase_file=signing_passphrase_file)
+    signing = ([] if signing_passphrase_file is None
+               else ["--signing-passphrase-file", str(signing_passphrase_file)])
     gcs = None
     try:
         host, port = pair.gcs_address
         gcs = Child("gcs", python_module(
             "gcs_tools", "lissajous", "--master", f"udpout:{host}:{port}", "--t0", "0",
-            "--duration", repr(duration), "--rate", repr(gcs_rate_hz), "--progress"),
+            "--duration", repr(duration), "--rate", repr(gcs_rate_hz), "--progress", *signing),
             _without_progress(echo), cpu)
         _show_progress(gcs, pair.plant, duration)
         status = pair.plant.wait(timeout_s=DEMO_TIMEOUT_S)

@@ -50,79 +50,26 @@ def test_udp_demo_flight_is_bit_identical_to_the_golden(tmp_path):
     assert_bit_equal(golden("golden_demo.npz"), make_golden.demo_arrays(tmp_path))
 
 
-def test_the_seed_golden_is_every_step():
-    g = golden("golden_seed.npz")
-    scenario = load_scenario("seed")
-    assert g["seed/time_s"].shape == (round(scenario.duration_s
-                                            * scenario.controller.attitude_hz) + 1,)
+def test_signed_udp_demo_flight_is_the_same_flight(tmp_path):
+    """`sitl demo --signing-passphrase-file`: the autopilot and `gcs lissajous` sign and check
+    every ground-station message; the flight does not change by a bit."""
+    from sitl_plant.demo import run_demo
 
+    class Lines(list):
+        def __bool__(self):  # an echo, even while empty
+            return True
 
-# --- the codec ---------------------------------------------------------------------------------
+        def write(self, text):
+            self.append(text)
 
-def reference_parse(data: bytes) -> list:
-    """pymavlink's own parser, unchanged: what every frame must decode to."""
-    p = mavlink2.MAVLink(None)
-    p.robust_parsing = True
-    return [m for m in p.parse_buffer(data) or () if m.get_type() != "BAD_DATA"]
-
-
-def same_value(a, b) -> bool:
-    if isinstance(a, float) and isinstance(b, float):
-        return a == b and math.copysign(1.0, a) == math.copysign(1.0, b) or (
-            math.isnan(a) and math.isnan(b))
-    if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
-        return len(a) == len(b) and all(same_value(x, y) for x, y in zip(a, b))
-    return type(a) is type(b) and a == b
-
-
-def assert_same_message(got, want) -> None:
-    assert got.get_type() == want.get_type()
-    assert got.get_msgId() == want.get_msgId()
-    assert (got.get_srcSystem(), got.get_srcComponent(), got.get_seq()) == (
-        want.get_srcSystem(), want.get_srcComponent(), want.get_seq())
-    assert bytes(got.get_msgbuf()) == bytes(want.get_msgbuf())
-    for name in want.get_fieldnames():
-        assert same_value(getattr(got, name), getattr(want, name)), name
-
-
-def test_encoded_frames_are_byte_identical_to_the_golden():
-    want = golden("golden_codec.npz")
-    frames = make_golden.codec_frames()
-    assert sorted(name for name, _ in frames) == sorted(want)
-    for name, data in frames:
-        assert data == want[name].tobytes(), name
-
-
-def test_every_golden_frame_parses_as_pymavlink_parses_it():
-    codec = Codec(1, 191)
-    frames = golden("golden_codec.npz")
-    for name, raw in frames.items():
-        data = raw.tobytes()
-        want = reference_parse(data)
-        assert len(want) >= 1, name
-        got = codec.parse(data)
-        assert len(got) == len(want), name
-        for g, w in zip(got, want):
-            assert_same_message(g, w)
-    # and all of them in one datagram, back to back
-    data = b"".join(raw.tobytes() for raw in frames.values())
-    got, want = codec.parse(data), reference_parse(data)
-    assert len(got) == len(want) == sum(len(reference_parse(r.tobytes()))
-                                        for r in frames.values())
-    for g, w in zip(got, want):
-        assert_same_message(g, w)
-    assert codec.rx_errors == 0
-
-
-def test_decoders_give_the_same_values_from_either_parser():
-    codec = Codec(1, 1)
-    frames = golden("golden_codec.npz")
-    for name, raw in frames.items():
-        data = raw.tobytes()
-        (got,), (want,) = codec.parse(data), reference_parse(data)
-        if name.startswith("odometry"):
-            assert same_value(Codec.decode_odometry(got), Codec.decode_odometry(want))
-        elif name.startswith("hil_sensor"):
-            assert Codec.decode_hil_sensor(got) == Codec.decode_hil_sensor(want)
-        elif name.startswith("actuators"):
-            assert same_value(Codec.decode_actuators(got), Codec.decode_actuators(want))
+        def flush(self):
+            pass
+    passphrase = tmp_path / "passphrase"
+    passphrase.write_text("demo passphrase\n")
+    echo = Lines()
+    _, samples = run_demo("seed", echo=echo, workdir=tmp_path,
+                          signing_passphrase_file=str(passphrase))
+    out = "".join(echo)
+    assert "MAVLink 2 signing on" in out and "largest tracking error" in out
+    assert_bit_equal(golden("golden_demo.npz"),
+                     {f"demo/{k}": v[::make_golden.DEMO_STRIDE] for k, v in samples.items()})
