@@ -122,3 +122,24 @@ def test_floor_fraction_ceiling_is_inprocess_over_floor_plus_inprocess(bench):
     assert bench.ceilings(fig) == {"floor_fraction_ceiling": 0.2,
                                    "floor_fraction_ceiling_unpinned": 80.0 / 120.0}
     assert bench.ceilings({"inprocess_speed_factor": 80.0}) == {}
+
+
+def _load(name):
+    spec = importlib.util.spec_from_file_location(f"bench_{name}", ROOT / "bench" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_codec_bench_times_every_case(capsys):
+    codec_bench = _load("codec")
+    assert codec_bench.main(["--number", "20"]) == 0
+    rows = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| ")]
+    assert len(rows) == 1 + len(codec_bench.cases())  # the header, then one row per case
+    assert all(float(row.rsplit("|", 2)[1]) > 0 for row in rows[1:])
+
+
+def test_compare_exports_a_commit_without_touching_the_working_tree(tmp_path):
+    compare = _load("compare")
+    tree = compare.export("HEAD", tmp_path / "head")
+    assert (tree / "autopilot" / "codec.py").is_file() and (tree / "pyproject.toml").is_file()

@@ -326,3 +326,51 @@ def test_crc_implementations_agree():
         ref = _x25crc_slow(data)
         ref.accumulate(bytes((91,)))
         assert cd.frame_crc(data, 91) == ref.crc
+
+
+# --- the per-step decoders (``decode_state_datagram``, ``decode_actuators_datagram``) ---------
+
+def test_state_datagram_decodes_as_parse_and_decode_odometry(plant, autopilot):
+    for i in range(50):
+        att = quat.from_euler_zyx(0.05 * i, -0.01 * i, 0.02 * i)
+        st = VehicleState((0.1 * i, -0.2, -1.0 - i), (0.01 * i, 0.5, -0.3), att, (i, -i, 0.5))
+        data = plant.encode_odometry(2000 * i, st) + plant.encode_hil_sensor(
+            2000 * i, (0.0, 0.0, -9.8), st.body_rate_rad_s)
+        want = Codec.decode_odometry(autopilot.parse(data)[0])
+        assert Codec.decode_state_datagram(data) == want
+        assert Codec.decode_state_datagram(plant.encode_odometry(2000 * i, st)) == want
+
+
+def test_state_datagram_refuses_what_the_general_path_must_handle(plant):
+    odd = _odd_datagrams(plant)
+    assert Codec.decode_state_datagram(odd["plain"]) is not None
+    for name in ("bad_crc", "bad_crc_second", "v1", "v2_then_v1", "signed", "good_then_signed",
+                 "flagged", "unknown_id", "unknown_after_good", "truncated", "short_header",
+                 "garbage", "trailing_garbage", "empty", "one_byte", "too_long"):
+        assert Codec.decode_state_datagram(odd[name]) is None, name
+    good = plant.encode_odometry(1, STATE)
+    assert Codec.decode_state_datagram(good + good) is None  # two states: the general path
+    hb = plant.encode_heartbeat()
+    assert Codec.decode_state_datagram(hb + good) is None
+    assert Codec.decode_state_datagram(good + hb) is None
+    # an ODOMETRY decode_odometry refuses: None here, the ValueError on the general path
+    mav = plant._mav
+    nan_q = plant._pack(mav.odometry_encode(
+        1, mavlink2.MAV_FRAME_LOCAL_NED, mavlink2.MAV_FRAME_LOCAL_NED, 0.0, 0.0, 0.0,
+        [math.nan, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, cd._UNKNOWN_COVARIANCE,
+        cd._UNKNOWN_COVARIANCE))
+    assert Codec.decode_state_datagram(nan_q) is None
+    with pytest.raises(ValueError):
+        Codec.decode_odometry(Codec(1, 1).parse(nan_q)[0])
+
+
+def test_actuators_datagram_decodes_as_parse_and_decode_actuators(plant, autopilot):
+    for armed in (True, False):
+        data = autopilot.encode_actuators(4000, (0.1, 0.2, 0.3, 0.4), armed, lockstep=True)
+        want = Codec.decode_actuators(plant.parse(data)[0])
+        assert Codec.decode_actuators_datagram(data) == want
+    data = autopilot.encode_actuators(4000, (0.0,) * 4, False)  # zeros trimmed off the wire
+    assert Codec.decode_actuators_datagram(data) == Codec.decode_actuators(plant.parse(data)[0])
+    assert Codec.decode_actuators_datagram(data + data) is None
+    assert Codec.decode_actuators_datagram(autopilot.encode_heartbeat()) is None
+    assert Codec.decode_actuators_datagram(data[:-1]) is None

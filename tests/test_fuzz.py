@@ -1,6 +1,6 @@
 """Property-based fuzzing of the message handling on both sides of the links (hypothesis).
 
-Three targets, each bounded to a few seconds in the suite:
+Four targets, each bounded to a few seconds in the suite:
 
 - ``Codec.parse`` (every datagram either process receives): random bytes, and valid frames
   mutated (bytes flipped, cut, repeated, glued to garbage). It never raises; intact frames
@@ -13,8 +13,11 @@ Three targets, each bounded to a few seconds in the suite:
   that command (none when addressed elsewhere), and the commander still steps afterwards with
   a finite setpoint.
 - the plant's actuator path: random HIL_ACTUATOR_CONTROLS through ``Codec.parse`` and
-  ``Codec.decode_actuators`` (as ``sitl_plant.process`` reads them) never raise and give back
-  what was sent (16 controls as float32, the stamp, the armed flag).
+  ``Codec.decode_actuators`` never raise and give back what was sent (16 controls as float32,
+  the stamp, the armed flag); ``Codec.decode_actuators_datagram`` (what ``sitl_plant.process``
+  reads each step) gives the same, and None, never an exception, for a mutated one.
+- the autopilot's state path: ``Codec.decode_state_datagram`` on flyable ODOMETRY (+ HIL_SENSOR),
+  any frame, and their mutations is None or exactly ``parse`` + ``decode_odometry``.
 
 A longer run for maintainers (same properties, more examples, no time limit per example)::
 
@@ -28,6 +31,7 @@ run and hypothesis keeps the failing ones it finds in ``.hypothesis/`` and repla
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import struct
@@ -269,3 +273,48 @@ def test_actuator_messages_decode_as_sent_and_mutations_never_raise(stamp, contr
         if m.get_msgId() == M.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS:
             _, values, _ = Codec.decode_actuators(m)
             assert len(values) == 16
+    # the plant's per-step decoder: the same values, and None (never an exception) for any
+    # mutation, or the same as the general path when the mutation left a valid frame
+    assert same_decoded(Codec.decode_actuators_datagram(frame), Codec.decode_actuators(msg))
+    mutated = mutate(frame, mutations)
+    fast = Codec.decode_actuators_datagram(mutated)
+    if fast is not None:
+        [m] = plant.parse(mutated)
+        assert same_decoded(fast, Codec.decode_actuators(m))
+
+
+def same_decoded(a, b) -> bool:
+    """Decoded tuples (and the dataclasses in them) equal, NaN equal to NaN."""
+    def norm(v):
+        if dataclasses.is_dataclass(v):
+            return norm(dataclasses.astuple(v))
+        if isinstance(v, float):
+            return "nan" if math.isnan(v) else v
+        if isinstance(v, (list, tuple)):
+            return [norm(x) for x in v]
+        return v
+    return norm(a) == norm(b)
+
+
+# ODOMETRY as the plant sends it (frames the autopilot flies on), and a HIL_SENSOR to follow
+FLYABLE_ODOMETRY = message_strategy(M.MAVLINK_MSG_ID_ODOMETRY, {
+    "frame_id": st.just(M.MAV_FRAME_LOCAL_NED),
+    "child_frame_id": st.sampled_from([M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_BODY_FRD])}).map(pack)
+HIL_SENSOR = message_strategy(M.MAVLINK_MSG_ID_HIL_SENSOR).map(pack)
+
+
+@FUZZ
+@given(st.one_of(FLYABLE_ODOMETRY, ANY_FRAME), st.one_of(st.just(b""), HIL_SENSOR, ANY_FRAME),
+       st.lists(MUTATION, max_size=2), st.booleans())
+def test_the_state_decoder_never_raises_and_agrees_with_the_general_path(frame, second,
+                                                                          mutations, mutated):
+    """``decode_state_datagram`` (the autopilot's per-step decoder) on any datagram: None, or
+    exactly what ``parse`` + ``decode_odometry`` give for its ODOMETRY."""
+    data = frame + second
+    if mutated:
+        data = mutate(data, mutations)
+    fast = Codec.decode_state_datagram(data)
+    if fast is not None:
+        msgs = Codec(1, 1).parse(data)
+        assert msgs[0].get_msgId() == M.MAVLINK_MSG_ID_ODOMETRY
+        assert same_decoded(fast, Codec.decode_odometry(msgs[0]))

@@ -1,0 +1,62 @@
+"""The codec's per-step work, in microseconds per call (``timeit``, best of 5 repeats).
+
+    python bench/codec.py [--number N]
+
+The datagrams of a lockstep step as the pair exchanges them: the plant's state (ODOMETRY +
+HIL_SENSOR) and the autopilot's HIL_ACTUATOR_CONTROLS, decoded through the general path
+(``Codec.parse`` builds pymavlink message objects, then ``decode_odometry`` /
+``decode_actuators``) and through the per-step fast decoders the processes use
+(``decode_state_datagram`` / ``decode_actuators_datagram``), and encoded as the processes do.
+Both decode paths give the same values (``tests/test_codec.py``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import timeit
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+from autopilot.codec import Codec  # noqa: E402
+from sitl_plant.runner import make_plant  # noqa: E402
+from sitl_plant.scenario import load_scenario  # noqa: E402
+
+
+def cases() -> dict:
+    plant_codec, ap_codec = Codec(1, 0), Codec(1, 1)
+    st = make_plant(load_scenario("seed")).state
+    state = (plant_codec.encode_odometry(2000, st)
+             + plant_codec.encode_hil_sensor(2000, st.specific_force_m_s2, st.body_rate_rad_s))
+    actuators = ap_codec.encode_actuators(2000, (0.3, 0.3, 0.3, 0.3), True, lockstep=True)
+    return {
+        "state: parse + decode_odometry": lambda: Codec.decode_odometry(ap_codec.parse(state)[0]),
+        "state: decode_state_datagram": lambda: Codec.decode_state_datagram(state),
+        "actuators: parse + decode_actuators":
+            lambda: Codec.decode_actuators(plant_codec.parse(actuators)[0]),
+        "actuators: decode_actuators_datagram": lambda: Codec.decode_actuators_datagram(actuators),
+        "state: encode (ODOMETRY + HIL_SENSOR)":
+            lambda: (plant_codec.encode_odometry(2000, st) + plant_codec.encode_hil_sensor(
+                2000, st.specific_force_m_s2, st.body_rate_rad_s)),
+        "actuators: encode": lambda: ap_codec.encode_actuators(2000, (0.3, 0.3, 0.3, 0.3), True,
+                                                               lockstep=True),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="bench/codec.py", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--number", type=int, default=20000, help="calls per repeat (default 20000)")
+    args = p.parse_args(argv)
+    print("| call | µs |\n|---|---|")
+    for name, fn in cases().items():
+        best = min(timeit.repeat(fn, number=args.number, repeat=5)) / args.number
+        print(f"| {name} | {best * 1e6:.2f} |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

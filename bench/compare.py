@@ -1,0 +1,98 @@
+"""Before and after: `sitl demo`'s speed at two commits, interleaved on this machine.
+
+    python bench/compare.py BASE [HEAD] [--runs N] [--cpu auto|none]
+
+Each commit is checked out into a temporary directory (``git archive``: the working tree is not
+touched); then, ``--runs`` times, the seed's `sitl demo` flight (``sitl_plant.demo.run_demo``,
+the path of ``lockstep_speed_factor``) is flown once from each, alternating, so a machine that
+slows down or speeds up during the comparison affects both alike. ``HEAD`` defaults to the
+working tree itself (uncommitted changes included). Prints each run's speed factor (simulated
+s per wall s) and the medians; exits 1 when a flight fails. The current environment's Python
+and packages run both; the commits' own code comes first on ``PYTHONPATH``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import io
+import os
+import statistics
+import subprocess
+import sys
+import tarfile
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+FLIGHT_TIMEOUT_S = 300.0
+FLY = """
+import sys
+from sitl_plant.demo import run_demo
+from sitl_plant.supervisor import pick_cpu
+
+
+class Quiet:
+    def write(self, text):
+        pass
+
+    def flush(self):
+        pass
+
+
+metrics, _ = run_demo("seed", echo=Quiet(), cpu=pick_cpu(sys.argv[1]))
+print(metrics["speed_factor"])
+"""
+
+
+def export(rev: str, into: Path) -> Path:
+    """The tree of commit ``rev`` under ``into`` (``git archive``)."""
+    data = subprocess.run(["git", "-C", str(ROOT), "archive", "--format=tar", rev],
+                          check=True, capture_output=True).stdout
+    into.mkdir(parents=True)
+    with tarfile.open(fileobj=io.BytesIO(data)) as tar:
+        tar.extractall(into, filter="data")
+    return into
+
+
+def fly(tree: Path, cpu: str) -> float:
+    """One `sitl demo` flight from ``tree``; its speed factor."""
+    env = {**os.environ, "PYTHONPATH": str(tree)}
+    with tempfile.TemporaryDirectory(prefix="bench-compare-") as cwd:
+        out = subprocess.run([sys.executable, "-c", FLY, cpu], capture_output=True, text=True,
+                             cwd=cwd, env=env, timeout=FLIGHT_TIMEOUT_S)
+    if out.returncode != 0:
+        raise RuntimeError(f"the flight from {tree} failed: {out.stderr.strip()[-500:]}")
+    return float(out.stdout.strip().splitlines()[-1])
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="bench/compare.py", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("base", help="the commit before (any git revision)")
+    p.add_argument("head", nargs="?", default=None,
+                   help="the commit after (default: the working tree)")
+    p.add_argument("--runs", type=int, default=5, help="flights from each (default 5)")
+    p.add_argument("--cpu", default="auto", help="as `sitl demo --cpu` (default auto)")
+    args = p.parse_args(argv)
+    with tempfile.TemporaryDirectory(prefix="bench-compare-trees-") as tmp:
+        trees = {args.base: export(args.base, Path(tmp) / "base")}
+        head = args.head or "working tree"
+        trees[head] = ROOT if args.head is None else export(args.head, Path(tmp) / "head")
+        speeds: dict[str, list[float]] = {name: [] for name in trees}
+        try:
+            for i in range(args.runs):
+                for name, tree in trees.items():
+                    speeds[name].append(fly(tree, args.cpu))
+                print(f"run {i + 1}/{args.runs}: " + ", ".join(
+                    f"{name} {v[-1]:.2f}x" for name, v in speeds.items()), flush=True)
+        except (RuntimeError, subprocess.TimeoutExpired) as exc:
+            print(f"compare: error: {exc}", file=sys.stderr)
+            return 1
+    for name, values in speeds.items():
+        print(f"{name}: median {statistics.median(values):.2f}x (min {min(values):.2f}, "
+              f"max {max(values):.2f}) over {len(values)} flights")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
