@@ -546,13 +546,14 @@ def realtime_figures(plant: dict, ap: dict) -> dict:
 
 # --- instances side by side -----------------------------------------------------------------
 
-def instances_run(n: int, duration_s: float) -> dict:
+def instances_run(n: int, duration_s: float, cpus: list[int] | None = None) -> dict:
     """N seed pairs (onboard trajectory, lockstep, full speed) side by side. ``batch``: the sum
     of their simulated seconds over the wall time from the first plant's start to the last
     plant's end; ``steady``: the steps of all plants inside the window where all N run, per
     wall second of that window, in simulated seconds. The pairs are started concurrently (one
     thread each), so their clocks start within the spread of their start-up times rather than
-    one start-up after another."""
+    one start-up after another. ``cpus``: pair i pinned to ``cpus[i % len(cpus)]`` (None: as
+    ``sitl --instance i`` pins it)."""
     from sitl_plant.supervisor import Pair, pick_cpu
 
     with tempfile.TemporaryDirectory(prefix="bench-inst-") as tmp:
@@ -569,7 +570,8 @@ def instances_run(n: int, duration_s: float) -> dict:
                             duration_s=duration_s, echo=tail,
                             plant_extra=["--timing", str(paths[i])],
                             autopilot_extra=["--onboard-trajectory", "--no-log"],
-                            cpu=pick_cpu("auto", i))  # as `sitl --instance i` pins it
+                            cpu=(pick_cpu("auto", i) if cpus is None  # as `sitl --instance i`
+                                 else cpus[i % len(cpus)]))
                 try:
                     outcome[i] = pair.plant.wait(timeout_s=timeout_s)
                 finally:
@@ -825,6 +827,13 @@ def main(argv: list[str] | None = None) -> int:
                     log(f"instances {i + 1}/{repeats['instances']}: {n} pair(s) x "
                         f"{instances_s:g} s: {r['batch']:.2f}x aggregate ({r['steady']:.2f}x "
                         f"while all run); {n} bare pair(s): {bare:.2f}x")
+                # what sharing a CPU costs: two pairs on the first CPU against one there
+                shared = instances_run(2, instances_s, cpus=[cpu0])["batch"]
+                bare = bare_pairs(2, instances_s, [cpu0])["speed_factor"]
+                add("instances_one_cpu_speed_factor_2", shared)
+                add("instances_bare_one_cpu_speed_factor_2", bare)
+                log(f"instances {i + 1}/{repeats['instances']}: 2 pairs on one CPU: "
+                    f"{shared:.2f}x aggregate; 2 bare pairs on one CPU: {bare:.2f}x")
         guarded("instances", instances)
 
     fig = summarize(samples)
