@@ -20,14 +20,14 @@ Links (UDP, MAVLink 2, each through the codec):
   they send is signed, and only correctly signed, fresh messages are acted on.
 
 The setpoint comes from the commander's mode. In OFFBOARD it is the ground station's targets
-(before the first one, hold the position at start); with ``--onboard-trajectory``, the
-scenario's trajectory as a function of simulation time (a source inside the lockstep: runs
-repeat bit for bit). ``--hold-for-target`` puts the ground station into the lockstep: in
-OFFBOARD, the actuator message for time t is withheld until a target stamped t or later has
-arrived (for at most ``HOLD_MAX_S`` of wall time, then the setpoint is extrapolated as usual and
-no step is held again until a new target arrives: a stream that ended does not slow the rest of
-the flight), so the clock starts with the stream and never outruns it — ``sitl demo`` uses it, and its runs
-repeat bit for bit however loaded the machine is.
+(before the first one, hold the position at start); with ``--onboard-trajectory``, the scenario's
+trajectory as a function of simulation time (a source inside the lockstep: runs repeat bit for
+bit). ``--hold-for-target`` puts the ground station into the lockstep: in OFFBOARD, the actuator
+message for time t is withheld until a target stamped t or later has arrived (for at most
+``HOLD_MAX_S`` of wall time, then the setpoint is extrapolated as usual and no step is held again
+until a new target arrives: a stream that ended does not slow the rest of the flight), so the clock
+starts with the stream and never outruns it — ``sitl demo`` uses it, and its runs repeat bit for
+bit however loaded the machine is.
 
 MAVLink system id: instance + 1 (PX4's convention), component 1 (autopilot).
 """
