@@ -445,8 +445,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "targets")
     p.add_argument("--hold-for-target", action="store_true",
                    help="in OFFBOARD, hold the lockstep clock until the target stream covers it "
-                        f"(at most {HOLD_MAX_S:g} s of wall time; after a hold given up, none "
-                        "until a new target arrives)")
+                        f"(once targets have come, at most {HOLD_MAX_S:g} s of wall time; after "
+                        "a hold given up, none until a new target arrives)")
     p.add_argument("--data-dir", metavar="DIR", default=None,
                    help="parameters and logs (default $XDG_STATE_HOME/smc-quad-sitl/instance_I)")
     p.add_argument("--log", metavar="PATH.tlog", default=None,
