@@ -421,7 +421,7 @@ class GroundStationServer:
         On a signed link a frame the link's gate refuses (unsigned, wrongly signed, replayed)
         is counted in ``rejected`` under the reason and dropped before anything else: no
         answer to its sender, no peer learned, no effect; the operator gets at most one
-        "... message refused" STATUSTEXT a second on the link."""
+        "... message refused" STATUSTEXT a second per reason and link (``_reject``)."""
         gate = link.signing
         if gate is not None:
             try:
@@ -429,9 +429,7 @@ class GroundStationServer:
             except Exception:  # noqa: BLE001 - whatever it is, it is not correctly signed
                 refused = signing.BAD_SIGNATURE
             if refused is not None:
-                self.rejected[refused] = self.rejected.get(refused, 0) + 1
-                if gate.notice_due(time.monotonic()):
-                    self.statustext(M.MAV_SEVERITY_WARNING, f"{refused} message refused")
+                self._reject(refused, f"{refused} message refused", f"{link.name} {refused}")
                 return
         self.received += 1
         if link.add_peer(addr, time.monotonic()):

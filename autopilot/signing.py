@@ -34,7 +34,6 @@ EPOCH_2015_UNIX_S = 1420070400       # 2015-01-01 00:00:00 UTC
 TIMESTAMP_UNITS_PER_S = 100_000      # the timestamp counts 10 µs
 NEW_STREAM_WINDOW = 60 * TIMESTAMP_UNITS_PER_S   # a new stream may be 1 minute behind
 MAX_STREAMS = 256                    # streams remembered (only correctly signed ones add one)
-NOTICE_PERIOD_S = 1.0                # at most one "refused" STATUSTEXT a second
 
 UNSIGNED = "unsigned"
 BAD_SIGNATURE = "bad signature"
@@ -96,8 +95,9 @@ class SigningGate:
     """The check of received frames on one signed link (see the module docstring).
 
     ``check(frame)`` -> None (accept) or the reason of the refusal: ``UNSIGNED``,
-    ``BAD_SIGNATURE`` or ``REPLAY``. Only an accepted frame changes the state.
-    ``notice_due(now_s)`` rations the operator's "refused" STATUSTEXT to one a second.
+    ``BAD_SIGNATURE`` or ``REPLAY``. Only an accepted frame changes the state. (The
+    operator's "refused" STATUSTEXT is rationed by the ground-station server, as every
+    refusal's.)
     """
 
     def __init__(self, key: bytes, clock=timestamp_now) -> None:
@@ -107,7 +107,6 @@ class SigningGate:
         self.clock = clock
         self.streams: dict[tuple[int, int, int], int] = {}   # (sys, comp, link) -> timestamp
         self.newest = 0
-        self._last_notice_s: float | None = None
 
     def check(self, frame: bytes) -> str | None:
         frame = bytes(frame)
@@ -129,12 +128,6 @@ class SigningGate:
         self.streams[stream] = stamp
         self.newest = max(self.newest, stamp)
         return None
-
-    def notice_due(self, now_s: float) -> bool:
-        if self._last_notice_s is not None and now_s - self._last_notice_s < NOTICE_PERIOD_S:
-            return False
-        self._last_notice_s = now_s
-        return True
 
 
 __all__ = ["SigningGate", "key_from_passphrase", "key_from_file", "read_passphrase",

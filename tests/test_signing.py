@@ -202,7 +202,6 @@ def test_the_gate_refuses_unsigned_wrongly_signed_replayed_and_stale_frames():
     tampered = bytearray(frame(KEY, now[0] + 100))
     tampered[12] ^= 1                                               # a payload bit flipped
     assert gate.check(bytes(tampered)) == signing.BAD_SIGNATURE
-    assert gate.notice_due(0.0) and not gate.notice_due(0.5) and gate.notice_due(1.0)
 
 
 def test_signed_encoding_verifies_and_unsigned_is_unchanged():
