@@ -7,16 +7,16 @@ and HIL_SENSOR (IMU) in one datagram — and advances the physics only when the
 HIL_ACTUATOR_CONTROLS stamped with that same time has arrived (lockstep). Its rotor commands are
 ``controls[0:4]`` as a fraction of the vehicle's ``thrust_max_N`` (unbounded for ``ideal``).
 
-A lost or late datagram never deadlocks the pair: after ``RESEND_FIRST_S`` (2 ms) of silence
-the state is sent again, ``RESEND_QUICK`` + 1 times at that pace, then after twice as long each
-time up to ``RESEND_S`` (50 ms, ``--resend``); the controller answers a repeated stamp from its
-cache, without stepping again. A resend whose step's first answer turns up after all was not
-needed: ``lost_datagrams`` in the summary counts the others (``resends`` all of them). After ``LINK_TIMEOUT_S`` without an answer the plant
-reports the controller lost and exits with status 3. A flight controller restarted within that
-time greets it (HEARTBEAT) from a new address: once the old one has been silent for
-``PEER_SILENT_S`` (a live autopilot greets its plant every second, even while it holds the clock
-for a ground station) the plant adopts the new one and sends it the state it is waiting on, so
-the flight goes on (``tests/test_faults.py``).
+A lost or late datagram never deadlocks the pair: after ``RESEND_FIRST_S`` (2 ms) of silence the
+state is sent again, ``RESEND_QUICK`` + 1 times at that pace, then after twice as long each time up
+to ``RESEND_S`` (50 ms, ``--resend``); the controller answers a repeated stamp from its cache,
+without stepping again. A resend whose step's first answer turns up after all was not needed:
+``lost_datagrams`` in the summary counts the others (``resends`` all of them). After
+``LINK_TIMEOUT_S`` without an answer the plant reports the controller lost and exits with status 3.
+A flight controller restarted within that time greets it (HEARTBEAT) from a new address: once the
+old one has been silent for ``PEER_SILENT_S`` (a live autopilot greets its plant every second, even
+while it holds the clock for a ground station) the plant adopts the new one and sends it the state
+it is waiting on, so the flight goes on (``tests/test_faults.py``).
 
 ``--speed 0`` runs as fast as the pair can, ``--speed N`` paces simulated time at N × the wall
 clock. The flight is identical at any speed: only the waiting changes. When a paced run falls
