@@ -682,7 +682,7 @@ class GroundStationServer:
         effect at all, not even on the offboard stream's liveness) when its frame is not
         supported, a field its type_mask uses is NaN or ±inf, it breaks the hard limits that
         hold with the fence off (``geofence.out_of_range``: 10 km from home, 100 m/s,
-        100 m/s^2), or its position lies outside the geofence."""
+        100 m/s^2, a yaw of a thousand turns), or its position lies outside the geofence."""
         stamp_ms, setpoint, mask, frame = Codec.decode_position_target(msg)
         if frame not in (M.MAV_FRAME_BODY_NED, M.MAV_FRAME_LOCAL_NED):
             self._reject("frame", f"Position target frame {frame} unsupported: use "
@@ -696,7 +696,8 @@ class GroundStationServer:
         if frame == M.MAV_FRAME_BODY_NED:
             setpoint = self._body_ned_to_local(setpoint)
         absurd = geofence.out_of_range(self.commander.home_m, setpoint.position_m,
-                                       setpoint.velocity_m_s, setpoint.acceleration_m_s2)
+                                       setpoint.velocity_m_s, setpoint.acceleration_m_s2,
+                                       setpoint.yaw_rad)
         if absurd is not None:
             self._reject("target_range", f"Position target refused: {absurd}")
             return

@@ -36,6 +36,10 @@ MAX_TARGET_SPEED_M_S = 100.0
 """The largest speed a target may ask for, m/s (360 km/h: beyond any multicopter)."""
 MAX_TARGET_ACCEL_M_S2 = 100.0
 """The largest acceleration a target may ask for, m/s^2 (about 10 g)."""
+MAX_TARGET_YAW_RAD = 2000.0 * math.pi
+"""The largest yaw a target may give, rad (a thousand turns either way, for a ground station
+that sends an unwrapped heading): float32 resolves it to 0.0005 rad; beyond, the heading flown
+would be whatever the rounding left (1e38 rad is no heading at all)."""
 
 
 def _norm_set(values: Sequence[float]) -> float | None:
@@ -45,12 +49,13 @@ def _norm_set(values: Sequence[float]) -> float | None:
 
 
 def out_of_range(home_m: Sequence[float], position_m: Sequence[float],
-                 velocity_m_s: Sequence[float], acceleration_m_s2: Sequence[float]) -> str | None:
+                 velocity_m_s: Sequence[float], acceleration_m_s2: Sequence[float],
+                 yaw_rad: float = math.nan) -> str | None:
     """None when a target keeps the hard limits; else the reason. Applies with the fence off.
 
     home_m : (3,) NED, m. position_m (3,) m, velocity_m_s (3,) m/s, acceleration_m_s2 (3,)
-    m/s^2 : the target's, NED, NaN for a component not set (it is not checked). The distance
-    from home is over the position components that are set.
+    m/s^2, yaw_rad (rad) : the target's, NED, NaN for a component not set (it is not checked).
+    The distance from home is over the position components that are set.
     """
     offset = [t - h for t, h in zip(position_m, home_m)]  # NaN where not set
     distance, speed, accel = (_norm_set(offset), _norm_set(velocity_m_s),
@@ -61,6 +66,8 @@ def out_of_range(home_m: Sequence[float], position_m: Sequence[float],
         return f"speed {speed:.3g} m/s, beyond {MAX_TARGET_SPEED_M_S:g} m/s"
     if accel is not None and accel > MAX_TARGET_ACCEL_M_S2:
         return f"acceleration {accel:.3g} m/s^2, beyond {MAX_TARGET_ACCEL_M_S2:g} m/s^2"
+    if abs(yaw_rad) > MAX_TARGET_YAW_RAD:  # (False for NaN)
+        return f"yaw {yaw_rad:.3g} rad, beyond {MAX_TARGET_YAW_RAD:.4g} rad"
     return None
 
 

@@ -343,6 +343,8 @@ ABSURD_TARGETS = {   # finite, but no flight plan (the fence is off)
                                     mask=POS_YAW_MASK & ~0b111000000),
     "body-frame velocity 1e38 m/s": dict(vx=1e38, vy=0.0, vz=0.0, frame=M.MAV_FRAME_BODY_NED,
                                          mask=POS_YAW_MASK & ~0b111000),
+    "yaw 1e38 rad": dict(yaw=1e38),
+    "yaw -1e4 rad": dict(yaw=-1e4),
 }
 
 
@@ -358,6 +360,9 @@ def test_geofence_hard_limits_pure_function():
     assert geofence.out_of_range(home, none3, none3, (0.0, 0.0, -100.0)) is None
     assert "acceleration" in geofence.out_of_range(home, none3, none3, (0.0, 0.0, -100.1))
     assert geofence.out_of_range(home, none3, none3, none3) is None
+    assert geofence.out_of_range(home, none3, none3, none3, -2000.0 * math.pi) is None
+    assert "yaw" in geofence.out_of_range(home, none3, none3, none3, 6284.0)
+    assert geofence.out_of_range(home, none3, none3, none3, NAN) is None  # yaw not set
     assert geofence.altitude_out_of_range(10_000.0) is None
     assert "beyond" in geofence.altitude_out_of_range(1e30)
 
@@ -381,7 +386,8 @@ def test_targets_just_inside_the_hard_limits_are_accepted(bench):
     assert b.target(x=6000.0, y=7999.0, z=-1.0) == []
     assert b.target(vx=0.0, vy=-99.0, vz=0.0, mask=vel) == []
     assert b.target(afx=0.0, afy=0.0, afz=-99.0, mask=acc) == []
-    assert accepted_targets(b) == 3 and b.server.rejected == {}
+    assert b.target(yaw=6283.0) == []  # an unwrapped heading of 1000 turns
+    assert accepted_targets(b) == 4 and b.server.rejected == {}
 
 
 def test_takeoff_to_an_absurd_altitude_is_denied_with_the_fence_off(bench):
