@@ -10,8 +10,10 @@ HIL_ACTUATOR_CONTROLS stamped with that same time has arrived (lockstep). Its ro
 A lost or late datagram never deadlocks the pair: after ``RESEND_FIRST_S`` (2 ms) of silence the
 state is sent again, ``RESEND_QUICK`` + 1 times at that pace, then after twice as long each time up
 to ``RESEND_S`` (50 ms, ``--resend``); the controller answers a repeated stamp from its cache,
-without stepping again. A resend whose step's first answer turns up after all was not needed:
-``lost_datagrams`` in the summary counts the others (``resends`` all of them). After
+without stepping again. A resend whose step's first answer turns up after all was not needed,
+nor was one after the controller said it holds the state (a HEARTBEAT since the last send, as
+``autopilot --hold-for-target`` sends for a held step): ``lost_datagrams`` in the summary counts
+the others (``resends`` all of them, ``needless_resends`` and ``held_resends`` the two kinds). After
 ``LINK_TIMEOUT_S`` without an answer the plant reports the controller lost and exits with status 3.
 A flight controller restarted within that time greets it (HEARTBEAT) from a new address: once the
 old one has been silent for ``PEER_SILENT_S`` (a live autopilot greets its plant every second, even
@@ -98,6 +100,7 @@ class PlantProcess:
         self.tick = 0
         self.resends = 0
         self.needless_resends = 0  # resends whose step's first answer came after all
+        self.held_resends = 0  # resends of a state the controller had said it holds
         # steps resent lately -> how many of their resends no answer has shown needless yet
         self._resent_usec: collections.OrderedDict[int, int] = collections.OrderedDict()
         self.duplicates = 0
@@ -154,6 +157,7 @@ class PlantProcess:
         resent = 0
         wait_s = resend_wait_s(0, self.resend_s)
         endpoint = self.endpoint
+        heard = False  # a HEARTBEAT from the controller since the state last went out
         while not self.stop_requested:
             now = time.monotonic()
             wait = min(last_sent + wait_s, last_heard + self.link_timeout_s) - now
@@ -171,13 +175,15 @@ class PlantProcess:
                             got = endpoint.recv()
                             continue
                     for msg in self.codec.parse(data):
-                        if (msg.get_msgId() == mavlink2.MAVLINK_MSG_ID_HEARTBEAT
-                                and addr != self.peer):
+                        if msg.get_msgId() == mavlink2.MAVLINK_MSG_ID_HEARTBEAT:
+                            if addr == self.peer:
+                                heard = True  # it has the state (or is just alive)
+                                continue
                             if time.monotonic() - self.peer_heard > PEER_SILENT_S:
                                 # the flight controller went silent and a new one greets
                                 self.adopt(addr, datagram)
                                 last_heard = last_sent = time.monotonic()
-                                resent = 0
+                                resent, heard = 0, False
                                 wait_s = resend_wait_s(0, self.resend_s)
                             else:
                                 self.refuse(addr)
@@ -199,11 +205,15 @@ class PlantProcess:
             endpoint.send(datagram, self.peer)
             if self.tick > 0:  # at t = 0 the controller may hold the clock for its first target
                 self.resends += 1
-                kept = self._resent_usec
-                kept[expected_usec] = kept.get(expected_usec, 0) + 1
-                if len(kept) > RESENT_KEPT:
-                    kept.popitem(last=False)
+                if heard:  # the state arrived: the controller holds it (it said so), not lost
+                    self.held_resends += 1
+                else:  # lost, unless a second answer to this step shows it needless
+                    kept = self._resent_usec
+                    kept[expected_usec] = kept.get(expected_usec, 0) + 1
+                    if len(kept) > RESENT_KEPT:
+                        kept.popitem(last=False)
             last_sent = now
+            heard = False
             resent += 1
             wait_s = resend_wait_s(resent, self.resend_s)
         return None
@@ -302,8 +312,9 @@ class PlantProcess:
         sim = self.tick / self.attitude_hz
         return {"sim_time_s": sim, "wall_time_s": wall,
                 "speed_factor": sim / wall if wall > 0 else None,
-                "lost_datagrams": self.resends - self.needless_resends,
+                "lost_datagrams": self.resends - self.needless_resends - self.held_resends,
                 "resends": self.resends, "needless_resends": self.needless_resends,
+                "held_resends": self.held_resends,
                 "duplicate_datagrams": self.duplicates,
                 "foreign_greetings": self.foreign_greetings,
                 "rx_errors": self.codec.rx_errors, "bad_actuators": self.bad_actuators,

@@ -181,6 +181,8 @@ def test_a_target_stream_that_ends_early_holds_the_clock_once_not_every_step(tmp
     # one hold of HOLD_MAX_S, then 2 s of flight at full speed (held at every step, it was
     # minutes); 2 x HOLD_MAX_S leaves room for a loaded machine
     assert took < 2 * HOLD_MAX_S + 2.0
+    # the autopilot told the plant it holds the state: its resends then are not losses
+    assert s["held_resends"] > 0 and s["lost_datagrams"] == 0
 
 
 def _bad_odometry(codec: Codec, stamp: int, state, **changes) -> bytes:
