@@ -285,7 +285,7 @@ class AutopilotProcess:
               f"{self.sim_address[0]}:{self.sim_address[1]}; offboard-API link udp "
               f"{api[0]}:{api[1]}; ground-station link udp {gcs[0]}:{gcs[1]}"
               + (f" (sending {sends})" if sends else ""), flush=True)
-        print(f"autopilot: MAVLink 2 signing "
+        print("autopilot: MAVLink 2 signing "
               + ("on: ground-station links accept only correctly signed messages" if self.signing
                  else "off: anything that reaches the ground-station ports commands the vehicle"),
               flush=True)

@@ -5,16 +5,11 @@ before the optimisation (see that script for when it may be rerun). Every flight
 deterministic, so the comparison is ``np.array_equal``: same floats, to the last bit.
 """
 
-import math
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
-from pymavlink.dialects.v20 import common as mavlink2
-
-from autopilot.codec import Codec
-from sitl_plant.scenario import load_scenario
 
 DATA = Path(__file__).resolve().parent / "data"
 sys.path.insert(0, str(DATA))
