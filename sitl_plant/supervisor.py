@@ -24,7 +24,9 @@ STOP_GRACE_S = 5.0
 STARTUP_TIMEOUT_S = 30.0
 
 
-def _die_with_parent() -> None:  # runs in the child between fork and exec
+def die_with_parent() -> None:
+    """SIGTERM to this process when its parent dies (PR_SET_PDEATHSIG); for ``preexec_fn``:
+    runs in the child between fork and exec."""
     try:
         libc = ctypes.CDLL("libc.so.6", use_errno=True)
         libc.prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
@@ -59,7 +61,7 @@ class Child:
         self.argv = argv
 
         def prepare() -> None:  # in the child, between fork and exec
-            _die_with_parent()
+            die_with_parent()
             if cpu is not None:
                 os.sched_setaffinity(0, {cpu})
         self.proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,

@@ -15,9 +15,9 @@ import sys
 import threading
 import time
 
-import pytest
 
-from sitl_plant.supervisor import Pair
+from sitl_plant.supervisor import Pair, die_with_parent
+from tests.helpers import missing_dependency
 
 WAIT_S = 30.0
 
@@ -35,7 +35,8 @@ class Console:
 
     def __init__(self, argv, cwd):
         self.proc = subprocess.Popen(argv, cwd=cwd, stdin=subprocess.PIPE,
-                                     stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+                                     stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                     preexec_fn=die_with_parent)  # no orphan if pytest dies
         self.text = ""
         self.lock = threading.Lock()
         self.reader = threading.Thread(target=self._read, daemon=True)
@@ -81,7 +82,7 @@ def mavproxy_command():
     exe = shutil.which("mavproxy.py", path=os.path.dirname(sys.executable)) or \
         shutil.which("mavproxy.py")
     if exe is None:
-        pytest.skip("MAVProxy is not installed (pip install -e '.[test]')")
+        missing_dependency("MAVProxy is not installed (pip install -e '.[test]')")
     return [sys.executable, exe]
 
 

@@ -18,14 +18,16 @@ import time
 
 import pytest
 
+from tests.helpers import missing_dependency
+
 try:
     from mavsdk import ComponentType, Configuration, ConnectionResult, Mavsdk
     from mavsdk.plugins.action import Action
     from mavsdk.plugins.offboard import Offboard, PositionNedYaw
     from mavsdk.plugins.telemetry import FlightMode, LandedState, Telemetry
 except ImportError as exc:  # not installed, or the old gRPC wrapper (mavsdk < 4)
-    pytest.skip(f"needs the native MAVSDK binding (pip install 'mavsdk>=4.1,<5'): {exc}",
-                allow_module_level=True)
+    missing_dependency(f"needs the native MAVSDK binding (pip install 'mavsdk>=4.1,<5'): {exc}",
+                       allow_module_level=True)
 
 from sitl_plant.cli import build_parser
 from sitl_plant.scenario import load_scenario

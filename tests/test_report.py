@@ -30,6 +30,7 @@ from autopilot.tlog import TlogWriter, split_frames
 from gcs_tools import report
 from gcs_tools.report import BOUND_LINE, load_tlog, log_metrics, register, write_report
 from sitl_plant.metrics import format_value
+from sitl_plant.supervisor import die_with_parent
 
 REPO = Path(__file__).resolve().parents[1]
 WALL0_S = 1.7e9
@@ -413,7 +414,8 @@ class Recorder:
         env = dict(os.environ, PYTHONPATH=str(REPO), PYTHONUNBUFFERED="1")
         self.proc = subprocess.Popen([sys.executable, "-c", RUN_RECORD, "record", *argv],
                                      cwd=REPO, env=env, stdout=subprocess.PIPE,
-                                     stderr=subprocess.PIPE, text=True)
+                                     stderr=subprocess.PIPE, text=True,
+                                     preexec_fn=die_with_parent)  # no orphan if pytest dies
         self.lines: queue.Queue[str | None] = queue.Queue()
         threading.Thread(target=self._read, daemon=True).start()
 
