@@ -15,7 +15,6 @@ import sys
 import threading
 import time
 
-
 from sitl_plant.supervisor import Pair, die_with_parent
 from tests.helpers import missing_dependency
 
