@@ -556,3 +556,15 @@ def test_non_finite_actuator_commands_stop_their_rotor_and_are_counted(tmp_path)
     assert sent_bad > 0 and counters["bad_actuators"] == sent_bad
     state = np.load(samples)
     assert np.all(np.isfinite(state["position_m"])) and np.all(np.isfinite(state["attitude"]))
+    # The stopped rotor gives 0 N: the seed's ideal actuators apply the sum of the rotor
+    # thrusts, so a step with one rotor stopped and three at 0.3 has exactly 3/4 of the u1 of a
+    # step with all four at 0.3 (full thrust on the bad rotor would give (3 x 0.3 + 1) / 1.2).
+    # Sample k + 1 holds the wrench applied over step k (the plant records before it steps).
+    thrust = state["thrust_N"]
+    ticks = state["time_usec"] // 2000
+    assert np.array_equal(ticks, np.arange(len(ticks)))
+    good = [thrust[k + 1] for k in range(len(ticks) - 1) if k % 10 >= 3]
+    stopped = [thrust[k + 1] for k in range(len(ticks) - 1) if k % 10 < 3]
+    assert len(stopped) == sent_bad and good
+    assert np.ptp(good) <= 1e-12 * good[0]  # every good step the same four commands
+    assert np.allclose(stopped, 0.75 * good[0], rtol=1e-12, atol=0.0), (stopped[:3], good[0])
