@@ -514,6 +514,64 @@ def test_params_set_refuse_bytewise_int_and_persist_across_a_restart(tmp_path):
         p.stop()
 
 
+# The sampled-loop bound of SPEC section 4: a loop chatters once its gain times its period
+# reaches 2. With the seed's gains (k2 = 5, rho1 = 5; K_Omega = 15, rho2 = 15, J = 0.039) and
+# this project's rates (100 Hz, 500 Hz), from those numbers, not from the code's:
+CHATTER_BOUND = 2.0
+CHATTERING_SETS = {   # name, value -> the loop gain x T the warning must quote
+    ("SMC_EPS2", 0.5): ("attitude", (15.0 + 15.0 / 0.5) * (1 / 500) / 0.039),   # 2.31
+    ("SMC_EPS1", 0.02): ("position", (5.0 + 5.0 / 0.02) * (1 / 100)),          # 2.55
+}
+SMOOTH_SETS = {       # just inside the bound: no warning
+    ("SMC_EPS2", 0.7): (15.0 + 15.0 / 0.7) * (1 / 500) / 0.039,                 # 1.87
+    ("SMC_EPS1", 0.06): (5.0 + 5.0 / 0.06) * (1 / 100),                         # 0.88
+}
+
+
+def wait_text(g: Gcs, needle: str, timeout_s=WAIT_S):
+    """The first STATUSTEXT from now on whose text (chunks of one id joined, as MAVLink splits
+    texts longer than 50 characters) contains ``needle``: (severity, text)."""
+    deadline = time.monotonic() + timeout_s
+    chunks: dict[int, str] = {}
+    while (m := g._next(deadline)) is not None:
+        if m.get_type() != "STATUSTEXT":
+            continue
+        text = m.text if m.id == 0 else chunks.get(m.id, "") + m.text
+        if m.id:
+            chunks[m.id] = text
+        if needle in text:
+            return m.severity, text
+    raise AssertionError(f"no STATUSTEXT with {needle!r} within {timeout_s:g} s")
+
+
+def test_a_gain_that_makes_a_loop_chatter_is_accepted_with_a_warning(pair, gcs):
+    """README: a set whose gains break the sampled-loop bound (SPEC section 4) is accepted
+    with a STATUSTEXT warning that it will chatter; a set inside the bound says nothing."""
+    g = gcs
+    defaults = {"SMC_EPS1": 0.05, "SMC_EPS2": 1.0}   # the scenario's chosen values
+    try:
+        for (name, value), (loop, product) in CHATTERING_SETS.items():
+            assert product >= CHATTER_BOUND
+            g.param_set(name, value)
+            assert param_value(g, name).param_value == pytest.approx(value, rel=1e-6)
+            severity, text = wait_text(g, "chatter")
+            assert severity == M.MAV_SEVERITY_WARNING
+            assert f"SMC {loop} loop gain x T = {product:.2f} >= 2: it will chatter" in text, text
+            g.param_set(name, defaults[name])
+            param_value(g, name)
+            g.collect(QUIET_S)
+        for (name, value), product in SMOOTH_SETS.items():
+            assert product < CHATTER_BOUND
+            g.param_set(name, value)
+            assert param_value(g, name).param_value == pytest.approx(value, rel=1e-6)
+            said = [m.text for m in g.collect(QUIET_S, lambda m: m.get_type() == "STATUSTEXT")]
+            assert not [t for t in said if "chatter" in t or "SMC " in t], said
+    finally:
+        for name, value in defaults.items():
+            g.param_set(name, value)
+            param_value(g, name)
+
+
 # --- the tlog ---------------------------------------------------------------------------------
 
 
