@@ -79,6 +79,29 @@ def test_defaults_are_the_seed_controller(seed, params):
     assert params.controller_config(seed) == seed
 
 
+SEED_GAINS = {   # the seed's table of gains, copied here by hand (not read from any file)
+    "SMC_K1": 2.0, "SMC_K2": 5.0, "SMC_RHO1": 5.0,
+    "SMC_LAM_X": 10.0, "SMC_LAM_Y": 10.0, "SMC_LAM_Z": 10.0,          # Lambda = 10 I
+    "SMC_KOM_X": 15.0, "SMC_KOM_Y": 15.0, "SMC_KOM_Z": 15.0,          # K_Omega = 15 I
+    "SMC_RHO2": 15.0, "SMC_KQ": 15.0,
+}
+CHOSEN = {"SMC_EPS1": 0.05, "SMC_EPS2": 1.0}   # the seed leaves eps out: README, SPEC section 4
+
+
+def test_the_seed_scenario_flies_the_seeds_own_numbers():
+    """The table built from the seed scenario holds the seed's gains, and the scenario holds
+    the seed's vehicle: a changed scenario file fails here, not only in the golden files."""
+    params = Parameters(build_table(load_scenario("seed").controller, 1))
+    assert {name: params.get(name) for name in SEED_GAINS} == SEED_GAINS
+    assert {name: params.get(name) for name in CHOSEN} == CHOSEN
+    assert params.get("SMC_ATT_LAW") == 0 and params.get("SMC_RATE_FF") == 1
+    scenario = load_scenario("seed")
+    c, v = scenario.controller, scenario.vehicle
+    assert (c.mass_kg, c.gravity_m_s2, tuple(c.inertia_kg_m2)) == (3.0, 9.81, (0.039,) * 3)
+    assert (v.mass_kg, v.gravity_m_s2, tuple(v.inertia_kg_m2)) == (3.0, 9.81, (0.039,) * 3)
+    assert (c.position_hz, c.attitude_hz) == (100, 500)   # chosen (README)
+
+
 @pytest.mark.parametrize("name", builtin_scenarios())
 def test_every_builtin_scenario_round_trips(name):
     base = load_scenario(name).controller
