@@ -555,6 +555,45 @@ def test_module_constants_as_documented():
     assert LAND_DETECT_S > 0 and 0 < LAND_THRUST_FRACTION < 1
 
 
+# PX4's multicopter land detector (src/modules/land_detector/MulticopterLandDetector.cpp):
+# ground contact needs "low thrust", a throttle at most MPC_THR_MIN + (MPC_THR_HOVER -
+# MPC_THR_MIN) x 0.6 with the hover-thrust estimate (MPC_USE_HTE = 1, the default; 0.3
+# without). With PX4's defaults MPC_THR_MIN = 0.12 and MPC_THR_HOVER = 0.5 that is 0.348 of full
+# throttle, 0.696 of the hover throttle: the "70 % of hover" the README gives.
+PX4_MPC_THR_MIN = 0.12
+PX4_MPC_THR_HOVER = 0.5
+PX4_LOW_THRUST_OF_HOVER = (PX4_MPC_THR_MIN + (PX4_MPC_THR_HOVER - PX4_MPC_THR_MIN) * 0.6) \
+    / PX4_MPC_THR_HOVER                                                     # 0.696
+README_LAND_DETECT_S = 0.5   # "speed < 0.1 m/s with thrust < 70 % of hover for 0.5 s"
+
+
+def _landing_detected(fraction_of_hover: float, seconds: float) -> float | None:
+    """Airborne in AUTO.LAND, then at rest (z = 0, speed 0) with the cascade commanding
+    ``fraction_of_hover`` x m g from t = 1 s on for ``seconds``: the time landing is detected."""
+    cmd = airborne()
+    cmd.land()
+    t = 1.0
+    while t <= 1.0 + seconds + 1e-9:
+        cmd.update(t, at(), fraction_of_hover * HOVER_N)
+        if cmd.landed:
+            return t
+        t = round(t + DT, 9)
+    return None
+
+
+def test_land_detector_takes_px4s_low_thrust_not_any_thrust_below_hover():
+    """At rest, a thrust a little under PX4's low-thrust line is a landing after the
+    detector's time; one a little over it is a vehicle holding itself up (a hover at rest, a
+    climb about to start): never a landing, however long it lasts."""
+    assert PX4_LOW_THRUST_OF_HOVER == pytest.approx(0.696)
+    below = PX4_LOW_THRUST_OF_HOVER - 0.006            # 0.69 of hover
+    above = PX4_LOW_THRUST_OF_HOVER + 0.024            # 0.72 of hover
+    landed_at = _landing_detected(below, 2 * README_LAND_DETECT_S)
+    assert landed_at == pytest.approx(1.0 + README_LAND_DETECT_S, abs=1.5 * DT)
+    assert _landing_detected(above, 20.0) is None
+    assert _landing_detected(0.9, 20.0) is None        # nearly hover thrust: not landed either
+
+
 # --- smooth mode changes ------------------------------------------------------------------------
 
 
