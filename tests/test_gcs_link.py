@@ -382,6 +382,87 @@ def test_a_new_ground_station_is_heard_after_sixteen_others_came_and_went(tmp_pa
         p.stop()
 
 
+README_PEER_FORGOTTEN_S = 10.0   # "an address silent for 10 s is forgotten"
+
+
+class FakeClock:
+    """Stands in for the ``time`` module inside ``autopilot.gcs_server`` (its wall clock)."""
+
+    def __init__(self, now: float) -> None:
+        self.now = now
+
+    def monotonic(self) -> float:
+        return self.now
+
+
+def test_a_ground_station_silent_for_10_s_is_forgotten_and_the_remote_never(monkeypatch):
+    """The ground-station server on real loopback sockets, its wall clock replaced (ten real
+    seconds would be spent waiting): a station that talked is sent the once-a-second HEARTBEAT
+    until it has been silent for 10 s, then no more; the configured remote gets it always; a
+    station that talks again is a peer again. (In-process: the process's loop is not used.)"""
+    from autopilot import gcs_server
+    from autopilot.codec import PX4_SITL_HOME
+    from autopilot.commander import Commander
+    from autopilot.gcs_server import GroundStationServer, Link
+    from autopilot.params import Parameters, build_table
+    from sitl_plant.scenario import load_scenario
+    clock = FakeClock(1000.0)
+    monkeypatch.setattr(gcs_server, "time", clock)
+    c = load_scenario("ground").controller
+    params = Parameters(build_table(c, VEHICLE_SYS))
+    commander = Commander(params, c.mass_kg * c.gravity_m_s2)
+    vehicle, remote = UdpEndpoint(), UdpEndpoint()
+    station = Gcs(vehicle.address)
+    link = Link("gcs", vehicle, [remote.address])
+    server = GroundStationServer(Codec(VEHICLE_SYS, 1), commander, params, [link], c.attitude_hz,
+                                 50.0, PX4_SITL_HOME)
+    remote_codec = Codec(ME_SYS, ME_COMP)
+
+    def hears_heartbeat(g: Gcs) -> bool:
+        return any(m.get_type() == "HEARTBEAT" and m.get_srcSystem() == VEHICLE_SYS
+                   for m in g.collect(0.2))
+
+    def remote_hears_heartbeat() -> bool:
+        wait_readable([remote], 0.2)
+        got = []
+        while (d := remote.recv()) is not None:
+            got += remote_codec.parse(d[0])
+        return any(m.get_type() == "HEARTBEAT" for m in got)
+
+    def deliver() -> None:
+        """What the station sent, handed to the server as the process does."""
+        assert wait_readable([vehicle], 2.0)
+        while (d := vehicle.recv()) is not None:
+            for m in server.codec.parse(d[0]):
+                server.handle(link, m, d[1])
+    try:
+        station.heartbeat()
+        deliver()
+        assert station.ep.address in link.peers
+        station.collect(0.2)                       # the greeting of a new peer
+        for silent_s in (1.0, 5.0, README_PEER_FORGOTTEN_S - 0.1):
+            clock.now = 1000.0 + silent_s
+            server.heartbeat()
+            assert hears_heartbeat(station), silent_s
+            assert remote_hears_heartbeat()
+        clock.now = 1000.0 + README_PEER_FORGOTTEN_S + 0.1
+        server.heartbeat()
+        assert station.ep.address not in link.peers
+        assert not hears_heartbeat(station)
+        assert remote_hears_heartbeat()             # the configured remote is never forgotten
+        clock.now += 3600.0
+        server.heartbeat()
+        assert remote_hears_heartbeat() and link.peers == [remote.address]
+        station.heartbeat()                         # it talks again: a peer again
+        deliver()
+        server.heartbeat()
+        assert hears_heartbeat(station)
+    finally:
+        station.close()
+        vehicle.close()
+        remote.close()
+
+
 # --- message intervals, timesync --------------------------------------------------------------
 
 
