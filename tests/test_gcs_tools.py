@@ -440,6 +440,34 @@ def test_lissajous_takeover_switches_to_offboard_arms_and_flies(pair):
     assert re.search(r"gcs: sent \d+ targets", out.stdout), explain(out)
 
 
+SEED_CLAIM_M = 1.0e-3   # the seed: position error of the order of 1e-3 m after 2-3 s
+LARGEST_ERROR = re.compile(r"largest tracking error after the first 3 s \(from telemetry\): "
+                           r"(\d+\.\d+) mm")
+
+
+def test_lissajous_takeover_from_a_hover_tracks_within_the_seed_claim(pair):
+    """The README's flight: arm, take off to MIS_TAKEOFF_ALT, then `gcs lissajous --takeover
+    --origin 0,0,-2.5 --z-direction up`: after the first 3 s the vehicle stays within the
+    seed's 1 mm of the trajectory (what `gcs lissajous` prints, from the telemetry). Measured
+    0.534-0.536 mm for this 8 s flight at 4x real time (0.553 mm over the README's 20 s at 1x),
+    so a tracking twice as bad fails. (From the ground, as the test above flies, the climb's
+    transient is still on at 3 s: 4.3-4.4 mm.)"""
+    allow_slow_takeoff(pair)
+    out = gcs_at(pair, "arm")
+    assert out.returncode == 0 and "arm: ACCEPTED" in out.stdout, explain(out)
+    out = gcs_at(pair, "takeoff", "--wait")
+    assert out.returncode == 0 and "takeoff: ACCEPTED" in out.stdout, explain(out)
+    out = gcs_at(pair, "lissajous", "--takeover", "--duration", "8", "--z-direction", "up",
+                 "--origin", "0,0,-2.5")
+    assert out.returncode == 0, explain(out)
+    assert "lissajous: mode OFFBOARD: ACCEPTED" in out.stdout, explain(out)
+    m = LARGEST_ERROR.search(out.stdout)
+    assert m, explain(out)
+    largest_m = float(m.group(1)) / 1000.0
+    print(f"takeover from a hover: largest tracking error after 3 s {largest_m * 1e3:.3f} mm")
+    assert 0.0 < largest_m <= SEED_CLAIM_M, explain(out)
+
+
 def worst_error_m(p: Pair, window_s: float, timeout_s: float = 60.0) -> tuple[float, float]:
     """Listen to the vehicle for ``window_s`` of its time; return (largest ‖p − target‖ over
     messages with equal stamps, vehicle time at the end)."""
