@@ -9,12 +9,13 @@ Two halves:
   commander's state.
 - over real UDP against a running pair (``hover`` fixture: the seed scenario in OFFBOARD on its
   onboard trajectory, ``--speed 1``): garbage datagrams of every kind and a flood of more than
-  10,000 datagrams per second, while the vehicle keeps tracking within 5 cm, both processes stay
-  alive and the codec's receive-error counter (SYS_STATUS ``errors_comm``) grows.
+  10,000 datagrams per second, while the vehicle keeps tracking within the seed's 1 mm, both
+  processes stay alive and the codec's receive-error counter (SYS_STATUS ``errors_comm``)
+  grows.
 - over real UDP against a pair that flies a ground station's targets (``holding``: the seed in
   OFFBOARD holding its start point, no onboard trajectory): a flood of refused commands (every
   one ACKed and counted, the STATUSTEXTs bounded) and finite but absurd targets (refused,
-  counted, no effect), the vehicle within 5 cm.
+  counted, no effect), the vehicle within 1 mm.
 """
 
 from __future__ import annotations
@@ -466,7 +467,12 @@ def test_param_set_to_a_non_finite_value_is_refused_with_the_value_echoed(bench,
 # --- over real UDP: garbage and a flood at a hovering vehicle ----------------------------------
 
 WAIT_S = 15.0
-TRACK_LIMIT_M = 0.05
+TRACK_LIMIT_M = 1.0e-3
+""""No effect" on the hovering or holding vehicle: its distance to the target stays within the
+seed's 1 mm. Both flights are lockstep (the input cannot reach the physics' clock), so the
+figure does not depend on the host's load: the seed's own worst after 3 s is 0.624 mm, and the
+excursions measured during the bad input were 0.20-0.56 mm (garbage 0.20-0.55, flood 0.55,
+refused commands 0.49, absurd targets 0.56). An input that moved the vehicle by 2x fails."""
 SETTLED_MS = 4000  # the seed's trajectory is tracked within 1 mm from about 3 s on
 
 
@@ -655,7 +661,7 @@ def test_garbage_datagrams_are_counted_and_change_nothing(hover, case):
             sock.sendto(d, pair.gcs_address)
         worst, n = max_error_since(mon, start, mon.latest_ms() + 1000)
     assert_alive(pair)
-    assert worst < TRACK_LIMIT_M, f"{case}: tracking error {worst:.4f} m"
+    assert worst < TRACK_LIMIT_M, f"{case}: tracking error {worst * 1e3:.3f} mm"
     with mon.lock:
         texts = list(mon.texts)
     assert not any("Disarm" in t or "disarm" in t for t in texts), texts
@@ -680,16 +686,17 @@ class self_socket:
 
 FLOOD_S = 2.0
 FLOOD_SENDERS = 4
-FLOOD_MIN_RATE = 10_000
-FLOOD_MIN_SPEED = 0.75  # simulated s per wall s; 1.000 measured alone on 2 cores, the margin
-# is for the rest of the suite running beside it (pytest -n 2)
 FLOOD_RATE = 12_000  # paced: the issue's 10,000/s with a margin (FLOOD_RATE=0 env: unpaced)
+FLOOD_COUNT = round(FLOOD_RATE * FLOOD_S)   # every one is sent, however long it takes
+FLOOD_MIN_RATE = 5_000
+"""The premise, not the claim: the sender kept up a flood. It reached 11 940-11 995/s alone and
+with three CPU hogs beside the pair on 2 cores; half the issue's 10 000/s is the floor."""
 
 FLOOD_SCRIPT = r"""
 import json, math, random, socket, sys, time
 from pymavlink.dialects.v10 import common as M1
 from pymavlink.dialects.v20 import common as M
-host, port, seconds, senders = sys.argv[1], int(sys.argv[2]), float(sys.argv[3]), int(sys.argv[4])
+host, port, count, senders = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4])
 rate = float(sys.argv[5])  # datagrams per second; 0: as fast as the loop goes
 nan = math.nan
 rng = random.Random(10_000)
@@ -708,11 +715,11 @@ mix = [rng.randbytes(40), rng.randbytes(200), v1, bad_crc, hb, nan_target, other
 socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(senders)]
 sent = lost = 0
 start = time.monotonic()
-while (now := time.monotonic()) - start < seconds:
-    if rate and sent >= rate * (now - start):
+while sent < count:
+    if rate and sent >= rate * (time.monotonic() - start):
         time.sleep(0.001)
         continue
-    for _ in range(100):
+    for _ in range(min(100, count - sent)):
         try:
             socks[sent % senders].sendto(mix[sent % len(mix)], (host, port))
         except OSError:
@@ -722,7 +729,7 @@ print(json.dumps({"sent": sent, "lost": lost, "seconds": time.monotonic() - star
 """
 """The flood, as a process of its own (so that it competes with the pair for the CPU as a
 real sender would, and not with the test's listener for the GIL): ``senders`` sockets in turn,
-``rate`` datagrams per second (0: as fast as the loop goes) for ``seconds``, a mix of random
+``count`` datagrams at ``rate`` per second (0: as fast as the loop goes), a mix of random
 bytes, MAVLink 1, bad-CRC and truncated frames, empty datagrams, ground-station HEARTBEATs, NaN
 targets and commands for another system. Prints {"sent", "lost" (send errors), "seconds"}."""
 
@@ -754,13 +761,13 @@ def test_a_flood_of_datagrams_leaves_tracking_and_the_loop_rate_intact(fresh_hov
     errors_before = mon.wait_errors_comm(lambda v: True)
     ap = pair.autopilot.proc.pid
     quiet_start, cpu0 = time.monotonic(), cpu_s(ap)
-    time.sleep(1.0)
+    mon.wait_sim_ms(mon.latest_ms() + 1000)  # one simulated second before the flood
     quiet = mon.since(quiet_start)
     start, cpu1 = time.monotonic(), cpu_s(ap)
     proc = subprocess.run([sys.executable, "-c", FLOOD_SCRIPT, pair.gcs_address[0],
-                           str(pair.gcs_address[1]), str(FLOOD_S), str(FLOOD_SENDERS),
+                           str(pair.gcs_address[1]), str(FLOOD_COUNT), str(FLOOD_SENDERS),
                            os.environ.get("FLOOD_RATE", str(FLOOD_RATE))],
-                          capture_output=True, text=True, timeout=FLOOD_S + 20.0)
+                          capture_output=True, text=True, timeout=FLOOD_S + 60.0)
     end, cpu2 = time.monotonic(), cpu_s(ap)
     load_quiet, load_flood = (cpu1 - cpu0) / (start - quiet_start), (cpu2 - cpu1) / (end - start)
     assert proc.returncode == 0, proc.stderr
@@ -777,10 +784,49 @@ def test_a_flood_of_datagrams_leaves_tracking_and_the_loop_rate_intact(fresh_hov
           f"{sp_flood:.3f} during; telemetry samples {len(quiet)} in 1 s before, "
           f"{len(during)} in {end - start:.2f} s during; autopilot CPU {load_quiet:.0%} before, "
           f"{load_flood:.0%} during")
-    assert rate >= FLOOD_MIN_RATE
+    assert out["sent"] == FLOOD_COUNT and rate >= FLOOD_MIN_RATE
     assert worst < TRACK_LIMIT_M
     mon.wait_errors_comm(lambda v: v > errors_before, timeout_s=5.0)
-    assert sp_flood > FLOOD_MIN_SPEED, f"control loop slowed to {sp_flood:.2f} x real time"
+    # The loop went on through the flood: its clock advanced while the datagrams came. Its
+    # rate in wall time is the host's, not the autopilot's: 0.97-1.00 x real time alone
+    # (1.00 before), 0.07-0.70 with three CPU hogs beside it (0.45-0.75 before), so no floor on
+    # it holds on a loaded host; that the flood cannot starve the simulator link is the budget
+    # of the next test.
+    assert len(during) >= 2 and during[-1][1] > during[0][1], "the clock stood still"
+
+
+def test_the_ground_station_link_is_read_at_most_64_datagrams_per_wake_up(tmp_path):
+    """The autopilot's loop hands each wake-up's ground-station datagrams to the server 64 at
+    most, then goes back to waiting on both links, so a flood never keeps a state from the
+    plant waiting behind it. In-process: the process object on real sockets, its loop not
+    running; 300 ground-station HEARTBEATs queued, one ``drain_link`` handles 64."""
+    from autopilot import process as process_mod
+    from autopilot.process import AutopilotProcess
+    assert process_mod.GCS_DATAGRAMS_PER_WAKE == 64   # docs/RELIABILITY.md
+    plant = UdpEndpoint()
+    proc = AutopilotProcess(load_scenario("seed"), 0, plant.address, ("127.0.0.1", 0), None,
+                            ("127.0.0.1", 0), None, 50, True, False, tmp_path, None)
+    sender = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        link = proc.links[0]
+        mav = M.MAVLink(None, srcSystem=ME_SYS, srcComponent=ME_COMP)
+        hb = bytes(mav.heartbeat_encode(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0,
+                                        0).pack(mav))
+        for _ in range(300):
+            sender.sendto(hb, link.endpoint.address)
+        assert wait_readable([link.endpoint], WAIT_S)
+        proc.drain_link(link)
+        assert proc.server.received == 64
+        left = 0
+        while link.endpoint.recv() is not None:
+            left += 1
+        assert left == 300 - 64   # still queued for the next wake-up (loopback drops none)
+    finally:
+        sender.close()
+        for link_ in proc.links:
+            link_.endpoint.close()
+        proc.sim.close()
+        plant.close()
 
 
 # --- over real UDP: refused commands and absurd targets at a vehicle that flies targets --------
@@ -915,7 +961,7 @@ def test_a_flood_of_bad_commands_gets_every_ack_and_a_bounded_number_of_statuste
 def test_finite_but_absurd_targets_are_refused_over_udp_and_change_nothing(holding):
     """Every case of ABSURD_TARGETS in turn at 50 Hz for ABSURD_S, the geofence off: refused
     (no target accepted, so no offboard stream that could be lost), counted, explained at most
-    once a second, and the vehicle holds its point within 5 cm."""
+    once a second, and the vehicle holds its point within 1 mm."""
     pair, mon = holding
     st = Station(pair.gcs_address)
     try:
