@@ -18,6 +18,12 @@ from sitl_plant.metrics import SEED_CLAIMS
 from sitl_plant.supervisor import Child, Pair, pid_alive, python_module
 
 WAIT_S = 30.0
+DEMO_LOST_MAX = 5
+"""A clean loopback link loses no datagram: the plant's resends are answered from the
+autopilot's cache (counted needless) or made while it holds the state (counted held). Measured
+0 in every run (five, three of them beside three CPU hogs). The few allowed are resends that no
+later datagram can show needless or held: of the last step, whose late answers come after the
+plant has ended, or made before a loaded autopilot read a state it then held."""
 
 
 @pytest.fixture(scope="module")
@@ -37,7 +43,7 @@ def test_seed_over_udp_meets_the_seed_claims(two_demos):
         assert all(c.passed(metrics) for c in SEED_CLAIMS)
         assert metrics["sim_time_s"] == pytest.approx(20.0)
         assert metrics["speed_factor"] > 1.0
-        assert metrics["lost_datagrams"] >= 0
+        assert 0 <= metrics["lost_datagrams"] <= DEMO_LOST_MAX, metrics["lost_datagrams"]
 
 
 def test_ground_station_streamed_runs_agree_within_a_micrometre(two_demos):
@@ -167,21 +173,28 @@ def test_each_process_notices_the_other_die():
     finally:
         pair.stop()
     pair = Pair("seed", speed=1, plant_port=0, gcs_port=0, gcs_remote="none", echo=False)
+    listener = UdpEndpoint("127.0.0.1", 0)
     try:
         pair.plant.wait_for_line(r"flight controller at", WAIT_S)
-        time.sleep(0.3)  # let the lockstep run: the autopilot must have heard the plant
+        # the lockstep runs (the autopilot has heard the plant) once its telemetry, sent from
+        # its steps, comes to a ground station
+        listener.send(Codec(255, 190).encode_heartbeat(type=mavlink2.MAV_TYPE_GCS),
+                      pair.gcs_address)
+        assert listen_telemetry(listener, Codec(255, 190), WAIT_S, until_any=True) == {1}
         pair.plant.proc.kill()
         pair.autopilot.wait_for_line(r"plant link lost", WAIT_S)
         assert pair.autopilot.alive()  # a flight controller reports; it does not crash
     finally:
+        listener.close()
         pair.stop()
 
 
-def listen_telemetry(endpoint, codec, seconds):
-    """System ids heard on ``endpoint`` within ``seconds``."""
+def listen_telemetry(endpoint, codec, seconds, until_any=False):
+    """System ids heard (in LOCAL_POSITION_NED) on ``endpoint`` within ``seconds``, or, with
+    ``until_any``, until the first one."""
     ids = set()
     deadline = time.monotonic() + seconds
-    while time.monotonic() < deadline:
+    while time.monotonic() < deadline and not (until_any and ids):
         if wait_readable([endpoint], 0.1):
             got = endpoint.recv()
             while got is not None:
@@ -192,29 +205,68 @@ def listen_telemetry(endpoint, codec, seconds):
     return ids
 
 
+INSTANCE_PORT_BASES = (4560, 18570, 14580, 14550, 14540)  # plant, gcs, api; the two remotes
+INSTANCE_ATTEMPTS = 5
+
+
+def bind_instance_ports(instance: int) -> list[UdpEndpoint] | None:
+    """Bind every port of instances ``instance`` and ``instance`` + 1 on loopback (all ten, so
+    none is taken by anyone else, another engineer's run of this very test included); None
+    when one is taken. The caller keeps the remotes' sockets and closes the others just before
+    the pairs bind them."""
+    held: list[UdpEndpoint] = []
+    try:
+        for i in (instance, instance + 1):
+            for base in INSTANCE_PORT_BASES:
+                held.append(UdpEndpoint("127.0.0.1", base + i))
+    except OSError:
+        for endpoint in held:
+            endpoint.close()
+        return None
+    return held
+
+
 def test_two_instances_side_by_side_without_crosstalk(tmp_path):
     """Instances shift every port and the system id (PX4's convention): each ground-station
-    port (14550 + I) and each offboard-API port (14540 + I) hears only its own vehicle."""
-    base = 40 + os.getpid() % 200  # keep parallel test runs on different instances
-    listeners = []
-    pairs = []
-    try:
-        for instance in (base, base + 1):
-            listeners.append(UdpEndpoint("127.0.0.1", 14550 + instance))
-            listeners.append(UdpEndpoint("127.0.0.1", 14540 + instance))
-            pairs.append(Pair("seed", instance=instance, speed=1, echo=False,
-                              data_dir=str(tmp_path / str(instance))))
-        for pair, instance in zip(pairs, (base, base + 1)):
-            assert pair.sim_address[1] == 4560 + instance
-            assert pair.gcs_address[1] == 18570 + instance
-            assert pair.api_address[1] == 14580 + instance
-        for listener, instance in zip(listeners, (base, base, base + 1, base + 1)):
-            assert listen_telemetry(listener, Codec(255, 190), 1.5) == {instance + 1}
-    finally:
-        for pair in pairs:
-            pair.stop()
-        for listener in listeners:
-            listener.close()
+    port (14550 + I) and each offboard-API port (14540 + I) hears only its own vehicle. The
+    instance is one whose ten ports were all free a moment before (below the ephemeral range,
+    32768 up, so no free-port socket of a parallel test can take one meanwhile); should a
+    pair still lose a port race, the test tries another instance."""
+    import random
+    rng = random.SystemRandom()
+    lost_race = None
+    for _ in range(INSTANCE_ATTEMPTS):
+        base = rng.randrange(1, 254)  # system id I + 1 <= 255; instance 0 is a user's default
+        held = bind_instance_ports(base)
+        if held is None:
+            continue
+        listeners = [held[3], held[4], held[8], held[9]]  # 14550 + I, 14540 + I, for I, I + 1
+        pairs = []
+        try:
+            for endpoint in held:
+                if endpoint not in listeners:
+                    endpoint.close()
+            try:
+                for instance in (base, base + 1):
+                    pairs.append(Pair("seed", instance=instance, speed=1, echo=False,
+                                      data_dir=str(tmp_path / str(instance))))
+            except RuntimeError as exc:  # a port taken between the probe and the bind
+                lost_race = exc
+                continue
+            for pair, instance in zip(pairs, (base, base + 1)):
+                assert pair.sim_address[1] == 4560 + instance
+                assert pair.gcs_address[1] == 18570 + instance
+                assert pair.api_address[1] == 14580 + instance
+            for listener, instance in zip(listeners, (base, base, base + 1, base + 1)):
+                assert listen_telemetry(listener, Codec(255, 190), 1.5) == {instance + 1}
+            return
+        finally:
+            for pair in pairs:
+                pair.stop()
+            for listener in listeners:
+                listener.close()
+    pytest.fail(f"no instance with all its ports free in {INSTANCE_ATTEMPTS} attempts"
+                f" (last: {lost_race})")
 
 
 def test_gcs_lissajous_help_and_bad_master():
@@ -245,9 +297,15 @@ def test_cpu_pinning_of_the_pair():
         pair.stop()
 
 
+PAUSE_S = 0.3
+
+
 def test_a_paused_real_time_run_takes_up_its_schedule_instead_of_racing(tmp_path):
     """--speed 1: the autopilot paused (SIGSTOP) for 0.3 s; the plant then goes on at real time
-    from where it was (one resync, about 0.3 s of lag), not 150 steps at full speed."""
+    from where it was (one resync, about 0.3 s of lag), not 150 steps at full speed. Judged by
+    the plant's own accounts, which hold on a loaded host too: the lag it took up is at least
+    the pause, and the run's wall time is its simulated time plus that lag (a host that stalls
+    the pair more adds resyncs and lag on both sides, never a difference)."""
     summary = tmp_path / "plant.json"
     pair = Pair("seed", speed=1, plant_port=0, gcs_port=0, gcs_remote="none", duration_s=1.5,
                 plant_extra=["--summary", str(summary)],
@@ -258,9 +316,7 @@ def test_a_paused_real_time_run_takes_up_its_schedule_instead_of_racing(tmp_path
         pid = pair.autopilot.proc.pid
         os.kill(pid, signal.SIGSTOP)
         try:
-            stopped = time.monotonic()
-            while time.monotonic() - stopped < 0.3:  # hold the pause (bounded busy wait)
-                pass
+            time.sleep(PAUSE_S)  # the fault's length (a sleep never returns early), not a wait
         finally:
             os.kill(pid, signal.SIGCONT)
         assert pair.plant.wait(timeout_s=WAIT_S) == 0
@@ -268,7 +324,15 @@ def test_a_paused_real_time_run_takes_up_its_schedule_instead_of_racing(tmp_path
         pair.stop()
     import json
     counters = json.loads(summary.read_text())
+    print(f"paused {PAUSE_S} s: plant {counters}; wall - sim - lag = "
+          f"{counters['wall_time_s'] - counters['sim_time_s'] - counters['lag_s']:.4f} s")
     assert counters["sim_time_s"] == pytest.approx(1.5)
     assert counters["resyncs"] >= 1
-    assert 0.25 <= counters["lag_s"] <= 0.8
+    # the pause less a step in flight and MAX_LAG_S; measured 0.300 s alone, 0.72 s on a busy
+    # host (nine more resyncs: the old upper bound of 0.8 s was nearly met)
+    assert counters["lag_s"] >= PAUSE_S - 0.05
+    # wall = simulated + lag, up to the last step's lateness (< MAX_LAG_S) and the time to
+    # write the summary; measured 0.0000-0.0002 s, at 0.300 s and at 0.72 s of lag
+    assert counters["wall_time_s"] == pytest.approx(counters["sim_time_s"] + counters["lag_s"],
+                                                    abs=0.1)
     assert counters["speed_factor"] < 0.9   # the lost wall time is not made up
