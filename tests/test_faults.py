@@ -23,6 +23,8 @@ from autopilot.codec import Codec
 from autopilot.commander import Commander
 from autopilot.control.types import VehicleState
 from autopilot.params import Parameters, build_table
+from autopilot.process import PLANT_LINK_TIMEOUT_S
+from autopilot.tlog import DEFAULT_FLUSH_PERIOD_S
 from autopilot.px4_modes import FlightMode
 from autopilot.trajectory import Lissajous
 from autopilot.udp import UdpEndpoint, wait_readable
@@ -34,6 +36,7 @@ from sitl_plant.scenario import load_scenario
 from sitl_plant.supervisor import Child, Pair, python_module
 
 WAIT_S = 30.0
+LOOP_WAIT_S = 0.2  # the autopilot's loop waits at most this long for a datagram
 SEED = load_scenario("seed")
 HOVER_N = SEED.controller.mass_kg * SEED.controller.gravity_m_s2
 
@@ -367,6 +370,17 @@ class Listener:
                     elif kind == mavlink2.MAVLINK_MSG_ID_SYS_STATUS:
                         self.health.append((now, msg.onboard_control_sensors_health))
 
+    def pump_until(self, done, timeout_s: float = WAIT_S, what: str = "the condition") -> None:
+        """Listen until ``done()`` holds; fail after ``timeout_s`` of wall time."""
+        deadline = time.monotonic() + timeout_s
+        while not done():
+            assert time.monotonic() < deadline, f"no {what} within {timeout_s:g} s"
+            self.pump(0.05)
+
+    def sim_ms(self) -> int:
+        """The vehicle's clock: the latest LOCAL_POSITION_NED's time_boot_ms (-1: none yet)."""
+        return self.time_ms[-1][1] if self.time_ms else -1
+
     def text_after(self, pattern: str, since: float) -> float | None:
         return next((t for t, text in self.texts if t >= since and re.search(pattern, text)),
                     None)
@@ -407,34 +421,55 @@ def test_killed_ground_station_trips_the_data_link_loss_failsafe(tmp_path):
 
 # --- loss of the plant link ------------------------------------------------------------------
 
+DETECT_MIN_S = PLANT_LINK_TIMEOUT_S - 0.05
+"""The autopilot reports the plant lost PLANT_LINK_TIMEOUT_S after the last state it got, which
+can have come a step (2 ms) before the stop: measured 1.06-1.10 s after SIGSTOP alone,
+1.06-1.24 s beside three CPU hogs on 2 cores."""
+DETECT_MAX_S = PLANT_LINK_TIMEOUT_S + LOOP_WAIT_S + 0.8
+"""... and its loop looks at least every LOOP_WAIT_S (0.2 s): 1.2 s, plus 0.8 s for a loaded host
+to wake it and the listener (the old bound, 1.5 s, left 0.26 s above the worst measured)."""
+
+
 def test_plant_stopped_for_two_seconds_is_reported_and_the_flight_resumes(tmp_path):
+    """SIGSTOP the plant until the autopilot has reported the loss (STATUSTEXT, SYS_STATUS
+    unhealthy) and 2 s have passed, then SIGCONT: reported within DETECT_MIN_S..DETECT_MAX_S,
+    the simulated clock frozen meanwhile, and the flight resumes."""
     pair = Pair("seed", speed=1, plant_port=0, gcs_port=0, gcs_remote="none",
                 autopilot_extra=["--onboard-trajectory", "--no-log"], echo=False)
     try:
         pair.plant.wait_for_line(r"flight controller at", WAIT_S)
         listener = Listener(pair.gcs_address)
-        listener.pump(1.0)
-        before = listener.time_ms[-1][1]
+        listener.pump_until(lambda: listener.sim_ms() >= 500, what="telemetry")
         stopped = time.monotonic()
         os.kill(pair.plant.proc.pid, signal.SIGSTOP)
-        listener.pump(2.0)
-        os.kill(pair.plant.proc.pid, signal.SIGCONT)
+        try:
+            at_stop_ms = listener.sim_ms()
+            listener.pump_until(lambda: listener.text_after(r"Simulator link lost", stopped)
+                                is not None and any(h == 0 for t, h in listener.health
+                                                    if t > stopped)
+                                and time.monotonic() >= stopped + 2.0,
+                                what="report of the lost plant")
+            frozen_ms = listener.sim_ms()
+        finally:
+            os.kill(pair.plant.proc.pid, signal.SIGCONT)
         resumed = time.monotonic()
-        listener.pump(1.5)
-        pair.autopilot.wait_for_line(r"plant link lost", 1.0)
-        pair.autopilot.wait_for_line(r"plant link back", 1.0)
+        listener.pump_until(lambda: listener.text_after(r"Simulator link regained", resumed)
+                            is not None and listener.sim_ms() >= frozen_ms + 1000,
+                            what="regained link and a second of flight")
+        listener.pump_until(lambda: listener.health[-1][0] > resumed
+                            and listener.health[-1][1] != 0, what="healthy SYS_STATUS")
+        pair.autopilot.wait_for_line(r"plant link lost", WAIT_S)
+        pair.autopilot.wait_for_line(r"plant link back", WAIT_S)
         lost = listener.text_after(r"Simulator link lost", stopped)
         back = listener.text_after(r"Simulator link regained", resumed)
-        assert lost is not None and back is not None
         detect_s = lost - stopped
         print(f"plant link loss reported {detect_s:.3f} s after SIGSTOP, regained "
-              f"{back - resumed:.3f} s after SIGCONT")
-        assert 1.0 <= detect_s <= 1.5
-        assert listener.time_ms[-1][1] > before + 1000  # simulated time moves on
-        frozen = [ms for t, ms in listener.time_ms if stopped + 0.1 < t < resumed]
-        assert not frozen  # no telemetry (and no physics) while the plant is stopped
-        assert any(h == 0 for t, h in listener.health if stopped < t < resumed)  # unhealthy
-        assert listener.health[-1][1] != 0  # healthy again
+              f"{back - resumed:.3f} s after SIGCONT; clock {at_stop_ms} ms at the stop, "
+              f"{frozen_ms} ms after {resumed - stopped:.2f} s stopped")
+        assert DETECT_MIN_S <= detect_s <= DETECT_MAX_S
+        # no physics while the plant is stopped: the clock moved only by what was in flight
+        # (a few 50 Hz telemetry periods), where 2 s at --speed 1 would be 2000 ms
+        assert frozen_ms - at_stop_ms <= 100
         assert pair.autopilot.alive() and pair.plant.alive()
     finally:
         pair.stop()
@@ -452,8 +487,11 @@ def test_autopilot_restarted_under_a_running_plant_takes_up_the_flight(tmp_path)
         m = plant.wait_for_line(r"flight controller on udp (\S+):(\d+)")
         sim = f"{m.group(1)}:{m.group(2)}"
         first = _autopilot(sim, tmp_path / "a", "--no-log", "--onboard-trajectory")
+        m = first.wait_for_line(r"ground-station link udp (\S+):(\d+)")
+        listener = Listener((m.group(1), int(m.group(2))))
         plant.wait_for_line(r"flight controller at", WAIT_S)
-        time.sleep(1.0)
+        listener.pump_until(lambda: listener.sim_ms() >= 1700, what="1.7 s of flight")
+        listener.endpoint.close()
         first.proc.kill()
         first.wait()
         second = _autopilot(sim, tmp_path / "b", "--no-log", "--onboard-trajectory")
@@ -479,29 +517,48 @@ def test_autopilot_restarted_under_a_running_plant_takes_up_the_flight(tmp_path)
 
 # --- the flight log after SIGKILL ------------------------------------------------------------
 
-def test_flight_log_survives_sigkill_up_to_a_second_before(tmp_path):
+LOG_LOSS_MAX_MS = round(DEFAULT_FLUSH_PERIOD_S * 1000) + 60
+"""What a SIGKILL may take from the log, in simulation time at --speed 1: what was written
+since the last flush, at most DEFAULT_FLUSH_PERIOD_S (0.5 s, the README's figure) of the
+autopilot's running, plus a telemetry period (20 ms) and the plant's catch-up (MAX_LAG_S, 4 ms),
+rounded up. Simulation time, because a stalled autopilot writes nothing while it is stalled:
+the wall-clock gap to the kill would count a loaded host's stall as lost telemetry."""
+
+
+def test_flight_log_survives_sigkill_up_to_its_last_flush(tmp_path):
+    """Killed mid-flight, the autopilot's .tlog opens with pymavlink and holds the flight up to
+    its last flush: its last LOCAL_POSITION_NED is at most LOG_LOSS_MAX_MS of simulated time
+    before the last one the autopilot sent (seen by a ground station listening meanwhile)."""
     log = tmp_path / "flight.tlog"
     pair = Pair("seed", speed=1, plant_port=0, gcs_port=0, gcs_remote="none",
                 autopilot_extra=["--onboard-trajectory", "--log", str(log)], echo=False)
     try:
         pair.plant.wait_for_line(r"flight controller at", WAIT_S)
-        time.sleep(2.7)
+        listener = Listener(pair.gcs_address)
+        # mid-flight, after several flushes: 2.7 s of flight
+        listener.pump_until(lambda: listener.sim_ms() >= 2700, what="2.7 s of flight")
         killed = time.time()
         pair.autopilot.proc.kill()
         pair.autopilot.wait()
+        listener.pump(0.3)  # what was sent before the kill and is still on its way
+        sent_ms = listener.sim_ms()
     finally:
         pair.stop()
     from pymavlink import mavutil
     reader = mavutil.mavlink_connection(str(log))
-    last = None
+    last = last_position = None
     kinds = set()
     while (msg := reader.recv_match(blocking=False)) is not None:
         last = msg
         kinds.add(msg.get_type())
+        if msg.get_type() == "LOCAL_POSITION_NED":
+            last_position = msg
     assert last is not None and "LOCAL_POSITION_NED" in kinds
-    gap_s = killed - last._timestamp
-    print(f"last logged message {gap_s:.3f} s before the kill")
-    assert 0.0 <= gap_s <= 1.0
+    lost_ms = sent_ms - last_position.time_boot_ms
+    print(f"last logged message {killed - last._timestamp:.3f} s of wall time before the kill;"
+          f" the log ends {lost_ms} ms of simulated time before the last state sent")
+    assert 0 <= lost_ms <= LOG_LOSS_MAX_MS
+    assert last._timestamp <= killed
 
 
 def test_non_finite_actuator_commands_stop_their_rotor_and_are_counted(tmp_path):
