@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import statistics
 import time
 
 from autopilot.codec import Codec
@@ -63,12 +64,16 @@ def test_resends_come_quick_then_back_off_to_the_cap_then_the_link_is_lost(tmp_p
     print("resend gaps (ms):", [round(g * 1e3, 2) for g in gaps])
     assert nominal[:10] == [0.002] * 5 + [0.004, 0.008, 0.016, 0.032, RESEND_S]
     assert len(gaps) >= 12
-    # Receive times are noisy (this process is scheduled too), so sums of gaps, not single
-    # ones, and lateness allowed (a timer fires late on a loaded machine, never early).
+    # Receive times are noisy (this process is scheduled too). A timer fires late on a loaded
+    # machine, never early, so lower bounds on sums of gaps hold there; upper bounds are on
+    # medians, which a late wake-up or two (one gap long, the next short) does not move.
+    # Measured alone: quick 2.07-2.18 ms, backoff 4.4-32.3 ms, capped 50.1-56.4 ms.
     quick, backoff, capped = gaps[:5], gaps[5:9], gaps[9:]
-    assert 5 * RESEND_FIRST_S - 2e-3 <= sum(quick) < RESEND_S  # quick first
+    assert sum(quick) >= 5 * RESEND_FIRST_S - 2e-3
+    assert statistics.median(quick) < 4 * RESEND_FIRST_S   # quick first: 2 ms, not 50
     assert sum(backoff) >= sum(nominal[5:9]) - 2e-3
-    assert 0.9 * RESEND_S <= sum(capped) / len(capped) <= 1.5 * RESEND_S
+    assert sum(capped) >= len(capped) * RESEND_S - 2e-3
+    assert statistics.median(capped) <= 1.5 * RESEND_S     # capped: 50 ms, not doubling on
     # at t = 0 the controller may hold the clock for its first target: nothing counted
     assert json.loads(summary.read_text())["resends"] == 0
 
@@ -169,7 +174,7 @@ def test_a_target_stream_that_ends_early_holds_the_clock_once_not_every_step(tmp
             "--duration", "1"), echo=False)
         assert gcs.wait(timeout_s=WAIT_S) == 0
         ended = time.monotonic()
-        assert pair.plant.wait(timeout_s=WAIT_S) == 0
+        assert pair.plant.wait(timeout_s=WAIT_S) == 0  # held at every step, it took minutes
         took = time.monotonic() - ended
     finally:
         if gcs is not None:
@@ -178,11 +183,25 @@ def test_a_target_stream_that_ends_early_holds_the_clock_once_not_every_step(tmp
     s = json.loads(summary.read_text())
     print(f"the plant ended {took:.2f} s after the stream; plant {s}")
     assert s["sim_time_s"] == 3.0
-    # one hold of HOLD_MAX_S, then 2 s of flight at full speed (held at every step, it was
-    # minutes); 2 x HOLD_MAX_S leaves room for a loaded machine
-    assert took < 2 * HOLD_MAX_S + 2.0
-    # the autopilot told the plant it holds the state: its resends then are not losses
-    assert s["held_resends"] > 0 and s["lost_datagrams"] == 0
+    # One hold, counted in the plant's resends rather than timed: a hold of HOLD_MAX_S, plus
+    # up to 1 s for a loaded host to end it, is resent at most one_hold (67) times (41-48
+    # measured); a late timer only makes fewer, a second hold twice as many (about 92).
+    one_hold = sum(1 for _ in _resend_schedule(HOLD_MAX_S + 1.0))
+    assert 0 < s["held_resends"] <= one_hold, (s["held_resends"], one_hold)
+    assert took >= HOLD_MAX_S - 0.5   # the hold itself (it may have begun before `ended`)
+    # The autopilot told the plant it holds the state: its resends then are not losses. The
+    # plant cannot tell those it made before a loaded autopilot had read the state (and then
+    # said it holds it): counted lost, at most the quick resends of that step. Measured 0
+    # alone, 2 on a busy host (of 53 resends, 41 held).
+    assert s["lost_datagrams"] <= RESEND_QUICK + 1 < s["held_resends"]
+
+
+def _resend_schedule(seconds: float):
+    """The plant's resends of one unanswered step within ``seconds`` (their times)."""
+    t, k = 0.0, 0
+    while (t := t + resend_wait_s(k)) <= seconds:
+        yield t
+        k += 1
 
 
 def _bad_odometry(codec: Codec, stamp: int, state, **changes) -> bytes:
