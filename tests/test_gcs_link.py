@@ -218,24 +218,31 @@ def qgc_startup(g: Gcs, missions: bool) -> float:
     return time.monotonic() - t0
 
 
-def test_qgc_startup_heartbeat_version_and_params_under_2_s(pair):
+QGC_STARTUP_MAX_S = 0.5
+"""The start-up is a handful of loopback round trips: 0.002-0.003 s alone (the README's
+figure), 0.002-0.060 s beside three CPU hogs on 2 cores. Half the HEARTBEAT period: a start-up
+that waited for a periodic message (the next 1 Hz HEARTBEAT instead of the greeting of a new
+peer) or for a client's retry would take a second or more."""
+
+
+def test_qgc_startup_heartbeat_version_and_params_at_once(pair):
     g = Gcs(pair.gcs_address)
     try:
         elapsed = qgc_startup(g, missions=False)
     finally:
         g.close()
     print(f"QGC-like start-up without missions: {elapsed:.3f} s wall")
-    assert elapsed < 2.0
+    assert elapsed < QGC_STARTUP_MAX_S
 
 
-def test_qgc_startup_with_mission_lists_under_2_s(pair):
+def test_qgc_startup_with_mission_lists_at_once(pair):
     g = Gcs(pair.gcs_address)
     try:
         elapsed = qgc_startup(g, missions=True)
     finally:
         g.close()
     print(f"QGC-like start-up: {elapsed:.3f} s wall")
-    assert elapsed < 2.0
+    assert elapsed < QGC_STARTUP_MAX_S
 
 
 # --- commands and their ACKs ------------------------------------------------------------------
