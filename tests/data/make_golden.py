@@ -1,16 +1,38 @@
 """Regenerate the golden flights that ``tests/test_bit_exact.py`` compares to the last bit.
 
-    PYTHONPATH=. python tests/data/make_golden.py
+    PYTHONPATH=. python tests/data/make_golden.py [seed] [demo] [codec] [commander]
 
-Run it ONLY when a flight result is meant to change (a new model, law or default), and say in
-that commit which result changed and why: a speed-up, a refactor or a cleanup must leave these
-files as they are and the test passing. Writes:
+(no name: all four files). Writes:
 
 - ``golden_seed.npz``: ``run_inprocess`` samples (``SampleLog`` arrays) of the scenarios in
   ``INPROCESS``, every ``STRIDE[name]``-th attitude step, as ``<scenario>/<field>``;
 - ``golden_demo.npz``: ``sitl demo``'s merged samples (plant + autopilot over UDP, the ground
   station streaming), every ``DEMO_STRIDE``-th step, as ``demo/<field>``;
-- ``golden_codec.npz``: the bytes of a fixed set of encoded messages (``codec_frames``).
+- ``golden_codec.npz``: the bytes of a fixed set of encoded messages (``codec_frames``);
+- ``golden_commander.npz``: the commander's setpoints through a scripted flight on the ground
+  scenario (``commander_flight``: arm, AUTO.TAKEOFF, AUTO.LOITER, an OFFBOARD stream that stops,
+  the offboard-loss hold and its AUTO.LAND, the land detector, the auto-disarm), every
+  ``COMMANDER_STRIDE``-th 500 Hz step, as ``commander/<field>``: the paths no golden flight of
+  ``INPROCESS`` flies (each of them stays in OFFBOARD or on the ground).
+
+When regenerating is allowed
+----------------------------
+A golden file is a record of what the code flew when it was made; regenerating it throws that
+record away. So:
+
+1. Regenerate only in a commit that MEANS to change a flight: a new model, control law,
+   default, scenario value or commander behaviour. That commit regenerates only the files the
+   change concerns (name them on the command line) and says in its message which file, which
+   figures moved and why (and updates the README's and docs/RELIABILITY.md's figures when they
+   move). A commit that regenerates golden files and does something else besides is split.
+2. Never to make a failing golden test pass after a change that should not move a bit: a
+   speed-up, a refactor, a cleanup, or an upgrade of a dependency (numpy, scipy, pymavlink,
+   Python, a BLAS or libm). If such a change fails a golden test, the change is wrong, or the
+   golden path depends on something it should not (a library routine's rounding, such as a
+   matrix inverse through BLAS): fix the dependence (a closed-form computation on the golden
+   path) and keep the files. Look at the first difference the test reports before anything.
+3. Run the whole suite before regenerating (only the golden tests may fail, and only for the
+   reason the commit gives) and after it (all pass).
 """
 
 from __future__ import annotations
@@ -95,18 +117,129 @@ def codec_frames() -> list[tuple[str, bytes]]:
     return frames
 
 
-def main() -> None:
+COMMANDER_STRIDE = 5
+COMMANDER_DT_S = 0.002      # the autopilot's step at 500 Hz
+COMMANDER_END_S = 24.0
+COMMANDER_STREAM = (6.0, 9.0)   # OFFBOARD targets at 20 Hz from 6 s to 9 s, the switch at 6.3 s
+
+
+def commander_flight() -> tuple[dict[str, np.ndarray], list[str]]:
+    """The commander (``autopilot.commander``, pure) through a scripted flight on the ground
+    scenario's parameters, closed over an ideal vehicle that is where the last setpoint put it
+    (position, velocity) and stops on the ground at z = 0. The thrust it reports is what holding
+    the setpoint's vertical acceleration takes, m (g − a_z); on the ground, pressed down, half
+    the hover thrust; zero while disarmed or idling. Script (simulation time):
+
+    0.5 s arm; 1 s NAV_TAKEOFF (MIS_TAKEOFF_ALT, 2.5 m; AUTO.LOITER when reached); 6-9 s a 20 Hz
+    target stream moving north at 0.5 m/s at the takeoff height, OFFBOARD from 6.3 s; the stream
+    stops: offboard loss after COM_OF_LOSS_T, AUTO.LOITER braking from the moving setpoint, then
+    after COM_FAIL_ACT_T the COM_OBL_RC_ACT action, AUTO.LAND; the landing is detected on the
+    ground and COM_DISARM_LAND later the vehicle disarms. Returns (per-step arrays, events as
+    "t|severity|text")."""
+    from autopilot import quaternion as quat
+    from autopilot.commander import Commander
+    from autopilot.control.types import PositionSetpoint, VehicleState
+    from autopilot.params import Parameters, build_table
+    from autopilot.px4_modes import FlightMode
+    from sitl_plant.scenario import load_scenario
+    c = load_scenario("ground").controller
+    hover_N = c.mass_kg * c.gravity_m_s2
+    cmd = Commander(Parameters(build_table(c, 1)), hover_N, FlightMode.POSCTL, armed=False)
+    position, velocity = (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
+    thrust = 0.0
+    rows: dict[str, list] = {k: [] for k in ("time_s", "position_m", "velocity_m_s",
+                                             "acceleration_m_s2", "yaw_rad", "state_m",
+                                             "mode", "armed", "landed", "landed_state")}
+    events: list[str] = []
+    steps = round(COMMANDER_END_S / COMMANDER_DT_S)
+    stream_from, stream_to = (round(t / COMMANDER_DT_S) for t in COMMANDER_STREAM)
+    for k in range(steps + 1):
+        t = k * COMMANDER_DT_S
+        if k == round(0.5 / COMMANDER_DT_S):
+            cmd.arm(link_ok=True)
+        if k == round(1.0 / COMMANDER_DT_S):
+            cmd.takeoff()
+        if stream_from <= k <= stream_to and k % 25 == 0:   # 20 Hz
+            ts = t - COMMANDER_STREAM[0]
+            cmd.on_target(PositionSetpoint((0.5 * ts, 0.0, -2.5), (0.5, 0.0, 0.0)), None, t)
+        if k == round(6.3 / COMMANDER_DT_S):
+            cmd.set_mode(FlightMode.OFFBOARD)
+        state = VehicleState(position, velocity, quat.IDENTITY, (0.0, 0.0, 0.0))
+        sp = cmd.update(t, state, thrust)
+        for severity, text in cmd.events:
+            events.append(f"{t:.3f}|{severity}|{text}")
+        cmd.events.clear()
+        rows["time_s"].append(t)
+        rows["state_m"].append(position)
+        rows["mode"].append(cmd.mode.custom_mode)
+        rows["armed"].append(cmd.armed)
+        rows["landed"].append(cmd.landed)
+        rows["landed_state"].append(cmd.landed_state)
+        if sp is None or cmd.idle(sp):
+            rows["position_m"].append(sp.position_m if sp else (math.nan,) * 3)
+            rows["velocity_m_s"].append(sp.velocity_m_s if sp else (math.nan,) * 3)
+            rows["acceleration_m_s2"].append(sp.acceleration_m_s2 if sp else (math.nan,) * 3)
+            rows["yaw_rad"].append(sp.yaw_rad if sp else math.nan)
+            velocity, thrust = (0.0, 0.0, 0.0), 0.0
+            continue
+        rows["position_m"].append(sp.position_m)
+        rows["velocity_m_s"].append(sp.velocity_m_s)
+        rows["acceleration_m_s2"].append(sp.acceleration_m_s2)
+        rows["yaw_rad"].append(sp.yaw_rad)
+        # the ideal vehicle: the setpoint's position, or, where the setpoint is a descent on
+        # the vehicle's own height (AUTO.LAND), that height moved by the setpoint's velocity
+        x, y, z = sp.position_m
+        if sp.position_m[2] == position[2]:
+            z = position[2] + sp.velocity_m_s[2] * COMMANDER_DT_S
+        if z >= 0.0:  # the ground
+            position, velocity, thrust = (x, y, 0.0), (0.0, 0.0, 0.0), 0.5 * hover_N
+        else:
+            position, velocity = (x, y, z), sp.velocity_m_s
+            thrust = c.mass_kg * (c.gravity_m_s2 - sp.acceleration_m_s2[2])
+    arrays = {}
+    for key, values in rows.items():
+        dtype = {"mode": np.int64, "armed": np.bool_, "landed": np.bool_,
+                 "landed_state": np.int64}.get(key, np.float64)
+        arrays[key] = np.asarray(values, dtype=dtype)[::COMMANDER_STRIDE]
+    return arrays, events
+
+
+def commander_arrays() -> dict[str, np.ndarray]:
+    arrays, events = commander_flight()
+    out = {f"commander/{k}": v for k, v in arrays.items()}
+    out["commander/events"] = np.asarray(events, dtype=np.str_)
+    return out
+
+
+FILES = ("seed", "demo", "codec", "commander")
+
+
+def main(argv: list[str] | None = None) -> None:
     import tempfile
-    arrays: dict[str, np.ndarray] = {}
-    for name in INPROCESS:
-        arrays.update(inprocess_arrays(name))
-    np.savez_compressed(HERE / "golden_seed.npz", **arrays)
-    with tempfile.TemporaryDirectory() as tmp:
-        np.savez_compressed(HERE / "golden_demo.npz", **demo_arrays(Path(tmp)))
-    frames = codec_frames()
-    np.savez_compressed(HERE / "golden_codec.npz",
-                        **{name: np.frombuffer(data, dtype=np.uint8) for name, data in frames})
-    for f in ("golden_seed.npz", "golden_demo.npz", "golden_codec.npz"):
+    names = (argv if argv is not None else sys.argv[1:]) or list(FILES)
+    unknown = sorted(set(names) - set(FILES))
+    if unknown:
+        raise SystemExit(f"make_golden.py: unknown file(s) {unknown}; expected some of {FILES}")
+    written = []
+    if "seed" in names:
+        arrays: dict[str, np.ndarray] = {}
+        for name in INPROCESS:
+            arrays.update(inprocess_arrays(name))
+        np.savez_compressed(HERE / "golden_seed.npz", **arrays)
+        written.append("golden_seed.npz")
+    if "demo" in names:
+        with tempfile.TemporaryDirectory() as tmp:
+            np.savez_compressed(HERE / "golden_demo.npz", **demo_arrays(Path(tmp)))
+        written.append("golden_demo.npz")
+    if "codec" in names:
+        frames = codec_frames()
+        np.savez_compressed(HERE / "golden_codec.npz",
+                            **{name: np.frombuffer(data, dtype=np.uint8) for name, data in frames})
+        written.append("golden_codec.npz")
+    if "commander" in names:
+        np.savez_compressed(HERE / "golden_commander.npz", **commander_arrays())
+        written.append("golden_commander.npz")
+    for f in written:
         print(f"{f}: {(HERE / f).stat().st_size / 1e6:.2f} MB")
 
 
