@@ -160,3 +160,76 @@ def test_attitude_converges_from_all_pairs_of_eight_without_unwinding():
             # The short way: never more than the initial angle plus a small overshoot,
             # never the 2π − θ of an unwinding controller.
             assert path <= 1.1 * initial + 0.05, (start, target, initial, path)
+
+
+# --- q_e < 0: the error quaternion's other sign ---------------------------------------------------
+# The seed's attitude gains, copied by hand: Lambda = 10 I, K_Omega = 15 I, rho2 = 15, k_q = 15;
+# eps2 = 1 rad/s is this project's choice (README).
+SEED_LAMBDA, SEED_K_OMEGA, SEED_RHO2, SEED_KQ, EPS2 = 10.0, 15.0, 15.0, 15.0, 1.0
+
+
+def test_a_negative_scalar_error_is_flown_the_short_way_analytically():
+    """Q_d⁻¹ ⊗ Q = (n sin 100°, cos 100°), a 200° turn about n whose scalar part is negative,
+    is the 160° turn about −n: the controller takes η_e = −n sin 80°, q_e = cos 80° > 0, and at
+    rest (Ω = Ω_d = Ω̇_d = 0) its torque is the closed form −(K_Ω + ρ2/(‖s2‖+ε2)) s2 − k_q η_e
+    with s2 = Λ η_e: it turns the vehicle back by 160°, not on by 200°."""
+    smc = seed_attitude_smc()
+    n = vec.scale(1.0 / math.sqrt(14.0), (1.0, -2.0, 3.0))
+    half = math.radians(100.0)
+    desired = quat.from_euler_zyx(0.3, -0.2, 1.1)
+    raw = (*vec.scale(math.sin(half), n), math.cos(half))
+    attitude = quat.multiply(desired, raw)
+    assert quat.multiply(quat.conjugate(desired), attitude)[3] < 0.0   # the q_e < 0 path
+    out = smc.update(attitude, vec.ZERO, desired, vec.ZERO, vec.ZERO)
+    eta = vec.scale(-math.sin(math.radians(80.0)), n)
+    assert out.error[3] == pytest.approx(math.cos(math.radians(80.0)), abs=1e-12)
+    assert np.allclose(out.error[:3], eta, atol=1e-12)
+    s2 = vec.scale(SEED_LAMBDA, eta)
+    gain = SEED_K_OMEGA + SEED_RHO2 / (vec.norm(s2) + EPS2)
+    expected = tuple(-gain * s - SEED_KQ * e for s, e in zip(s2, eta))
+    assert np.allclose(out.torque_Nm, expected, rtol=1e-12, atol=1e-12)
+    assert vec.dot(out.torque_Nm, n) > 0.0  # towards +n: back the short way (−200° = +160°)
+
+
+def _fly_seed(seconds: float, antipodal: bool):
+    """The seed in process for ``seconds`` (its runner's loop); with ``antipodal`` the plant
+    starts at −Q(0), the same attitude, while the cascade is started from +Q(0), so every
+    step's Q_d⁻¹ ⊗ Q has a negative scalar part. Returns (positions, attitudes, raw q_e)."""
+    from autopilot.control.cascade import Cascade
+    from sitl_plant.runner import make_plant
+    from sitl_plant.scenario import load_scenario
+    scenario = load_scenario("seed")
+    plant = make_plant(scenario)
+    cascade = Cascade(scenario.controller)
+    cascade.reset(plant.state.vehicle_state())
+    if antipodal:
+        st = plant.state
+        plant.reset(st.position_m, st.velocity_m_s, quat.negate(st.attitude), st.body_rate_rad_s)
+    trajectory = scenario.trajectory()
+    divider = cascade.position_divider
+    substeps = scenario.physics_steps_per_attitude_step
+    positions, attitudes, raw_q_e = [], [], []
+    setpoint = trajectory.setpoint(0.0)
+    for tick in range(round(seconds * scenario.controller.attitude_hz)):
+        state = plant.state.vehicle_state()
+        if tick % divider == 0:
+            setpoint = trajectory.setpoint(tick / scenario.controller.attitude_hz)
+        out = cascade.step(tick, state, setpoint)
+        raw_q_e.append(quat.multiply(quat.conjugate(out.desired_attitude), state.attitude)[3])
+        positions.append(plant.state.position_m)
+        attitudes.append(plant.state.attitude)
+        for _ in range(substeps):
+            plant.step(out.rotor_thrust_N)
+    return np.array(positions), np.array(attitudes), np.array(raw_q_e)
+
+
+def test_the_seed_flown_from_the_antipodal_quaternion_is_the_same_flight_bit_for_bit():
+    """Q and −Q are one attitude. Started from −Q(0) (the sign a sensor or a link may hand
+    over), the seed flies through the q_e < 0 path at every step, and the flight is the normal
+    one exactly: the same positions to the last bit, the attitude exactly negated. The
+    antipodal start the golden flights (all from +Q(0)) never fly."""
+    p, q, raw = _fly_seed(3.0, antipodal=False)
+    p_anti, q_anti, raw_anti = _fly_seed(3.0, antipodal=True)
+    assert np.all(raw > 0.0) and np.all(raw_anti < 0.0)
+    assert np.array_equal(p_anti.view(np.uint8), p.view(np.uint8))
+    assert np.array_equal(q_anti.view(np.uint8), (-q).view(np.uint8))
