@@ -20,6 +20,7 @@ from pymavlink.dialects.v20 import common as M
 
 from autopilot import px4_modes
 from autopilot.codec import Codec
+from autopilot.gcs_server import REJECT_TEXT_INTERVAL_S
 from autopilot.px4_modes import FlightMode
 from autopilot.udp import UdpEndpoint, wait_readable
 from sitl_plant.supervisor import Pair
@@ -624,9 +625,10 @@ def wait_text(g: Gcs, needle: str, timeout_s=WAIT_S):
     while (m := g._next(deadline)) is not None:
         if m.get_type() != "STATUSTEXT":
             continue
-        text = m.text if m.id == 0 else chunks.get(m.id, "") + m.text
-        if m.id:
+        text = m.text if m.id == 0 else chunks.pop(m.id, "") + m.text
+        if m.id and len(m.text) == 50:   # a full chunk: more of this text follows
             chunks[m.id] = text
+            continue
         if needle in text:
             return m.severity, text
     raise AssertionError(f"no STATUSTEXT with {needle!r} within {timeout_s:g} s")
@@ -757,6 +759,127 @@ def test_global_frame_targets_are_refused_and_body_ned_ones_accepted(gcs):
     finally:
         g.set_mode(FlightMode.POSCTL)
         assert g.ack(M.MAV_CMD_DO_SET_MODE).result == M.MAV_RESULT_ACCEPTED
+
+
+# --- bad input over real sockets (docs/RELIABILITY.md's rows; the in-process cases in
+# test_bad_input.py go through each variant, these show it at the running autopilot) -------------
+
+POS_YAW_MASK = 0b0000_1001_1111_1000  # position + yaw used; velocity, accel, yaw rate ignored
+
+
+def raw_target(g: Gcs, x, y, z, vx=NAN, vy=NAN, vz=NAN, yaw=0.0, mask=POS_YAW_MASK) -> None:
+    g.send(g.mav.set_position_target_local_ned_encode(
+        0, VEHICLE_SYS, 1, M.MAV_FRAME_LOCAL_NED, mask, x, y, z, vx, vy, vz, NAN, NAN, NAN,
+        yaw, NAN))
+
+
+def offboard_switch(g: Gcs) -> int:
+    """DO_SET_MODE OFFBOARD's result: ACCEPTED only with a live target stream (a target accepted
+    within the last 0.5 s), so it shows whether the targets just sent counted."""
+    g.set_mode(FlightMode.OFFBOARD)
+    return g.ack(M.MAV_CMD_DO_SET_MODE).result
+
+
+def back_to_posctl(g: Gcs) -> None:
+    g.set_mode(FlightMode.POSCTL)
+    assert g.ack(M.MAV_CMD_DO_SET_MODE).result == M.MAV_RESULT_ACCEPTED
+
+
+def test_nan_in_a_used_target_field_is_refused_and_in_an_ignored_one_accepted_over_udp(gcs):
+    """NaN z with the position used: refused with its STATUSTEXT and not even a stream (the
+    OFFBOARD switch is DENIED). NaN in every field the type_mask ignores (PX4's "not set"):
+    accepted (the switch is ACCEPTED)."""
+    g = gcs
+    raw_target(g, 0.0, 0.0, NAN)
+    assert "not finite" in wait_text(g, "Position target refused")[1]
+    assert offboard_switch(g) == M.MAV_RESULT_DENIED
+    try:
+        raw_target(g, 0.0, 0.0, -1.0)                     # velocity, accel, yaw rate NaN
+        raw_target(g, NAN, NAN, NAN, vx=0.5, vy=0.0, vz=0.0, yaw=NAN,
+                   mask=0b0000_1101_1100_0111)            # velocity used, the rest NaN
+        assert offboard_switch(g) == M.MAV_RESULT_ACCEPTED
+        said = [m.text for m in g.collect(QUIET_S, lambda m: m.get_type() == "STATUSTEXT")]
+        assert not [t for t in said if "refused" in t], said
+    finally:
+        back_to_posctl(g)
+
+
+def test_non_finite_command_params_are_denied_and_nan_in_unused_ones_accepted_over_udp(gcs):
+    g = gcs
+    g.command_long(M.MAV_CMD_COMPONENT_ARM_DISARM, NAN)
+    assert g.ack(M.MAV_CMD_COMPONENT_ARM_DISARM).result == M.MAV_RESULT_DENIED
+    assert "param1 is nan" in wait_text(g, "COMPONENT_ARM_DISARM refused")[1]
+    g.command_int(M.MAV_CMD_NAV_TAKEOFF, NAN, NAN, NAN, NAN, z=math.inf,
+                  frame=M.MAV_FRAME_GLOBAL_RELATIVE_ALT)
+    assert g.ack(M.MAV_CMD_NAV_TAKEOFF).result == M.MAV_RESULT_DENIED
+    # MAVSDK sends NaN for the parameters a command does not use
+    g.command_long(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
+                   NAN, NAN, NAN, NAN, NAN, NAN)
+    assert g.ack(M.MAV_CMD_REQUEST_MESSAGE).result == M.MAV_RESULT_ACCEPTED
+    g.command_long(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                   px4_modes.MAIN_POSCTL, NAN, NAN, NAN, NAN, NAN)
+    assert g.ack(M.MAV_CMD_DO_SET_MODE).result == M.MAV_RESULT_ACCEPTED
+    hb = g.heartbeat_msg()
+    assert not armed(hb) and mode_of(hb) is FlightMode.POSCTL
+
+
+@pytest.mark.parametrize("name, value, default", [("MIS_TAKEOFF_ALT", NAN, 2.5),
+                                                  ("MPC_LAND_SPEED", -math.inf, 0.7)])
+def test_param_set_to_a_non_finite_value_is_refused_with_the_value_echoed_over_udp(
+        gcs, name, value, default):
+    g = gcs
+    g.param_set(name, value)
+    assert param_value(g, name).param_value == pytest.approx(default, rel=1e-7)  # float32
+    assert "finite" in wait_text(g, name)[1]
+    g.send(g.mav.param_request_read_encode(VEHICLE_SYS, 1, name.encode(), -1))
+    assert param_value(g, name).param_value == pytest.approx(default, rel=1e-7)
+
+
+def test_the_geofence_refuses_targets_and_a_takeoff_beyond_it_over_udp(gcs):
+    """GF_MAX_HOR_DIST 10 m and GF_MAX_VER_DIST 5 m set over the link: a target 11.3 m from
+    home is refused (and is no stream: the OFFBOARD switch is DENIED), one on the fence
+    counts; a NAV_TAKEOFF to 6 m is DENIED by the fence."""
+    g = gcs
+    try:
+        for name, value in (("GF_MAX_HOR_DIST", 10.0), ("GF_MAX_VER_DIST", 5.0)):
+            g.param_set(name, value)
+            assert param_value(g, name).param_value == value
+        raw_target(g, 8.0, 8.0, -1.0)
+        assert "GF_MAX_HOR_DIST" in wait_text(g, "Position target refused")[1]
+        assert offboard_switch(g) == M.MAV_RESULT_DENIED
+        # a NAV_TAKEOFF refused a moment ago (an earlier test) holds back this one's text for
+        # REJECT_TEXT_INTERVAL_S of wall time: let that pass
+        g.collect(REJECT_TEXT_INTERVAL_S + 0.1)
+        g.command_int(M.MAV_CMD_NAV_TAKEOFF, NAN, NAN, NAN, NAN, z=6.0,
+                      frame=M.MAV_FRAME_GLOBAL_RELATIVE_ALT)
+        assert g.ack(M.MAV_CMD_NAV_TAKEOFF).result == M.MAV_RESULT_DENIED
+        assert "GF_MAX_VER_DIST" in wait_text(g, "GF_MAX_VER_DIST")[1]
+        raw_target(g, 6.0, 8.0, -5.0)                     # on the fence: accepted
+        assert offboard_switch(g) == M.MAV_RESULT_ACCEPTED
+    finally:
+        back_to_posctl(g)
+        for name in ("GF_MAX_HOR_DIST", "GF_MAX_VER_DIST"):
+            g.param_set(name, 0.0)
+            assert param_value(g, name).param_value == 0.0
+
+
+def test_unknown_and_unhandled_messages_get_no_answer_and_unknown_commands_one_over_udp(gcs):
+    """A frame with an id no dialect knows and an unhandled MANUAL_CONTROL: no answer at all,
+    and the vehicle answers what comes next; an unknown command: UNSUPPORTED with its
+    STATUSTEXT."""
+    g = gcs
+    g.collect(QUIET_S)                                   # whatever earlier tests left in flight
+    frame = bytearray(g.mav.system_time_encode(1, 2).pack(g.mav))
+    frame[7:10] = (40000).to_bytes(3, "little")
+    g.ep.send(bytes(frame), g.address)
+    g.send(g.mav.manual_control_encode(VEHICLE_SYS, 0, 0, 500, 0, 0))
+    answers = g.collect(QUIET_S, lambda m: m.get_type() in ("COMMAND_ACK", "STATUSTEXT"))
+    assert answers == [], answers
+    g.command_long(31999)
+    assert g.ack(31999).result == M.MAV_RESULT_UNSUPPORTED
+    assert wait_text(g, "31999")
+    g.command_long(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+    assert g.ack(M.MAV_CMD_REQUEST_MESSAGE).result == M.MAV_RESULT_ACCEPTED
 
 
 # --- a whole flight over the link -------------------------------------------------------------
