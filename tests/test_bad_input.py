@@ -753,7 +753,7 @@ def sim_speed(samples) -> float:
     return (ms1 - ms0) / 1e3 / (w1 - w0)
 
 
-def test_a_flood_of_datagrams_leaves_tracking_and_the_loop_rate_intact(fresh_hover):
+def test_a_flood_of_datagrams_leaves_tracking_intact_and_the_loop_running(fresh_hover):
     import json
     import subprocess
     import sys
