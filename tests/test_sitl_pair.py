@@ -205,6 +205,22 @@ def listen_telemetry(endpoint, codec, seconds, until_any=False):
     return ids
 
 
+def listen_all(endpoints, codec, seconds):
+    """System ids heard (in LOCAL_POSITION_NED) on each of ``endpoints`` over the same
+    ``seconds``."""
+    ids = [set() for _ in endpoints]
+    deadline = time.monotonic() + seconds
+    while (left := deadline - time.monotonic()) > 0:
+        ready = wait_readable(endpoints, min(left, 0.1))
+        for endpoint, heard in zip(endpoints, ids):
+            if endpoint not in ready:
+                continue
+            while (got := endpoint.recv()) is not None:
+                heard.update(msg.get_srcSystem() for msg in codec.parse(got[0])
+                             if msg.get_msgId() == mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED)
+    return ids
+
+
 INSTANCE_PORT_BASES = (4560, 18570, 14580, 14550, 14540)  # plant, gcs, api; the two remotes
 INSTANCE_ATTEMPTS = 5
 
@@ -257,8 +273,8 @@ def test_two_instances_side_by_side_without_crosstalk(tmp_path):
                 assert pair.sim_address[1] == 4560 + instance
                 assert pair.gcs_address[1] == 18570 + instance
                 assert pair.api_address[1] == 14580 + instance
-            for listener, instance in zip(listeners, (base, base, base + 1, base + 1)):
-                assert listen_telemetry(listener, Codec(255, 190), 1.5) == {instance + 1}
+            heard = listen_all(listeners, Codec(255, 190), 1.5)
+            assert heard == [{base + 1}, {base + 1}, {base + 2}, {base + 2}]
             return
         finally:
             for pair in pairs:
