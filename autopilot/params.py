@@ -66,6 +66,7 @@ from pathlib import Path
 from pymavlink.dialects.v20.common import MAV_PARAM_TYPE_INT32, MAV_PARAM_TYPE_REAL32
 
 from autopilot.control.cascade import ControllerConfig
+from autopilot.control.envelope import EnvelopeLimits
 from autopilot.control.types import AttitudeLaw
 
 PARAM_NAME_MAX_CHARS = 16
@@ -172,6 +173,9 @@ def build_table(controller: ControllerConfig, system_id: int) -> tuple[ParamSpec
     """
     c = controller
     lam, kom = c.lambda_1_s, c.k_omega_Nms
+    e = c.envelope if c.envelope is not None else EnvelopeLimits()
+    hover = (c.mass_kg * c.gravity_m_s2 / (4.0 * c.rotor_thrust_max_N)
+             if c.rotor_thrust_max_N > 0.0 else 0.5)
     law_code = {law: code for code, law in ATTITUDE_LAW_CODES.items()}[AttitudeLaw(c.attitude_law)]
     return (
         # --- Position SMC (outer loop, position_hz): s = ė + k1 e, F = m(... − k2 s − ρ1 sat(s/ε1))
@@ -208,6 +212,44 @@ def build_table(controller: ControllerConfig, system_id: int) -> tuple[ParamSpec
         _int("SMC_RATE_FF", int(bool(c.rate_feedforward)), 0, 1,
              "Feed the desired body rate and its derivative (from differencing Q_d) forward",
              choices={0: "off", 1: "on"}),
+        # --- Flight envelope and allocation (PX4's names, meanings, defaults and ranges, from
+        # PX4's mc_pos_control and control_allocator parameter files; the defaults are the
+        # scenario's [envelope], PX4's where it says nothing). No effect in the seed's
+        # idealized world (a scenario with controller.envelope = false).
+        _float("MPC_XY_VEL_MAX", e.xy_vel_max_m_s, 0.5, 20.0, "m/s",
+               "Maximum horizontal velocity: the reference governor's limit"),
+        _float("MPC_Z_VEL_MAX_UP", e.z_vel_max_up_m_s, 0.5, 8.0, "m/s",
+               "Maximum ascent velocity"),
+        _float("MPC_Z_VEL_MAX_DN", e.z_vel_max_dn_m_s, 0.5, 4.0, "m/s",
+               "Maximum descent velocity"),
+        _float("MPC_ACC_HOR_MAX", e.acc_hor_max_m_s2, 2.0, 15.0, "m/s^2",
+               "Maximum horizontal acceleration of the reference"),
+        _float("MPC_ACC_UP_MAX", e.acc_up_max_m_s2, 2.0, 15.0, "m/s^2",
+               "Maximum upwards acceleration of the reference"),
+        _float("MPC_ACC_DOWN_MAX", e.acc_down_max_m_s2, 2.0, 15.0, "m/s^2",
+               "Maximum downwards acceleration of the reference"),
+        _float("MPC_JERK_MAX", e.jerk_max_m_s3, 0.5, 500.0, "m/s^3",
+               "Maximum jerk of the reference"),
+        _float("MPC_XY_ERR_MAX", e.xy_err_max_m, 0.0, 10.0, "m",
+               "Horizontal lead of the reference over the vehicle at which it waits; 0 disables"),
+        _float("MPC_Z_ERR_MAX", e.z_err_max_m, 0.0, 10.0, "m",
+               "Vertical lead of the reference over the vehicle at which it waits; 0 disables"),
+        _float("MPC_YAWRAUTO_MAX", e.yaw_rate_max_deg_s, 5.0, 360.0, "deg/s",
+               "Maximum yaw rate of the reference heading"),
+        _float("MPC_YAWRAUTO_ACC", e.yaw_acc_max_deg_s2, 5.0, 360.0, "deg/s^2",
+               "Maximum yaw acceleration of the reference heading"),
+        _float("MPC_TILTMAX_AIR", e.tilt_max_deg, 20.0, 89.0, "deg",
+               "Maximum tilt of the thrust vector in the air"),
+        _float("MPC_THR_MIN", e.thrust_min, 0.05, 0.5, "norm",
+               "Minimum collective thrust, a fraction of the rotors' total"),
+        _float("MPC_THR_MAX", e.thrust_max, 0.0, 1.0, "norm",
+               "Maximum collective thrust, a fraction of the rotors' total"),
+        ParamSpec("MPC_THR_HOVER", "float", hover, min(0.1, hover), max(0.8, hover), "norm",
+                  "Hover thrust of the controller's model (m g over the rotors' total); "
+                  "read-only: it follows the vehicle model", read_only=True),
+        _int("MC_AIRMODE", int(bool(c.airmode)), 0, 1,
+             "Airmode: raise the collective thrust to keep roll/pitch authority",
+             choices={0: "Disabled", 1: "Roll/Pitch"}),
         # --- Takeoff, landing, commander (PX4 names and defaults)
         _float("MIS_TAKEOFF_ALT", 2.5, 0.0, 100.0, "m",
                "Takeoff altitude above the takeoff point"),
@@ -439,10 +481,29 @@ class Parameters:
     # --- the controller's view
 
     def controller_config(self, base: ControllerConfig) -> ControllerConfig:
-        """``base`` with the SMC_* values; everything else (model, rates) from ``base``."""
+        """``base`` with the SMC_*, MPC_* and MC_AIRMODE values; everything else (model, rates,
+        whether there is an envelope at all) from ``base``."""
         v = self._values
+        envelope = base.envelope
+        if envelope is not None:
+            envelope = EnvelopeLimits(
+                xy_vel_max_m_s=float(v["MPC_XY_VEL_MAX"]),
+                z_vel_max_up_m_s=float(v["MPC_Z_VEL_MAX_UP"]),
+                z_vel_max_dn_m_s=float(v["MPC_Z_VEL_MAX_DN"]),
+                acc_hor_max_m_s2=float(v["MPC_ACC_HOR_MAX"]),
+                acc_up_max_m_s2=float(v["MPC_ACC_UP_MAX"]),
+                acc_down_max_m_s2=float(v["MPC_ACC_DOWN_MAX"]),
+                jerk_max_m_s3=float(v["MPC_JERK_MAX"]),
+                tilt_max_deg=float(v["MPC_TILTMAX_AIR"]),
+                thrust_min=float(v["MPC_THR_MIN"]),
+                # a maximum set below the minimum flies the minimum plus 1 % of the rotors'
+                thrust_max=max(float(v["MPC_THR_MAX"]), float(v["MPC_THR_MIN"]) + 0.01),
+                xy_err_max_m=float(v["MPC_XY_ERR_MAX"]),
+                z_err_max_m=float(v["MPC_Z_ERR_MAX"]),
+                yaw_rate_max_deg_s=float(v["MPC_YAWRAUTO_MAX"]),
+                yaw_acc_max_deg_s2=float(v["MPC_YAWRAUTO_ACC"]))
         return dataclasses.replace(
-            base,
+            base, envelope=envelope, airmode=bool(v["MC_AIRMODE"]),
             k1=float(v["SMC_K1"]), k2=float(v["SMC_K2"]),
             rho1=float(v["SMC_RHO1"]), eps1=float(v["SMC_EPS1"]),
             lambda_1_s=(float(v["SMC_LAM_X"]), float(v["SMC_LAM_Y"]), float(v["SMC_LAM_Z"])),

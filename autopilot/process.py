@@ -253,7 +253,9 @@ class AutopilotProcess:
             r = out.rotor_thrust_N
             controls = (r[0] * scale, r[1] * scale, r[2] * scale, r[3] * scale)
             self.last_thrust_N = out.thrust_N
-            telemetry_setpoint = setpoint
+            # on a real vehicle, the setpoint flown is the reference governor's
+            telemetry_setpoint = (setpoint if self.cascade.governor is None
+                                  else out.setpoint or setpoint)
             if self.samples is not None:
                 err = out.attitude.error
                 self.samples.append((stamp, *err, out.thrust_N, *out.torque_Nm,

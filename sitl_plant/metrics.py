@@ -17,6 +17,9 @@ METRIC_KEYS = (
     "tau_step_rms_after_3s_Nm", "u1_step_rms_after_3s_N", "sim_time_s", "wall_time_s",
     "transport", "scenario",
 )
+ROTOR_METRIC_KEYS = ("rotor_cmd_min_N", "rotor_cmd_max_N", "tilt_max_deg")
+"""Added when the samples carry the rotor commands (the in-process runner): the commands sent
+to the rotors over the whole run, and the largest tilt of the body z axis from the vertical."""
 
 
 def below_from(time_s: np.ndarray, signal: np.ndarray, level: float) -> float | None:
@@ -50,6 +53,13 @@ def compute_metrics(samples: dict[str, np.ndarray], *, wall_time_s: float, trans
     def frms(x):
         return float(np.sqrt(np.mean(np.square(x)))) if x.size else None
 
+    extra = {}
+    if "rotor_N" in samples:
+        x, y = samples["attitude"][:, 0], samples["attitude"][:, 1]
+        cos_tilt = np.clip(1.0 - 2.0 * (x * x + y * y), -1.0, 1.0)
+        extra = {"rotor_cmd_min_N": float(np.min(samples["rotor_N"])),
+                 "rotor_cmd_max_N": float(np.max(samples["rotor_N"])),
+                 "tilt_max_deg": float(np.degrees(np.max(np.arccos(cos_tilt))))}
     return {
         "max_pos_err_after_3s_m": fmax(pos_err[after3]),
         "rms_pos_err_after_5s_m": frms(pos_err[after5]),
@@ -65,6 +75,7 @@ def compute_metrics(samples: dict[str, np.ndarray], *, wall_time_s: float, trans
         "wall_time_s": float(wall_time_s),
         "transport": transport,
         "scenario": scenario,
+        **extra,
     }
 
 
@@ -113,7 +124,8 @@ def claims_table(metrics: dict) -> str:
     for c in SEED_CLAIMS:
         lines.append(f"| `{c.key}` | {format_value(metrics.get(c.key))} | {c.seed_says} | "
                      f"{c.op} {c.limit:g} | {'pass' if c.passed(metrics) else 'FAIL'} |")
-    others = [k for k in METRIC_KEYS if k not in {c.key for c in SEED_CLAIMS}]
+    others = [k for k in (*METRIC_KEYS, *ROTOR_METRIC_KEYS)
+              if k not in {c.key for c in SEED_CLAIMS} and k in metrics]
     lines.append("")
     lines.append("| other figure | value |")
     lines.append("|---|---|")

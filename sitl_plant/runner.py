@@ -20,13 +20,14 @@ from sitl_plant.dynamics import Plant, PlantState
 from sitl_plant.scenario import Scenario
 
 SAMPLE_FIELDS = ("time_s", "position_m", "target_m", "eta_e", "q_e", "thrust_N", "torque_Nm",
-                 "attitude", "on_ground")
+                 "attitude", "on_ground", "rotor_N")
 
 
 class SampleLog:
     """Samples of a run, one per attitude step, appended as plain floats and turned into
     arrays at the end. Arrays: time_s (N,), position_m (N,3) NED, target_m (N,3) p_d(t) NED,
-    eta_e (N,3), q_e (N,), thrust_N (N,) u1, torque_Nm (N,3) τ, attitude (N,4), on_ground (N,)."""
+    eta_e (N,3), q_e (N,), thrust_N (N,) u1, torque_Nm (N,3) τ, attitude (N,4), on_ground (N,),
+    rotor_N (N,4) the rotor commands sent (PX4's order)."""
 
     def __init__(self) -> None:
         self._rows: dict[str, list] = {k: [] for k in SAMPLE_FIELDS}
@@ -43,6 +44,7 @@ class SampleLog:
         r["torque_Nm"].append(out.torque_Nm)
         r["attitude"].append(plant.attitude)
         r["on_ground"].append(plant.on_ground)
+        r["rotor_N"].append(out.rotor_thrust_N)
 
     def arrays(self) -> dict[str, np.ndarray]:
         return {k: np.asarray(v, dtype=float) for k, v in self._rows.items()}

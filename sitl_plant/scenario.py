@@ -10,8 +10,13 @@ key; tables merge key by key. The tables:
   ``physics_hz``, ``ground_z_m`` (NED z of the ground plane; the seed's is out of reach)
 - ``[controller]``: the gains (k1, k2, rho1, eps1, lambda_1_s, k_omega_Nms, rho2_Nm,
   eps2_rad_s, k_q_Nm), ``attitude_law`` (consistent | printed), ``rate_feedforward``,
-  ``position_hz``, ``attitude_hz``; ``[controller.model]`` may override the mass and inertia the
-  controller assumes (a model mismatch), which default to the vehicle's
+  ``position_hz``, ``attitude_hz``, ``envelope`` (true, the default: PX4's flight envelope and
+  the rotor-range allocation, ``autopilot.control.envelope``; false: the seed's idealized
+  world), ``motor_lead_s`` (motor-lag compensation, default the vehicle's motor time
+  constant); ``[controller.model]`` may override the mass and inertia the controller assumes
+  (a model mismatch), which default to the vehicle's
+- ``[envelope]``: the envelope's limits, ``EnvelopeLimits``' field names (PX4's defaults
+  where absent; the autopilot's MPC_* parameters start from these)
 - ``[trajectory]``: see ``autopilot.trajectory.from_config``
 - ``[disturbance]``: see ``sitl_plant.disturbances.from_config``
 - ``[initial]``: ``position_m``, ``velocity_m_s``, ``attitude_rpy_deg`` (roll, pitch, yaw),
@@ -24,6 +29,7 @@ attitude_hz and of position_hz, and attitude_hz of position_hz.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 import tomllib
 from dataclasses import dataclass, field
@@ -32,6 +38,7 @@ from pathlib import Path
 from autopilot import quaternion as quat
 from autopilot import trajectory as trajectories
 from autopilot.control.cascade import ControllerConfig, check_rate_ratio
+from autopilot.control.envelope import EnvelopeLimits
 from autopilot.control.types import AttitudeLaw
 from autopilot.px4_modes import parse_mode_name
 from autopilot.quaternion import Quat
@@ -160,6 +167,15 @@ def scenario_from_data(name: str, path: Path, data: dict) -> Scenario:
     except ValueError:
         raise ValueError(f"scenario {name}: attitude_law must be one of "
                          f"{[m.value for m in AttitudeLaw]}") from None
+    envelope = None
+    if bool(ctrl.get("envelope", True)):
+        limits = data.get("envelope", {})
+        known = {f.name for f in dataclasses.fields(EnvelopeLimits)}
+        unknown = sorted(set(limits) - known)
+        if unknown:
+            raise ValueError(f"scenario {name}: [envelope] has unknown keys {unknown} "
+                             f"(expected some of {sorted(known)})")
+        envelope = EnvelopeLimits(**{k: float(v) for k, v in limits.items()})
     controller = ControllerConfig(
         mass_kg=float(model.get("mass_kg", vehicle.mass_kg)),
         gravity_m_s2=float(model.get("gravity_m_s2", vehicle.gravity_m_s2)),
@@ -179,6 +195,9 @@ def scenario_from_data(name: str, path: Path, data: dict) -> Scenario:
         rate_feedforward=bool(ctrl.get("rate_feedforward", True)),
         position_hz=position_hz,
         attitude_hz=attitude_hz,
+        envelope=envelope,
+        rotor_thrust_max_N=vehicle.thrust_max_N,
+        motor_lead_s=float(ctrl.get("motor_lead_s", vehicle.motor_time_constant_s)),
     )
     rpy = as_vec3(initial.get("attitude_rpy_deg", (0.0, 0.0, 0.0)), "attitude_rpy_deg")
     init = InitialState(

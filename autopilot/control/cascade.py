@@ -1,5 +1,12 @@
 """The whole cascade at its fixed rates: position SMC -> thrust/attitude -> attitude SMC -> mixer.
 
+On a real vehicle (``ControllerConfig.envelope`` set) the cascade is wrapped in PX4's envelope
+(``autopilot.control.envelope``): the reference governor turns the setpoint into a feasible
+one before the position SMC, the force demand is limited in tilt and thrust after it, and the
+rotor commands come from ``Allocator`` (inside [0, rotor_thrust_max_N], roll and pitch first,
+yaw given up first, the motor lag led by ``motor_lead_s``). With ``envelope = None`` (the seed's
+idealized world) none of this runs and the stages are exactly the seed's.
+
 ``Cascade`` is pure: it is stepped once per attitude period with the measured state and the
 current position setpoint, and returns the four rotor commands. It has no clock of its own:
 the tick count it is given (attitude periods since start) is its time, so the multi-rate timing
@@ -14,9 +21,10 @@ from dataclasses import dataclass, field
 from autopilot.control.attitude_reference import (DesiredRateEstimator, ThrustAttitudeExtraction,
                                                   propagate)
 from autopilot.control.attitude_smc import AttitudeSMC, AttitudeSMCOutput
+from autopilot.control.envelope import EnvelopeLimits, ReferenceGovernor, limit_force
 from autopilot.control.position_smc import PositionSMC, PositionSMCOutput
 from autopilot.control.types import AttitudeLaw, AttitudeReference, PositionSetpoint, VehicleState
-from autopilot.mixer import Mixer
+from autopilot.mixer import ROTOR_COUNT, Allocator, Mixer
 from autopilot.vec import Vec3
 
 
@@ -46,6 +54,21 @@ class ControllerConfig:
     rate_feedforward: bool = True
     position_hz: int = 100
     attitude_hz: int = 500
+    envelope: EnvelopeLimits | None = None
+    """PX4's flight envelope and the rotor-range allocation; None: the seed's idealized world
+    (any setpoint flown as given, the wrench mixed unbounded)."""
+    rotor_thrust_max_N: float = 0.0
+    """Each rotor's full thrust (the vehicle model's); used with ``envelope``."""
+    motor_lead_s: float = 0.0
+    """Motor-lag compensation: the wrench demand is led by this time constant (the model's
+    motor time constant); used with ``envelope``."""
+    airmode: bool = False
+    """PX4's MC_AIRMODE 1 (roll/pitch): the allocation may raise the collective thrust to keep
+    roll and pitch authority; False (PX4's default) only lowers it. Used with ``envelope``."""
+
+    def __post_init__(self) -> None:
+        if self.envelope is not None and not self.rotor_thrust_max_N > 0.0:
+            raise ValueError("an envelope needs rotor_thrust_max_N > 0 (the vehicle's rotors)")
 
 
 def check_rate_ratio(fast_name: str, fast_hz: int, slow_name: str, slow_hz: int) -> int:
@@ -77,6 +100,10 @@ class CascadeOutput:
     position: PositionSMCOutput
     attitude: AttitudeSMCOutput
     position_updated: bool = field(default=False)
+    setpoint: PositionSetpoint | None = None
+    """The setpoint the position stage flew (the governor's output on a real vehicle)."""
+    saturated: bool = False
+    """The allocation gave something up this step (a rotor command at a limit)."""
 
 
 class Cascade:
@@ -95,18 +122,33 @@ class Cascade:
                                     config.rho2_Nm, config.eps2_rad_s, config.k_q_Nm,
                                     config.attitude_law)
         self.mixer = Mixer(config.arm_length_m, config.yaw_moment_coeff_m)
+        self.governor: ReferenceGovernor | None = None
+        self.allocator: Allocator | None = None
+        if config.envelope is not None:
+            self.governor = ReferenceGovernor(config.envelope, 1.0 / config.position_hz)
+            self.allocator = Allocator(config.arm_length_m, config.yaw_moment_coeff_m,
+                                       config.rotor_thrust_max_N, self.attitude_period_s,
+                                       config.motor_lead_s, config.airmode)
         self._reference: AttitudeReference | None = None
         self._position_out: PositionSMCOutput | None = None
+        self._setpoint: PositionSetpoint | None = None
 
     def configure(self, config: ControllerConfig) -> None:
         """Take new gains (a PARAM_SET) from the next step on, keeping the references and the
-        differencing state: the flight goes on without a reset. Rates and the vehicle model
-        cannot change in flight (ValueError)."""
+        differencing state: the flight goes on without a reset. New envelope limits act on the
+        governor's next step. Rates, the vehicle model and whether there is an envelope cannot
+        change in flight (ValueError)."""
         fixed = ("position_hz", "attitude_hz", "mass_kg", "gravity_m_s2", "inertia_kg_m2",
-                 "arm_length_m", "yaw_moment_coeff_m")
+                 "arm_length_m", "yaw_moment_coeff_m", "rotor_thrust_max_N", "motor_lead_s")
         changed = [name for name in fixed if getattr(config, name) != getattr(self.config, name)]
+        if (config.envelope is None) != (self.config.envelope is None):
+            changed.append("envelope")
         if changed:
             raise ValueError(f"cannot change {', '.join(changed)} in flight")
+        if self.governor is not None:
+            self.governor.limits = config.envelope  # type: ignore[assignment]
+        if self.allocator is not None:
+            self.allocator.airmode = config.airmode
         position = PositionSMC(config.mass_kg, config.gravity_m_s2, config.k1, config.k2,
                                config.rho1, config.eps1)
         attitude = AttitudeSMC(config.inertia_kg_m2, config.lambda_1_s, config.k_omega_Nms,
@@ -119,6 +161,10 @@ class Cascade:
         """Forget the past (references, differencing): start as if switched on in ``state``."""
         self.extraction.reset(state.attitude)
         self.rates.reset()
+        if self.governor is not None:
+            self.governor.reset(state)
+        if self.allocator is not None:
+            self.allocator.reset()
         self._reference = None
         self._position_out = None
 
@@ -127,16 +173,32 @@ class Cascade:
         time_s = tick * self.attitude_period_s
         updated = False
         if self._reference is None or tick % self.position_divider == 0:
-            self._position_out = self.position.update(state, setpoint)
-            thrust, q_d = self.extraction.update(self._position_out.force_N, setpoint.yaw_rad)
+            envelope = self.config.envelope
+            if envelope is None:
+                self._position_out = self.position.update(state, setpoint)
+                force = self._position_out.force_N
+            else:
+                setpoint = self.governor.update(state, setpoint)  # type: ignore[union-attr]
+                self._position_out = self.position.update(state, setpoint)
+                force = limit_force(self._position_out.force_N, envelope,
+                                    ROTOR_COUNT * self.config.rotor_thrust_max_N)
+            self._setpoint = setpoint
+            thrust, q_d = self.extraction.update(force, setpoint.yaw_rad)
             self._reference = self.rates.update(time_s, q_d, thrust)
             updated = True
         reference = self._reference
         q_d = propagate(reference, time_s)
         att = self.attitude.update(state.attitude, state.body_rate_rad_s, q_d,
                                    reference.body_rate_rad_s, reference.body_accel_rad_s2)
-        rotors = self.mixer.mix(reference.thrust_N, att.torque_Nm)
+        allocator = self.allocator
+        if allocator is None:
+            rotors = self.mixer.mix(reference.thrust_N, att.torque_Nm)
+            saturated = False
+        else:
+            rotors = allocator.allocate(reference.thrust_N, att.torque_Nm)
+            saturated = allocator.saturated
         return CascadeOutput(rotor_thrust_N=rotors, thrust_N=reference.thrust_N,
                              torque_Nm=att.torque_Nm, reference=reference, desired_attitude=q_d,
                              position=self._position_out, attitude=att,  # type: ignore[arg-type]
-                             position_updated=updated)
+                             position_updated=updated, setpoint=self._setpoint,
+                             saturated=saturated)

@@ -27,6 +27,9 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 INPROCESS = ("seed", "quad_x", "seed_printed_law", "ground")
+GOLDEN_FIELDS = ("time_s", "position_m", "target_m", "eta_e", "q_e", "thrust_N", "torque_Nm",
+                 "attitude", "on_ground")
+"""The SampleLog fields the golden files hold (later fields, such as rotor_N, are not in them)."""
 STRIDE = {"seed": 1, "quad_x": 5, "seed_printed_law": 5, "ground": 5}
 DEMO_STRIDE = 5
 
@@ -35,7 +38,7 @@ def inprocess_arrays(name: str) -> dict[str, np.ndarray]:
     from sitl_plant.runner import run_inprocess
     from sitl_plant.scenario import load_scenario
     samples = run_inprocess(load_scenario(name)).samples
-    return {f"{name}/{k}": v[::STRIDE[name]] for k, v in samples.items()}
+    return {f"{name}/{k}": v[::STRIDE[name]] for k, v in samples.items() if k in GOLDEN_FIELDS}
 
 
 def demo_arrays(workdir: Path) -> dict[str, np.ndarray]:
