@@ -62,7 +62,7 @@ def test_a_position_step_is_flown_inside_px4s_envelope(goal, seconds):
 
 def test_quad_x_meets_the_seeds_claims_on_rotors():
     """The seed's claims, flown on four rotors in the envelope (issue 11, item 4). Measured:
-    0.619 mm after 3 s, 1 mm from 2.81 s, eta_e below 1e-2 from 0.90 s, tau step RMS 0.0081."""
+    0.619 mm after 3 s, 1 mm from 2.81 s, eta_e below 1e-2 from 0.90 s, tau step RMS 0.0053."""
     result = run_inprocess(load_scenario("quad_x"))
     m = compute_metrics(result.samples, wall_time_s=result.wall_time_s, transport="inprocess",
                         scenario="quad_x")
