@@ -67,7 +67,23 @@ _ATTITUDE_QUATERNION = mavlink2.MAVLink_attitude_quaternion_message
 _POSITION_TARGET_LOCAL_NED = mavlink2.MAVLink_position_target_local_ned_message
 _DEBUG_VECT = mavlink2.MAVLink_debug_vect_message
 _NAMED_VALUE_FLOAT = mavlink2.MAVLink_named_value_float_message
+_SERVO_OUTPUT_RAW = mavlink2.MAVLink_servo_output_raw_message
+_ACTUATOR_OUTPUT_STATUS = mavlink2.MAVLink_actuator_output_status_message
 _NAN = math.nan
+
+# --- the motors as PX4 SITL reports them (SERVO_OUTPUT_RAW, ACTUATOR_OUTPUT_STATUS) -------------
+# PX4 SITL's output module (pwm_out_sim, parameter group PWM_MAIN) maps a motor's thrust command
+# f in [0, 1] to [-1, 1] (FunctionMotors), then linearly onto [PWM_MAIN_MINn, PWM_MAIN_MAXn] =
+# [1000, 2000] µs, rounded to whole µs and saturated at both ends (MixingOutput::
+# output_limit_calc_single); disarmed, every output holds PWM_MAIN_DISn = 900 µs. The rotor
+# order is PX4's quad X (``autopilot.mixer``): output 1 front right, 2 rear left, 3 front left,
+# 4 rear right. Here f is the rotor command sent to the plant as a fraction of the vehicle's
+# thrust_max_N (HIL_ACTUATOR_CONTROLS controls[0:4]).
+PWM_MIN_US = 1000        # f = 0: zero thrust (PX4 SITL PWM_MAIN_MINn default)
+PWM_MAX_US = 2000        # f = 1: thrust_max_N (PWM_MAIN_MAXn default)
+PWM_DISARMED_US = 900    # disarmed (PWM_MAIN_DISn default)
+SERVO_OUTPUT_CHANNELS = 16
+ACTUATOR_OUTPUT_CHANNELS = 32
 _UNKNOWN_COVARIANCE = (_NAN,) + (0.0,) * 20  # ODOMETRY: NaN first element = unknown
 
 
@@ -513,6 +529,69 @@ class Codec:
         f = _HIL_ACTUATOR_CONTROLS.unpacker.unpack(frames[0][2])  # time, flags, 16 controls, mode
         return f[0], f[2:18], bool(f[18] & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
 
+    # --- SERVO_OUTPUT_RAW, ACTUATOR_OUTPUT_STATUS: the motors, as PX4 SITL reports them -------
+
+    @staticmethod
+    def _rotor_pwm(rotor_fraction: Sequence[float], armed: bool) -> list[float]:
+        """PWM µs of each rotor command (``rotor_pwm_us``), PWM_DISARMED_US while disarmed and
+        for a command that is not a number (PX4's "output disabled")."""
+        if not armed:
+            return [float(PWM_DISARMED_US)] * len(rotor_fraction)
+        return [rotor_pwm_us(float(f)) if math.isfinite(f) else float(PWM_DISARMED_US)
+                for f in rotor_fraction]
+
+    def encode_servo_output_raw(self, time_usec: int, rotor_fraction: Sequence[float],
+                                armed: bool, port: int = 0) -> bytes:
+        """SERVO_OUTPUT_RAW (#36) of port 0 (PX4's MAIN outputs), as PX4 SITL fills it: each
+        rotor command ``rotor_fraction`` (fraction of thrust_max, PX4's quad-X order) as whole
+        µs in [PWM_MIN_US, PWM_MAX_US] (rounded half up, saturated at both ends, as PX4's
+        lroundf and interpolate), PWM_DISARMED_US every rotor while disarmed; the channels
+        after the rotors 0 (unused). time_usec is the message's uint32 (µs, wraps after
+        71.6 min)."""
+        if len(rotor_fraction) > SERVO_OUTPUT_CHANNELS:
+            raise ValueError(f"at most {SERVO_OUTPUT_CHANNELS} outputs, got "
+                             f"{len(rotor_fraction)}")
+        if armed:
+            raw = [min(PWM_MAX_US, max(PWM_MIN_US, math.floor(rotor_pwm_us(float(f)) + 0.5)))
+                   if math.isfinite(f) else PWM_DISARMED_US for f in rotor_fraction]
+        else:
+            raw = [PWM_DISARMED_US] * len(rotor_fraction)
+        raw += [0] * (SERVO_OUTPUT_CHANNELS - len(raw))
+        stamp = int(time_usec) & 0xFFFFFFFF
+        if self._plain():  # a 50 Hz stream: the fields below, packed in wire order
+            return self._pack_payload(_SERVO_OUTPUT_RAW, _SERVO_OUTPUT_RAW.unpacker.pack(
+                stamp, *raw[:8], port, *raw[8:]))
+        return self._pack(self._mav.servo_output_raw_encode(stamp, port, *raw))
+
+    @staticmethod
+    def decode_servo_output_raw(msg) -> tuple[int, int, tuple[int, ...]]:
+        """SERVO_OUTPUT_RAW -> (time_usec (uint32, as sent), port, servo1_raw..servo16_raw µs)."""
+        return msg.time_usec, msg.port, tuple(
+            getattr(msg, f"servo{i}_raw") for i in range(1, SERVO_OUTPUT_CHANNELS + 1))
+
+    def encode_actuator_output_status(self, time_usec: int, rotor_fraction: Sequence[float],
+                                      armed: bool) -> bytes:
+        """ACTUATOR_OUTPUT_STATUS (#375): the rotor commands in PX4's unit and order, PWM µs
+        (``rotor_pwm_us``), PWM_DISARMED_US every rotor while disarmed; ``active`` = the number
+        of rotors, the other entries 0 (MAVLink's "unused"). PX4 copies its whole-µs outputs
+        here; this float carries the command unrounded and unsaturated, so a command beyond
+        [0, thrust_max] shows beyond [PWM_MIN_US, PWM_MAX_US] (SERVO_OUTPUT_RAW saturates)."""
+        n = len(rotor_fraction)
+        if n > ACTUATOR_OUTPUT_CHANNELS:
+            raise ValueError(f"at most {ACTUATOR_OUTPUT_CHANNELS} outputs, got {n}")
+        values = self._rotor_pwm(rotor_fraction, armed) + [0.0] * (ACTUATOR_OUTPUT_CHANNELS - n)
+        if self._plain():  # a 50 Hz stream: the fields below, packed in wire order
+            return self._pack_payload(_ACTUATOR_OUTPUT_STATUS,
+                                      _ACTUATOR_OUTPUT_STATUS.unpacker.pack(
+                                          int(time_usec), n, *values))
+        return self._pack(self._mav.actuator_output_status_encode(int(time_usec), n, values))
+
+    @staticmethod
+    def decode_actuator_output_status(msg) -> tuple[int, tuple[float, ...]]:
+        """ACTUATOR_OUTPUT_STATUS -> (time_usec, the ``active`` outputs as sent: PWM µs)."""
+        active = max(0, min(int(msg.active), ACTUATOR_OUTPUT_CHANNELS))
+        return msg.time_usec, tuple(float(x) for x in msg.actuator[:active])
+
     # --- position targets ------------------------------------------------------------------------
 
     @staticmethod
@@ -766,6 +845,20 @@ class Codec:
                 int(time_boot_ms), float(value), name.encode("ascii")))
         return self._pack(self._mav.named_value_float_encode(int(time_boot_ms),
                                                              name.encode("ascii"), float(value)))
+
+
+def rotor_pwm_us(fraction):
+    """A rotor command as a fraction of thrust_max_N -> PWM µs as PX4 SITL maps a motor:
+    PWM_MIN_US + f (PWM_MAX_US − PWM_MIN_US), neither rounded nor saturated here. A float or a
+    numpy array."""
+    return PWM_MIN_US + fraction * (PWM_MAX_US - PWM_MIN_US)
+
+
+def pwm_us_rotor_fraction(pwm_us):
+    """PWM µs of a rotor output -> the command as a fraction of thrust_max_N (the inverse of
+    ``rotor_pwm_us``; a float or a numpy array). The disarmed value maps to −0.1: callers tell
+    it apart first."""
+    return (pwm_us - PWM_MIN_US) / (PWM_MAX_US - PWM_MIN_US)
 
 
 def _clamp_i16(x: float) -> int:

@@ -106,6 +106,69 @@ def test_actuators_round_trip(plant, autopilot, armed):
         autopilot.encode_actuators(0, [0.0] * 17, armed)
 
 
+# PX4 SITL's motor scaling: f (fraction of thrust_max) -> 1000 + 1000 f us; 900 us disarmed
+ROTORS = (0.2943, 0.0, 1.0, 0.5005)
+
+
+def test_motor_output_constants_and_scaling_are_px4_sitls():
+    assert (cd.PWM_MIN_US, cd.PWM_MAX_US, cd.PWM_DISARMED_US) == (1000, 2000, 900)
+    assert cd.rotor_pwm_us(0.0) == 1000.0 and cd.rotor_pwm_us(1.0) == 2000.0
+    assert cd.rotor_pwm_us(0.25) == 1250.0 and cd.pwm_us_rotor_fraction(1250.0) == 0.25
+    np.testing.assert_allclose(cd.pwm_us_rotor_fraction(cd.rotor_pwm_us(np.array(ROTORS))),
+                               ROTORS, atol=1e-12)
+
+
+@pytest.mark.parametrize("armed", [True, False])
+def test_servo_output_raw_round_trip(plant, autopilot, armed):
+    """Whole us, rounded half up (PX4's lroundf), saturated at 1000 and 2000; 900 on every
+    rotor while disarmed; the channels after the rotors 0; time_usec the low 32 bits."""
+    stamp = (1 << 32) + 123_456  # past the uint32's wrap (71.6 min)
+    data = autopilot.encode_servo_output_raw(stamp, ROTORS + (-0.2, 1.3, math.nan), armed)
+    t_usec, port, raw = Codec.decode_servo_output_raw(one(plant, data))
+    assert (t_usec, port, len(raw)) == (123_456, 0, 16)
+    if armed:  # 1294.3 -> 1294, 1500.5 -> 1501; -0.2 and 1.3 saturate; NaN: output disabled
+        assert raw[:7] == (1294, 1000, 2000, 1501, 1000, 2000, 900)
+    else:
+        assert raw[:7] == (900,) * 7
+    assert raw[7:] == (0,) * 9
+    with pytest.raises(ValueError):
+        autopilot.encode_servo_output_raw(0, [0.0] * 17, armed)
+
+
+@pytest.mark.parametrize("armed", [True, False])
+def test_actuator_output_status_round_trip(plant, autopilot, armed):
+    """The same scaling as a float32, neither rounded nor saturated: a command beyond
+    [0, thrust_max] shows beyond [1000, 2000] us; ``active`` = the rotors."""
+    stamp = (1 << 32) + 123_456
+    data = autopilot.encode_actuator_output_status(stamp, ROTORS + (-0.2, 1.3), armed)
+    msg = one(plant, data)
+    t_usec, values = Codec.decode_actuator_output_status(msg)
+    assert t_usec == stamp and msg.active == 6 and list(msg.actuator[6:]) == [0.0] * 26
+    want = [1000.0 + 1000.0 * f for f in ROTORS + (-0.2, 1.3)] if armed else [900.0] * 6
+    assert values == f32(want)
+    with pytest.raises(ValueError):
+        autopilot.encode_actuator_output_status(0, [0.0] * 33, armed)
+
+
+def test_motor_output_fast_encoders_match_pymavlink_and_sign_when_signing():
+    fast, ref = Codec(1, 1), Codec(1, 1)
+    for i in range(300):  # past the 8-bit sequence number's wrap
+        rotors = (0.001 * i, 0.3, 1.0 - 0.002 * i, 0.5)
+        armed = i % 3 != 0
+        raw = ([min(2000, max(1000, math.floor(1000 + 1000 * f + 0.5))) for f in rotors]
+               if armed else [900] * 4)
+        assert fast.encode_servo_output_raw(1_000 * i, rotors, armed) == ref._pack(
+            ref._mav.servo_output_raw_encode(1_000 * i, 0, *raw, 0, 0, 0, 0))
+        values = [1000 + 1000 * f for f in rotors] if armed else [900.0] * 4
+        assert fast.encode_actuator_output_status(1_000 * i, rotors, armed) == ref._pack(
+            ref._mav.actuator_output_status_encode(1_000 * i, 4, values + [0.0] * 28))
+    c = _signed_codec()
+    for data in (c.encode_servo_output_raw(1, ROTORS, True),
+                 c.encode_actuator_output_status(1, ROTORS, True)):
+        assert data[2] == mavlink2.MAVLINK_IFLAG_SIGNED
+        assert len(Codec(1, 1).parse(data)) == 1
+
+
 FULL = PositionSetpoint(position_m=(1.5, -2.0, -10.0), velocity_m_s=(0.5, 0.25, -0.125),
                         acceleration_m_s2=(0.1, 0.2, 0.3), yaw_rad=0.7)
 
