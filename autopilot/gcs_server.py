@@ -26,7 +26,9 @@ Protocol, as PX4 (the MAVLink common set is the reference):
   key) per REJECT_TEXT_INTERVAL_S, so a flood of bad requests is reported, not echoed. The
   per-message answer (COMMAND_ACK, PARAM_VALUE, MISSION_ACK) is never rationed.
 - missions: none held; MISSION_REQUEST_LIST -> MISSION_COUNT 0 of the same mission type.
-- telemetry at per-link rates (MAV_CMD_SET_MESSAGE_INTERVAL), stamped in simulation time.
+- telemetry at per-link rates (MAV_CMD_SET_MESSAGE_INTERVAL), stamped in simulation time;
+  the motors (SERVO_OUTPUT_RAW, ACTUATOR_OUTPUT_STATUS) are the rotor commands the process
+  passes to ``on_step``, scaled as PX4 SITL's outputs (``autopilot.codec``).
 """
 
 from __future__ import annotations
@@ -77,6 +79,12 @@ BATTERY_REMAINING_PCT = 100
 SMC_MESSAGES = (M.MAVLINK_MSG_ID_DEBUG_VECT, M.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT)
 FAST = (M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
         M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED)
+MOTORS = (M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW, M.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS)
+API_SERVO_OUTPUT_RAW_HZ = 10.0
+"""SERVO_OUTPUT_RAW on the offboard-API link: PX4's rate in its ``onboard`` MAVLink mode, which
+PX4 SITL starts on that link (``ROMFS/px4fmu_common/init.d-posix/px4-rc.mavlink``). On the
+ground-station link PX4 SITL raises it to 50 Hz with the fast group (the same file's ``mavlink
+stream -r 50 -s SERVO_OUTPUT_RAW_0``), here ``telemetry_hz``."""
 
 
 def _whole(x: float) -> int | None:
@@ -143,15 +151,24 @@ def nonfinite_target_fields(msg, mask: int, setpoint: PositionSetpoint) -> list[
     return bad
 
 
-def default_rates_hz(telemetry_hz: float, smc_internals: bool) -> dict[int, float]:
-    """The streams a link starts with (Hz of simulation time)."""
+def default_rates_hz(telemetry_hz: float, gcs_link: bool) -> dict[int, float]:
+    """The streams a link starts with (Hz of simulation time). ``gcs_link``: the ground-station
+    link (QGroundControl, MAVProxy, the log) rather than the offboard-API link (MAVSDK).
+
+    The ground-station link also carries the SMC internals and ACTUATOR_OUTPUT_STATUS at
+    ``telemetry_hz``, for tuning and for ``gcs report`` (PX4 streams neither unasked: its
+    ACTUATOR_OUTPUT_STATUS is in none of its default stream lists); on the API link they are
+    off until asked for.
+    """
     rates = {msg_id: telemetry_hz for msg_id in FAST}
+    rates[M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW] = telemetry_hz if gcs_link else API_SERVO_OUTPUT_RAW_HZ
+    rates[M.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS] = telemetry_hz if gcs_link else 0.0
     rates.update({M.MAVLINK_MSG_ID_ATTITUDE: 10.0, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 10.0,
                   M.MAVLINK_MSG_ID_ATTITUDE_TARGET: 10.0, M.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
                   M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 2.0, M.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0,
                   M.MAVLINK_MSG_ID_SYSTEM_TIME: 1.0, M.MAVLINK_MSG_ID_HOME_POSITION: 0.5})
     for msg_id in SMC_MESSAGES:
-        rates[msg_id] = telemetry_hz if smc_internals else 0.0
+        rates[msg_id] = telemetry_hz if gcs_link else 0.0
     return rates
 
 
@@ -252,10 +269,14 @@ class GroundStationServer:
         self._reject_counts: dict[str, int] = {}    # key -> refusals under it so far
         self.now_s = 0.0
         self._statustext_id = 0
+        # the rotor commands last sent to the plant (fractions of thrust_max, PX4's quad-X
+        # order) and whether armed: SERVO_OUTPUT_RAW and ACTUATOR_OUTPUT_STATUS report them
+        self.rotor_fraction: tuple[float, ...] = (0.0,) * 4
+        self.rotors_armed = False
         for link in links:
-            smc = link.name != "api"
+            gcs_link = link.name != "api"
             link.defaults = {msg_id: self._period_ticks(hz) for msg_id, hz in
-                             default_rates_hz(telemetry_hz, smc).items()}
+                             default_rates_hz(telemetry_hz, gcs_link).items()}
             link.periods = dict(link.defaults)
         self._handlers = {
             M.MAVLINK_MSG_ID_COMMAND_LONG: self._on_command_long,
@@ -331,13 +352,19 @@ class GroundStationServer:
     # --- telemetry -----------------------------------------------------------------------------
 
     def on_step(self, tick: int, stamp_usec: int, state, setpoint: PositionSetpoint,
-                out=None, only=None) -> None:
+                out=None, only=None, rotors=None, armed: bool | None = None) -> None:
         """Send every stream due at attitude tick ``tick`` (simulation time ``stamp_usec``).
 
         out : the cascade's output this step (None while disarmed: no SMC internals, no
         attitude target). only : restrict to these message ids (the hold-for-target preview).
+        rotors : the rotor commands sent to the plant this step, as fractions of thrust_max_N
+        in PX4's quad-X order (HIL_ACTUATOR_CONTROLS controls[0:4]; zeros while disarmed or
+        idle), with ``armed`` (default: the commander's); None keeps the last ones.
         """
         self.now_s = stamp_usec / 1e6
+        if rotors is not None:
+            self.rotor_fraction = tuple(rotors)
+            self.rotors_armed = self.commander.armed if armed is None else bool(armed)
         cache: dict[int, bytes] = {}
         for link in self.links:
             step = link.tick_step()
@@ -407,6 +434,11 @@ class GroundStationServer:
                 return b""
             return (c.encode_named_value_float("SMC_QE", ms, out.attitude.error[3])
                     + c.encode_named_value_float("SMC_U1", ms, out.thrust_N))
+        if msg_id == M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW:
+            return c.encode_servo_output_raw(stamp_usec, self.rotor_fraction, self.rotors_armed)
+        if msg_id == M.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS:
+            return c.encode_actuator_output_status(stamp_usec, self.rotor_fraction,
+                                                   self.rotors_armed)
         raise KeyError(msg_id)
 
     def _armable(self) -> bool:

@@ -267,7 +267,8 @@ class AutopilotProcess:
         self.sim.send(reply, self.sim_address)
         self.last_stamp_usec = stamp
         self.last_reply = reply
-        self.server.on_step(tick, stamp, state, telemetry_setpoint, out)
+        self.server.on_step(tick, stamp, state, telemetry_setpoint, out, rotors=controls,
+                            armed=cmd.armed)
         if cmd.events:
             self.announce(self.server.flush_events())
 

@@ -385,9 +385,15 @@ def test_a_new_ground_station_is_heard_after_sixteen_others_came_and_went(tmp_pa
 # --- message intervals, timesync --------------------------------------------------------------
 
 
+def stamp_ms(m) -> float:
+    """A telemetry message's simulation time in ms: time_boot_ms, or time_usec / 1000 (the
+    motor outputs' stamp)."""
+    return m.time_boot_ms if hasattr(m, "time_boot_ms") else m.time_usec / 1000.0
+
+
 def rate_hz(msgs) -> float:
-    """Messages per second of simulation time (their time_boot_ms)."""
-    stamps = sorted(m.time_boot_ms for m in msgs)
+    """Messages per second of simulation time (their stamps)."""
+    stamps = sorted(stamp_ms(m) for m in msgs)
     assert len(stamps) >= 3, stamps
     return (len(stamps) - 1) / ((stamps[-1] - stamps[0]) / 1000.0)
 
@@ -400,10 +406,10 @@ def sim_window(g: Gcs, type_name: str, sim_s: float, timeout_s=WAIT_S) -> list:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         for m in g.poll(0.1):
-            if m.get_type() == type_name and m.time_boot_ms > start:
+            if m.get_type() == type_name and stamp_ms(m) > start:
                 out.append(m)
             if m.get_type() == "LOCAL_POSITION_NED" and m.time_boot_ms >= start + sim_s * 1000:
-                return [x for x in out if x.time_boot_ms <= start + sim_s * 1000]
+                return [x for x in out if stamp_ms(x) <= start + sim_s * 1000]
     raise AssertionError(f"{sim_s} s of simulation time did not pass within {timeout_s} s")
 
 
@@ -450,6 +456,147 @@ def test_timesync_answers_with_simulation_time(gcs):
     after_ms = g.sim_time_ms()
     assert reply.tc1 != 0
     assert before_ms - 50 <= reply.tc1 / 1e6 <= after_ms + 50
+
+
+# --- motor outputs: SERVO_OUTPUT_RAW, ACTUATOR_OUTPUT_STATUS -----------------------------------
+
+SERVO = M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW
+ACTUATOR = M.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS
+
+
+def servo_raw(m) -> list[int]:
+    return [getattr(m, f"servo{i}_raw") for i in range(1, 17)]
+
+
+def test_motor_outputs_stream_at_px4_sitl_rates_and_hold_the_disarmed_value(pair, gcs):
+    """PX4 SITL's rates: SERVO_OUTPUT_RAW 50 Hz on the ground-station link (px4-rc.mavlink),
+    10 Hz on the offboard-API link (PX4's onboard mode); ACTUATOR_OUTPUT_STATUS 50 Hz on the
+    ground-station link (for `gcs report`), off on the API link until asked for. Disarmed,
+    every rotor output holds 900 us and the unused channels 0."""
+    g = gcs
+    assert get_interval(g, SERVO) == 20_000 and get_interval(g, ACTUATOR) == 20_000
+    servos = sim_window(g, "SERVO_OUTPUT_RAW", 1.0)
+    actuators = sim_window(g, "ACTUATOR_OUTPUT_STATUS", 1.0)
+    assert rate_hz(servos) == pytest.approx(50.0, rel=0.1)
+    assert rate_hz(actuators) == pytest.approx(50.0, rel=0.1)
+    for m in servos:
+        assert m.port == 0 and servo_raw(m) == [900] * 4 + [0] * 12
+    for m in actuators:
+        assert m.active == 4 and list(m.actuator) == [900.0] * 4 + [0.0] * 28
+    api = Gcs(pair.api_address, sys_id=245, comp_id=190)
+    try:
+        api.heartbeat()
+        api.heartbeat_msg()
+        assert get_interval(api, SERVO) == 100_000 and get_interval(api, ACTUATOR) == -1
+        assert rate_hz(sim_window(api, "SERVO_OUTPUT_RAW", 1.0)) == pytest.approx(10.0, rel=0.15)
+        assert sim_window(api, "ACTUATOR_OUTPUT_STATUS", 0.5) == []
+    finally:
+        api.close()
+
+
+def test_motor_outputs_are_set_and_requested_as_the_other_streams(gcs):
+    g = gcs
+    try:
+        assert set_interval(g, ACTUATOR, 100_000) == M.MAV_RESULT_ACCEPTED
+        assert get_interval(g, ACTUATOR) == 100_000
+        assert rate_hz(sim_window(g, "ACTUATOR_OUTPUT_STATUS", 1.0)) == pytest.approx(10.0,
+                                                                                     rel=0.15)
+        assert set_interval(g, SERVO, -1) == M.MAV_RESULT_ACCEPTED
+        assert sim_window(g, "SERVO_OUTPUT_RAW", 0.5) == []
+        g.command_long(M.MAV_CMD_REQUEST_MESSAGE, SERVO)  # one copy, before its ACK
+        got = g.collect_until(lambda m: m.get_type() == "COMMAND_ACK"
+                              and m.command == M.MAV_CMD_REQUEST_MESSAGE)
+        assert got[-1].result == M.MAV_RESULT_ACCEPTED
+        copies = [m for m in got if m.get_type() == "SERVO_OUTPUT_RAW"]
+        assert len(copies) == 1 and servo_raw(copies[0])[:4] == [900] * 4
+    finally:
+        assert set_interval(g, ACTUATOR, 0) == M.MAV_RESULT_ACCEPTED
+        assert set_interval(g, SERVO, 0) == M.MAV_RESULT_ACCEPTED
+    assert get_interval(g, ACTUATOR) == 20_000 and get_interval(g, SERVO) == 20_000
+
+
+def _answer(plant: UdpEndpoint, codec: Codec, stamp: int, deadline: float):
+    """(controls, armed) of the autopilot's HIL_ACTUATOR_CONTROLS for ``stamp``."""
+    while time.monotonic() < deadline:
+        if not wait_readable([plant], min(0.2, max(0.0, deadline - time.monotonic()))):
+            return None
+        while (got := plant.recv()) is not None:
+            for msg in codec.parse(got[0]):
+                if msg.get_type() == "HIL_ACTUATOR_CONTROLS" and msg.time_usec == stamp:
+                    _, controls, is_armed = Codec.decode_actuators(msg)
+                    return controls[:4], is_armed
+    return None
+
+
+def test_motor_outputs_are_the_rotor_commands_sent_to_the_plant(tmp_path):
+    """A socket in the test plays the plant for the real autopilot (the seed's scenario: armed
+    in OFFBOARD, holding its first position): the vehicle level and at rest there, a hover.
+    Every ACTUATOR_OUTPUT_STATUS is 1000 + 1000 x the HIL_ACTUATOR_CONTROLS of its stamp (us),
+    every SERVO_OUTPUT_RAW that rounded, and all four rotors are at hover thrust / thrust_max."""
+    from autopilot import quaternion as quat
+    from autopilot.control.types import VehicleState
+    from sitl_plant.scenario import load_scenario
+    from sitl_plant.supervisor import ENDPOINT, Child, python_module
+
+    scenario = load_scenario("seed")
+    c = scenario.controller
+    hover = c.mass_kg * c.gravity_m_s2 / (4 * scenario.vehicle.thrust_max_N)
+    plant, codec = UdpEndpoint("127.0.0.1", 0), Codec(1, 1)
+    ap = Child("autopilot", python_module(
+        "autopilot", "--scenario", "seed", "--sim", f"127.0.0.1:{plant.address[1]}",
+        "--gcs-port", "0", "--api-port", "0", "--gcs-remote", "none", "--api-remote", "none",
+        "--data-dir", str(tmp_path), "--no-log"), echo=False)
+    g = None
+    try:
+        m = ap.wait_for_line(r"offboard-API link " + ENDPOINT + r"; ground-station link "
+                             + ENDPOINT)
+        g = Gcs((m.group(3), int(m.group(4))))
+        g.heartbeat()
+        g.heartbeat_msg()
+        deadline = time.monotonic() + WAIT_S
+        got = None
+        while got is None:  # the autopilot greets the plant with HEARTBEATs
+            assert time.monotonic() < deadline, "no greeting on the simulator link"
+            if wait_readable([plant], 0.2):
+                got = plant.recv()
+        autopilot_addr = got[1]
+        at_rest = VehicleState((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), quat.IDENTITY, (0.0, 0.0, 0.0))
+        sent = {}
+        for k in range(301):  # 0.6 s of simulation time: 31 telemetry ticks at 50 Hz
+            stamp = 2000 * k
+            state = (codec.encode_odometry(stamp, at_rest)
+                     + codec.encode_hil_sensor(stamp, (0.0, 0.0, -c.gravity_m_s2), (0, 0, 0)))
+            answer = None
+            for _ in range(10):  # resent after 0.2 s of silence, as the plant would
+                plant.send(state, autopilot_addr)
+                answer = _answer(plant, codec, stamp, time.monotonic() + 0.2)
+                if answer is not None:
+                    break
+            assert answer is not None, f"no answer to the state at {stamp} us"
+            sent[stamp] = answer
+            g.poll(0.0)
+        g.collect_until(lambda m: m.get_type() == "SERVO_OUTPUT_RAW" and m.time_usec == 600_000)
+    finally:
+        if g is not None:
+            g.close()
+        ap.stop()
+        plant.close()
+    servos = [m for m in g.heard if m.get_type() == "SERVO_OUTPUT_RAW" and m.time_usec in sent]
+    actuators = [m for m in g.heard
+                 if m.get_type() == "ACTUATOR_OUTPUT_STATUS" and m.time_usec in sent]
+    assert len(servos) >= 25 and len(actuators) >= 25
+    for m in actuators:
+        controls, is_armed = sent[m.time_usec]
+        assert is_armed and m.active == 4
+        assert list(m.actuator[:4]) == pytest.approx([1000.0 + 1000.0 * u for u in controls],
+                                                     abs=1e-3)
+        assert list(m.actuator[:4]) == pytest.approx([1000.0 + 1000.0 * hover] * 4, abs=1.0)
+    for m in servos:
+        controls, _ = sent[m.time_usec]
+        raw = servo_raw(m)
+        assert raw[4:] == [0] * 12
+        assert all(abs(r - (1000.0 + 1000.0 * u)) <= 0.5 + 1e-3 for r, u in zip(raw, controls))
+        assert all(abs(r - (1000.0 + 1000.0 * hover)) <= 1.0 for r in raw[:4])
 
 
 # --- parameters -------------------------------------------------------------------------------
