@@ -22,7 +22,13 @@ DEBUG_VECT "SMC_ETA_E"         time_usec; η_e, vector part of the error quatern
 DEBUG_VECT "SMC_TAU"           time_usec; τ (N·m), body FRD
 NAMED_VALUE_FLOAT "SMC_QE"     time_boot_ms; q_e, scalar part of the error quaternion
 NAMED_VALUE_FLOAT "SMC_U1"     time_boot_ms; u1 (N), total thrust
+SERVO_OUTPUT_RAW (port 0)      time_usec (uint32, unwrapped); servo1..4_raw, the rotor commands
+ACTUATOR_OUTPUT_STATUS         time_usec; actuator[0:4], the rotor commands (float µs)
 =============================  =================================================================
+
+The rotor commands come in PX4 SITL's unit and order (``autopilot.codec``): PWM µs, 1000 = zero
+thrust, 2000 = thrust_max, 900 = disarmed; outputs 1-4 = rotors front right, rear left, front
+left, rear right (PX4's quad X). They are kept as fractions of thrust_max (NaN while disarmed).
 
 Only the vehicle's system id is read (the log also holds the ground station's own messages):
 the ``system_id`` given, else the first system that sent a HEARTBEAT of type QUADROTOR, else the
@@ -57,7 +63,8 @@ from pathlib import Path
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
-from autopilot.codec import Codec, wxyz_to_xyzw
+from autopilot.codec import (PWM_DISARMED_US, PWM_MAX_US, PWM_MIN_US, Codec,
+                             pwm_us_rotor_fraction, wxyz_to_xyzw)
 from autopilot.px4_modes import decode_custom_mode, mode_name
 from autopilot.tlog import TlogWriter
 from autopilot.udp import UdpEndpoint, parse_address, wait_readable
@@ -74,6 +81,12 @@ DEBUG_VECT_NAMES = {"SMC_S1": "s1_m_s", "SMC_S2": "s2_rad_s", "SMC_ETA_E": "eta_
                     "SMC_TAU": "tau_Nm"}
 NAMED_VALUE_NAMES = {"SMC_QE": "q_e", "SMC_U1": "u1_N"}
 REPORT_INSTALL_HINT = "pip install 'smc-quad-sitl[report]'"
+ROTOR_NAMES = ("1 front right", "2 rear left", "3 front left", "4 rear right")
+"""The rotors on outputs 1-4, PX4's quad-X order (``autopilot.mixer``)."""
+ROTOR_SATURATION_TOLERANCE = 0.5 / (PWM_MAX_US - PWM_MIN_US)
+"""A rotor command within this of 0 or 1 (half a PWM µs: what SERVO_OUTPUT_RAW rounds onto the
+limit), or beyond, counts as saturated."""
+_U32 = 1 << 32
 
 # metrics that need a series beyond positions and targets
 _METRICS_OF_SERIES = {
@@ -99,6 +112,10 @@ class FlightLog:
     smc_time_s (S,), s1_m_s, s2_rad_s, eta_e, tau_Nm (S,3): DEBUG_VECT SMC_*, one row per stamp
         (NaN where a vector was not sent at that stamp).
     q_e_time_s, q_e; u1_time_s, u1_N: NAMED_VALUE_FLOAT SMC_QE, SMC_U1.
+    servo_time_s (A,), servo_rotor (A,4): SERVO_OUTPUT_RAW port 0, outputs 1-4 as fractions of
+        thrust_max (whole PWM µs, saturated at 0 and 1), NaN rows while disarmed.
+    actuator_time_s (B,), actuator_rotor (B,4): ACTUATOR_OUTPUT_STATUS outputs 1-4, the same
+        (unrounded, unsaturated).
     mode_changes: (time_s, PX4 mode name, armed) at the first HEARTBEAT and at every change.
     message_counts: messages of the vehicle per type. wall_start_s, wall_end_s: record stamps
         (Unix s) of its first and last message.
@@ -127,6 +144,10 @@ class FlightLog:
     u1_time_s: np.ndarray
     u1_N: np.ndarray
     mode_changes: list[tuple[float, str, bool]] = field(default_factory=list)
+    servo_time_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    servo_rotor: np.ndarray = field(default_factory=lambda: np.zeros((0, len(ROTOR_NAMES))))
+    actuator_time_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    actuator_rotor: np.ndarray = field(default_factory=lambda: np.zeros((0, len(ROTOR_NAMES))))
     message_counts: dict[str, int] = field(default_factory=dict)
     wall_start_s: float = math.nan
     wall_end_s: float = math.nan
@@ -152,6 +173,8 @@ class _SystemAccumulator:
         self.attitude_target: dict[int, tuple] = {}
         self.debug: dict[str, dict[int, tuple]] = {k: {} for k in DEBUG_VECT_NAMES}
         self.named: dict[str, dict[int, float]] = {k: {} for k in NAMED_VALUE_NAMES}
+        self.servo: dict[int, tuple] = {}     # unwrapped µs -> rotor outputs (PWM µs)
+        self.actuator: dict[int, tuple] = {}  # µs -> rotor outputs (PWM µs)
         self.heartbeats: list[list] = []  # [time_s or None, mode name, armed]
         self.last_time_s: float | None = None
         self.counts: dict[str, int] = {}
@@ -163,6 +186,14 @@ class _SystemAccumulator:
         for hb in self.heartbeats:  # heartbeats heard before any stamp take the first one
             if hb[0] is None:
                 hb[0] = time_s
+
+    def unwrap_u32_us(self, stamp_us: int) -> int:
+        """A uint32 µs stamp (SERVO_OUTPUT_RAW's, which wraps every 71.6 min) as the full µs
+        stamp nearest to the latest stamp of this system's other messages."""
+        if self.last_time_s is None:
+            return stamp_us
+        turns = round((round(self.last_time_s * 1e6) - stamp_us) / _U32)
+        return stamp_us + max(0, turns) * _U32
 
     def add(self, msg) -> None:
         kind = msg.get_type()
@@ -200,6 +231,17 @@ class _SystemAccumulator:
             if series is not None:
                 series[msg.time_boot_ms] = float(msg.value)
                 self.stamp(msg.time_boot_ms / 1000.0)
+        elif kind == "SERVO_OUTPUT_RAW":
+            stamp, port, raw = Codec.decode_servo_output_raw(msg)
+            if port == 0:
+                us = self.unwrap_u32_us(stamp)
+                self.servo[us] = raw[:len(ROTOR_NAMES)]
+                self.stamp(us / 1e6)
+        elif kind == "ACTUATOR_OUTPUT_STATUS":
+            us, values = Codec.decode_actuator_output_status(msg)
+            if len(values) >= len(ROTOR_NAMES):
+                self.actuator[us] = values[:len(ROTOR_NAMES)]
+                self.stamp(us / 1e6)
         elif kind == "HEARTBEAT":
             name = mode_name(*decode_custom_mode(msg.custom_mode))
             armed = bool(msg.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
@@ -228,6 +270,16 @@ def _hold(src_time_s: np.ndarray, src: np.ndarray, time_s: np.ndarray) -> np.nda
     ok = idx >= 0
     out[ok] = src[idx[ok]]
     return out
+
+
+def _rotor_series(table: dict[int, tuple]) -> tuple[np.ndarray, np.ndarray]:
+    """(times (n,) s, rotor commands (n, 4) as fractions of thrust_max) from µs stamp -> PWM
+    µs rows; a row of disarmed values is NaN, as is an unused (0) output."""
+    t, pwm = _series(table, 1e6, len(ROTOR_NAMES))
+    fraction = pwm_us_rotor_fraction(pwm)
+    fraction[(pwm == PWM_DISARMED_US).all(axis=1)] = np.nan
+    fraction[pwm == 0] = np.nan
+    return t, fraction
 
 
 def _progress_bar(total_bytes: int):
@@ -321,6 +373,8 @@ def load_tlog(path: str | os.PathLike, system_id: int | None = None) -> FlightLo
                             dtype=float).reshape(-1, 3)
     qe_t, qe = _series(acc.named["SMC_QE"], 1000.0, 1)
     u1_t, u1 = _series(acc.named["SMC_U1"], 1000.0, 1)
+    servo_t, servo = _rotor_series(acc.servo)
+    actuator_t, actuator = _rotor_series(acc.actuator)
 
     modes = [(float(hb[0]) if hb[0] is not None else math.nan, hb[1], hb[2])
              for hb in acc.heartbeats]
@@ -333,7 +387,9 @@ def load_tlog(path: str | os.PathLike, system_id: int | None = None) -> FlightLo
         s2_rad_s=smc["s2_rad_s"], eta_e=smc["eta_e"], tau_Nm=smc["tau_Nm"],
         q_e_time_s=qe_t, q_e=qe[:, 0], u1_time_s=u1_t, u1_N=u1[:, 0],
         mode_changes=modes, message_counts=dict(sorted(acc.counts.items())),
-        wall_start_s=acc.wall_start_s, wall_end_s=acc.wall_end_s)
+        wall_start_s=acc.wall_start_s, wall_end_s=acc.wall_end_s,
+        servo_time_s=servo_t, servo_rotor=servo, actuator_time_s=actuator_t,
+        actuator_rotor=actuator)
 
 
 # --- figures ------------------------------------------------------------------------------------
@@ -346,6 +402,8 @@ _TIMED_FIELDS = {
     "smc_time_s": ("s1_m_s", "s2_rad_s", "eta_e", "tau_Nm"),
     "q_e_time_s": ("q_e",),
     "u1_time_s": ("u1_N",),
+    "servo_time_s": ("servo_rotor",),
+    "actuator_time_s": ("actuator_rotor",),
 }
 
 
@@ -467,6 +525,76 @@ def _rate_text(hz: float | None) -> str:
     return "none in the log" if hz is None else f"{hz:.4g} Hz"
 
 
+def rotor_commands(log: FlightLog) -> tuple[str, np.ndarray, np.ndarray] | None:
+    """(message, times s, rotor commands (n, 4) as fractions of thrust_max, NaN while disarmed)
+    from whichever of ACTUATOR_OUTPUT_STATUS and SERVO_OUTPUT_RAW the log holds more of (the
+    former on a tie: unrounded and unsaturated); None when it holds neither."""
+    sources = [("ACTUATOR_OUTPUT_STATUS", log.actuator_time_s, log.actuator_rotor),
+               ("SERVO_OUTPUT_RAW", log.servo_time_s, log.servo_rotor)]
+    best = max(sources, key=lambda src: src[1].size)
+    return best if best[1].size else None
+
+
+@dataclass(frozen=True)
+class RotorFigures:
+    """One rotor's commands over the armed samples (fractions of thrust_max): their count, min,
+    max, and the fractions of them at or below 0 (``low``) and at or above 1 (``high``), each
+    within ROTOR_SATURATION_TOLERANCE; ``saturated`` = low + high. NaN with no armed sample."""
+
+    name: str
+    samples: int
+    min: float
+    max: float
+    low: float
+    high: float
+
+    @property
+    def saturated(self) -> float:
+        return self.low + self.high
+
+
+def rotor_figures(commands: np.ndarray) -> list[RotorFigures]:
+    """``RotorFigures`` of each column of ``commands`` (n, 4), NaN rows (disarmed) left out.
+    The samples are evenly spaced in vehicle time, so a fraction of samples is a fraction of
+    the armed time."""
+    out = []
+    for name, column in zip(ROTOR_NAMES, commands.reshape(-1, len(ROTOR_NAMES)).T):
+        armed = column[np.isfinite(column)]
+        if armed.size == 0:
+            out.append(RotorFigures(name, 0, math.nan, math.nan, math.nan, math.nan))
+            continue
+        tol = ROTOR_SATURATION_TOLERANCE
+        out.append(RotorFigures(name, int(armed.size), float(armed.min()), float(armed.max()),
+                                float(np.mean(armed <= tol)), float(np.mean(armed >= 1.0 - tol))))
+    return out
+
+
+def _percent(x: float) -> str:
+    return "—" if math.isnan(x) else f"{100.0 * x:.1f} %"
+
+
+def rotors_markdown(log: FlightLog) -> list[str]:
+    """claims.md's rotor section: where the commands come from, and per rotor its range and the
+    fraction of the armed time it spent saturated."""
+    lines = ["## Rotor commands", ""]
+    found = rotor_commands(log)
+    if found is None:
+        return lines + ["No SERVO_OUTPUT_RAW or ACTUATOR_OUTPUT_STATUS from the vehicle."]
+    source, t, commands = found
+    figures = rotor_figures(commands)
+    lines.append(f"From {source} ({_rate_text(_rate_hz(t))}, {t.size} samples, "
+                 f"{figures[0].samples} armed), PX4's quad-X order, as fractions of thrust_max "
+                 f"(PWM {PWM_MIN_US} µs = 0, {PWM_MAX_US} µs = 1; {PWM_DISARMED_US} µs = "
+                 "disarmed, left out). Saturated: within half a PWM µs of 0 or 1, or beyond; "
+                 "the percentages are of the armed samples.")
+    lines += ["", "| rotor | min | max | at or below 0 | at or above thrust_max | saturated |",
+              "|---|---|---|---|---|---|"]
+    lines += [f"| {f.name} | {format_value(f.min) if f.samples else '—'} | "
+              f"{format_value(f.max) if f.samples else '—'} | {_percent(f.low)} | "
+              f"{_percent(f.high)} | {_percent(f.saturated)} |" for f in figures]
+    return lines
+
+
 def claims_markdown(log: FlightLog, metrics: dict | None, title: str = "") -> str:
     """claims.md: the seed-claims table from the log (``metrics`` from ``log_metrics``; None
     when the log has no position sample with a target), the log's duration, samples, modes."""
@@ -503,6 +631,7 @@ def claims_markdown(log: FlightLog, metrics: dict | None, title: str = "") -> st
               f"| u1 samples | {log.u1_time_s.size} |"]
     lines += ["", "| message | count |", "|---|---|"]
     lines += [f"| {k} | {v} |" for k, v in log.message_counts.items()]
+    lines += [""] + rotors_markdown(log)
     lines += ["", "## Mode changes", ""]
     if log.mode_changes:
         lines += ["| vehicle time (s) | mode | armed |", "|---|---|---|"]
@@ -545,9 +674,38 @@ def _plot_series(ax, series: dict, key: str, message: str, labels: list[str],
     ax.grid(True, alpha=0.3)
 
 
+def _plot_rotors(ax, log: FlightLog, suffix: str) -> None:
+    """The rotor-command panel: the four commands (fractions of thrust_max, PWM µs on the right
+    axis) with the limits 0 and thrust_max drawn, each rotor's saturated share in the title, or
+    a note that the log has no motor outputs."""
+    found = rotor_commands(log)
+    ax.axhline(0.0, color="k", ls="--", lw=1.0, label=f"0: zero thrust (PWM {PWM_MIN_US} µs)")
+    ax.axhline(1.0, color="k", ls="-.", lw=1.0, label=f"1: thrust_max (PWM {PWM_MAX_US} µs)")
+    title = "Rotor commands"
+    if found is None:
+        _no_data(ax, "SERVO_OUTPUT_RAW or ACTUATOR_OUTPUT_STATUS")
+    else:
+        source, t, commands = found
+        for i, name in enumerate(ROTOR_NAMES):
+            ax.plot(t, commands[:, i], lw=1.0, label=f"rotor {name}")
+        figures = rotor_figures(commands)
+        shares = ", ".join(f"{f.name.split()[0]} {_percent(f.saturated)}" for f in figures)
+        title += f" ({source}, {_rate_text(_rate_hz(t))})\nsaturated (of armed time): {shares}"
+    ax.legend(fontsize="small", loc="best")
+    ax.set_ylim(min(-0.05, ax.get_ylim()[0]), max(1.05, ax.get_ylim()[1]))
+    ax.secondary_yaxis("right", functions=(
+        lambda f: PWM_MIN_US + f * (PWM_MAX_US - PWM_MIN_US),
+        lambda us: (us - PWM_MIN_US) / (PWM_MAX_US - PWM_MIN_US))).set_ylabel("PWM (µs)")
+    ax.set_xlabel("vehicle time (s)")
+    ax.set_ylabel("rotor command / thrust_max")
+    ax.set_title(title + suffix, fontsize="medium")
+    ax.grid(True, alpha=0.3)
+
+
 def write_report(log: FlightLog, out_dir: str | os.PathLike, title: str = "") -> list[Path]:
-    """Write path_3d.png, tracking_error.png, attitude_error.png, inputs.png and claims.md
-    into ``out_dir`` (created); return their paths. Needs matplotlib (RuntimeError if absent)."""
+    """Write path_3d.png, tracking_error.png, attitude_error.png, inputs.png, rotors.png and
+    claims.md into ``out_dir`` (created); return their paths. Needs matplotlib (RuntimeError
+    if absent)."""
     Figure, FigureCanvasAgg = _matplotlib()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -614,6 +772,11 @@ def write_report(log: FlightLog, out_dir: str | os.PathLike, title: str = "") ->
     ax2.set_ylabel("τ body FRD (N·m)")
     ax2.set_xlabel("vehicle time (s)")
     save(fig, "inputs.png")
+
+    # rotor commands
+    fig = Figure(figsize=(8, 4.5))
+    _plot_rotors(fig.add_subplot(), log, suffix)
+    save(fig, "rotors.png")
 
     claims = out / "claims.md"
     try:
@@ -733,10 +896,12 @@ names the UDP address bound ("bound udp HOST:PORT"), useful with port 0.
 REPORT_HELP = """\
 Read a .tlog (from `gcs record`, MAVProxy or QGroundControl) and draw the seed's figures into
 --out: path_3d.png (3-D path against the target), tracking_error.png (‖p − p_target‖, log
-scale), attitude_error.png (η_e and q_e), inputs.png (u1 and τ) and claims.md (the seed's
-claims from the telemetry, the log's duration, samples and mode changes). Prints the claims
-table and the paths written. Only the vehicle's messages are read: --system-id, else the first
-system with a QUADROTOR heartbeat. Figures come from telemetry at its rate (see claims.md).
+scale), attitude_error.png (η_e and q_e), inputs.png (u1 and τ), rotors.png (the four rotor
+commands against 0 and thrust_max, from ACTUATOR_OUTPUT_STATUS or SERVO_OUTPUT_RAW) and
+claims.md (the seed's claims from the telemetry, the log's duration, samples, each rotor's
+saturated share and mode changes). Prints the claims table and the paths written. Only the
+vehicle's messages are read: --system-id, else the first system with a QUADROTOR heartbeat.
+Figures come from telemetry at its rate (see claims.md).
 Needs matplotlib: pip install 'smc-quad-sitl[report]'.
 """
 

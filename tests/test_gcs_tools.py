@@ -513,5 +513,7 @@ def test_record_then_report_as_a_user_runs_them(tmp_path):
     out = gcs("report", str(log), "--out", str(tmp_path / "report"), "--window", "all")
     assert out.returncode == 0, explain(out)
     assert "| `max_pos_err_after_3s_m` |" in out.stdout
-    for name in ("path_3d", "tracking_error", "attitude_error", "inputs"):
+    for name in ("path_3d", "tracking_error", "attitude_error", "inputs", "rotors"):
         assert (tmp_path / "report" / f"{name}.png").read_bytes()[:4] == b"\x89PNG"
+    claims = (tmp_path / "report" / "claims.md").read_text()
+    assert "## Rotor commands" in claims and "From ACTUATOR_OUTPUT_STATUS (50 Hz" in claims

@@ -87,8 +87,31 @@ def bundle(m: mavlink2.MAVLink, tick: int) -> bytes:
     return b"".join(f.pack(m) for f in frames)
 
 
-def write_flight(path: Path, other_system: bool = True) -> None:
-    """A 6 s flight of system 1 at 50 Hz, a ground station (255) and another vehicle (2)."""
+def rotors_at(t: float) -> list[float]:
+    """Injected rotor commands (fractions of thrust_max): rotor 1 steady, rotor 2 ramping past
+    thrust_max at t = 5 s, rotor 3 at zero thrust, rotor 4 swinging inside the range."""
+    return [0.2, 1.2 * t / DURATION_S, 0.0, 0.5 + 0.3 * math.sin(t)]
+
+
+def motors(m: mavlink2.MAVLink, tick: int, armed: bool, servo: bool = True,
+           actuator: bool = True) -> bytes:
+    """SERVO_OUTPUT_RAW and ACTUATOR_OUTPUT_STATUS as PX4 SITL scales them (900 us disarmed;
+    1000 + 1000 f, whole and saturated in SERVO_OUTPUT_RAW)."""
+    us = tick * 1_000_000 // RATE_HZ
+    pwm = [1000.0 + 1000.0 * f for f in rotors_at(us / 1e6)] if armed else [900.0] * 4
+    frames = []
+    if servo:
+        raw = [min(2000, max(900, math.floor(x + 0.5))) for x in pwm]
+        frames.append(m.servo_output_raw_encode(us & 0xFFFFFFFF, 0, *raw, 0, 0, 0, 0))
+    if actuator:
+        frames.append(m.actuator_output_status_encode(us, 4, pwm + [0.0] * 28))
+    return b"".join(f.pack(m) for f in frames)
+
+
+def write_flight(path: Path, other_system: bool = True, servo: bool = True,
+                 actuator: bool = True) -> None:
+    """A 6 s flight of system 1 at 50 Hz (armed from 1 s), a ground station (255) and another
+    vehicle (2)."""
     vehicle, gcs, other = mav(1), mav(255, 190), mav(2)
     with TlogWriter(path) as w:
         for tick in range(round(DURATION_S * RATE_HZ) + 1):
@@ -102,6 +125,7 @@ def write_flight(path: Path, other_system: bool = True) -> None:
                 if other_system:
                     w.write(heartbeat(other, FlightMode.LOITER, True), wall)
             w.write(bundle(vehicle, tick), wall)
+            w.write(motors(vehicle, tick, tick >= RATE_HZ, servo, actuator), wall)
             if other_system:
                 ms = tick * 1000 // RATE_HZ
                 w.write(other.local_position_ned_encode(ms, 100.0, 200.0, -5.0, 0, 0, 0)
@@ -322,11 +346,11 @@ def test_write_report_writes_pngs_and_claims(tmp_path):
     paths = write_report(log, tmp_path / "out" / "r", title="synthetic")
     names = [p.name for p in paths]
     assert names == ["path_3d.png", "tracking_error.png", "attitude_error.png", "inputs.png",
-                     "claims.md"]
-    for p in paths[:4]:
+                     "rotors.png", "claims.md"]
+    for p in paths[:5]:
         data = p.read_bytes()
         assert data[:8] == PNG_SIGNATURE and len(data) > 5000, p
-    claims = paths[4].read_text()
+    claims = paths[5].read_text()
     injected = log_metrics(log)["max_pos_err_after_3s_m"]
     assert injected == pytest.approx(float(np.linalg.norm(error_at(3.0))), abs=1e-6)
     assert f"| `max_pos_err_after_3s_m` | {format_value(injected)} |" in claims
@@ -346,6 +370,99 @@ def test_write_report_without_smc_or_targets(tmp_path):
     paths = write_report(load_tlog(path), tmp_path / "out")
     assert all(p.stat().st_size > 0 for p in paths)
     assert "no figures" in paths[-1].read_text()
+
+
+# --- the rotor commands --------------------------------------------------------------------------
+
+ARMED_TICKS = np.arange(RATE_HZ, round(DURATION_S * RATE_HZ) + 1)  # armed from 1 s
+
+
+def test_load_tlog_reads_the_rotor_commands_of_both_messages(tmp_path):
+    path = tmp_path / "flight.tlog"
+    write_flight(path)
+    log = load_tlog(path)
+    t = truth_times()
+    truth = np.array([rotors_at(x) for x in t])
+    truth[t < 1.0] = np.nan  # disarmed: 900 us
+    for times, rotor, saturated in ((log.actuator_time_s, log.actuator_rotor, False),
+                                    (log.servo_time_s, log.servo_rotor, True)):
+        np.testing.assert_array_equal(times, t)
+        assert np.isnan(rotor[t < 1.0]).all() and np.isfinite(rotor[t >= 1.0]).all()
+        want = np.clip(truth, 0.0, 1.0) if saturated else truth
+        tol = 5e-4 if saturated else 1e-6  # whole us, or a float32 of ~1500 us
+        np.testing.assert_allclose(rotor, want, rtol=0, atol=tol)
+    assert log.actuator_rotor[-1, 1] == pytest.approx(1.2, abs=1e-6)  # unsaturated
+    assert log.servo_rotor[-1, 1] == 1.0                              # saturated at 2000 us
+    source, times, commands = report.rotor_commands(log)
+    assert source == "ACTUATOR_OUTPUT_STATUS" and commands is log.actuator_rotor
+    # the window keeps them with the rest
+    part = report.time_window(log, 2.0, 3.0)
+    assert part.actuator_time_s[0] == 2.0 and part.actuator_time_s[-1] == 3.0
+    assert part.servo_rotor.shape == (51, 4)
+
+
+def test_rotor_figures_count_the_armed_time_at_the_limits(tmp_path):
+    path = tmp_path / "flight.tlog"
+    write_flight(path)
+    log = load_tlog(path)
+    figures = report.rotor_figures(log.actuator_rotor)
+    armed = ARMED_TICKS.size
+    at_max = int(np.sum(ARMED_TICKS >= 5 * RATE_HZ))  # rotor 2 from t = 5 s
+    assert [f.samples for f in figures] == [armed] * 4
+    assert [f.low for f in figures] == [0.0, 0.0, 1.0, 0.0]
+    assert [f.high for f in figures] == [0.0, at_max / armed, 0.0, 0.0]
+    assert figures[1].saturated == pytest.approx(51 / 251)
+    assert figures[1].max == pytest.approx(1.2, abs=1e-6) and figures[2].max == 0.0
+    claims = write_report(log, tmp_path / "out")[-1].read_text()
+    assert "## Rotor commands" in claims and "From ACTUATOR_OUTPUT_STATUS (50 Hz" in claims
+    assert "| 2 rear left | 0.2 | 1.2 | 0.0 % | 20.3 % | 20.3 % |" in claims
+    assert "| 3 front left | 0 | 0 | 100.0 % | 0.0 % | 100.0 % |" in claims
+
+
+def test_a_log_with_servo_output_raw_only_draws_it_saturated(tmp_path):
+    """PX4's own log on its ground-station link: SERVO_OUTPUT_RAW only (whole us, saturated):
+    the panel uses it, and a command beyond thrust_max reads as thrust_max."""
+    path = tmp_path / "px4.tlog"
+    write_flight(path, other_system=False, actuator=False)
+    log = load_tlog(path)
+    assert log.actuator_time_s.size == 0
+    source, _, commands = report.rotor_commands(log)
+    assert source == "SERVO_OUTPUT_RAW"
+    figures = report.rotor_figures(commands)
+    assert figures[1].max == 1.0 and figures[1].high == pytest.approx(51 / 251)
+    paths = write_report(log, tmp_path / "out")
+    assert (tmp_path / "out" / "rotors.png").read_bytes()[:8] == PNG_SIGNATURE
+    assert "From SERVO_OUTPUT_RAW (50 Hz" in paths[-1].read_text()
+
+
+def test_servo_output_raw_stamps_are_unwrapped_past_71_minutes(tmp_path):
+    """SERVO_OUTPUT_RAW's time_usec is a uint32: the report takes the full stamp nearest to
+    the vehicle's clock (the other messages' stamps)."""
+    m = mav()
+    path = tmp_path / "long.tlog"
+    ms0 = (1 << 32) // 1000 - 40  # 40 ms before the wrap
+    with TlogWriter(path) as w:
+        for k in range(5):
+            ms = ms0 + 20 * k
+            w.write(m.local_position_ned_encode(ms, 0, 0, -1.0, 0, 0, 0).pack(m), WALL0_S)
+            w.write(m.servo_output_raw_encode((ms * 1000) & 0xFFFFFFFF, 0, 1500, 1500, 1500,
+                                              1500, 0, 0, 0, 0).pack(m), WALL0_S)
+    log = load_tlog(path)
+    np.testing.assert_allclose(log.servo_time_s, (ms0 + 20 * np.arange(5)) / 1000.0)
+    np.testing.assert_array_equal(log.servo_rotor, np.full((5, 4), 0.5))
+
+
+def test_a_log_without_motor_outputs_says_so(tmp_path):
+    m = mav()
+    path = tmp_path / "bare.tlog"
+    with TlogWriter(path) as w:
+        for tick in range(10):
+            w.write(m.local_position_ned_encode(tick * 20, 0, 0, -1.0, 0, 0, 0).pack(m), WALL0_S)
+    log = load_tlog(path)
+    assert report.rotor_commands(log) is None
+    paths = write_report(log, tmp_path / "out")
+    assert (tmp_path / "out" / "rotors.png").stat().st_size > 0
+    assert "No SERVO_OUTPUT_RAW or ACTUATOR_OUTPUT_STATUS" in paths[-1].read_text()
 
 
 def test_missing_matplotlib_is_a_clear_error(tmp_path, monkeypatch):
