@@ -86,6 +86,10 @@ ROTOR_NAMES = ("1 front right", "2 rear left", "3 front left", "4 rear right")
 ROTOR_SATURATION_TOLERANCE = 0.5 / (PWM_MAX_US - PWM_MIN_US)
 """A rotor command within this of 0 or 1 (half a PWM µs: what SERVO_OUTPUT_RAW rounds onto the
 limit), or beyond, counts as saturated."""
+ROTOR_VIEW = (-0.25, 1.25)
+"""The rotor panel's widest vertical range (fractions of thrust_max): commands beyond it (an
+unbounded allocation on the ``ideal`` actuator) are cut off and their range noted, so the
+limits 0 and 1 stay readable."""
 _U32 = 1 << 32
 
 # metrics that need a series beyond positions and targets
@@ -691,8 +695,16 @@ def _plot_rotors(ax, log: FlightLog, suffix: str) -> None:
         figures = rotor_figures(commands)
         shares = ", ".join(f"{f.name.split()[0]} {_percent(f.saturated)}" for f in figures)
         title += f" ({source}, {_rate_text(_rate_hz(t))})\nsaturated (of armed time): {shares}"
+        lowest = min((f.min for f in figures if f.samples), default=0.0)
+        highest = max((f.max for f in figures if f.samples), default=1.0)
+        low, high = ROTOR_VIEW
+        ax.set_ylim(max(low, min(-0.05, lowest - 0.05)), min(high, max(1.05, highest + 0.05)))
+        if lowest < low or highest > high:  # the limits stay readable; say what is cut off
+            ax.text(0.01, 0.02, f"beyond the view: commands from {format_value(lowest)} to "
+                    f"{format_value(highest)} × thrust_max", transform=ax.transAxes,
+                    fontsize="small", va="bottom",
+                    bbox={"facecolor": "white", "alpha": 0.8, "edgecolor": "none"})
     ax.legend(fontsize="small", loc="best")
-    ax.set_ylim(min(-0.05, ax.get_ylim()[0]), max(1.05, ax.get_ylim()[1]))
     ax.secondary_yaxis("right", functions=(
         lambda f: PWM_MIN_US + f * (PWM_MAX_US - PWM_MIN_US),
         lambda us: (us - PWM_MIN_US) / (PWM_MAX_US - PWM_MIN_US))).set_ylabel("PWM (µs)")
