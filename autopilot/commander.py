@@ -33,11 +33,30 @@ already under way goes on), 0 only announces. Simulation time, as ``COM_OF_LOSS_
 lockstep clock: a paused or slowed simulation never trips it, and the same flight trips it at
 the same step. The next message is announced as the link regained; the mode stays.
 
-Land detector (PX4's idea, simplified for a vehicle with no ground sensor): airborne -> landed
-when for ``LAND_DETECT_S`` the speed stays below ``LAND_SPEED_MAX_M_S`` while the commanded
-thrust is below ``LAND_THRUST_FRACTION`` of the hover thrust (a vehicle in the air with so little
-thrust would be falling); landed -> airborne when it rises ``TAKEOFF_RISE_M`` above where it
-landed.
+Land detector (PX4's idea, simplified for a vehicle with no ground sensor), in every mode:
+airborne -> landed when for ``LAND_DETECT_S`` the speed stays below ``LAND_SPEED_MAX_M_S`` while
+the vertical part of the commanded thrust, u1 cos(tilt), is below ``LAND_THRUST_FRACTION`` of
+the hover thrust: a vehicle in the air with so little lift would be falling, so something holds
+it up. Upright that is PX4's low-thrust test; a vehicle lying tilted, on its side or upside
+down (its thrust along or into the ground) is landed whatever thrust its controller asks for.
+Landed -> airborne when it rises ``TAKEOFF_RISE_M`` above where it landed. Landed and armed, the
+motors idle unless the setpoint climbs and the vehicle stands upright enough to follow it
+(tilt under ``LIFTOFF_TILT_MAX_DEG``; ``idle``), in OFFBOARD as in every mode, so a target
+below the ground (the envelope then asks for its minimum thrust) leaves the vehicle idling on
+the ground; the ``COM_DISARM_LAND`` (``COM_DISARM_PRFLT`` before a first takeoff) countdown runs
+only while they idle: a vehicle whose target rose above it lifts off, one whose target stays
+below it is disarmed, as PX4's auto-disarm follows its land detector.
+
+Failure detector (PX4's, ``autopilot.failure_detector``): roll beyond ``FD_FAIL_R`` for
+``FD_FAIL_R_TTRI``, or pitch beyond ``FD_FAIL_P`` for ``FD_FAIL_P_TTRI``, judged every step,
+armed or not. Armed, as PX4's failsafe (``failsafe.cpp``, ``checkStateAndMode``): within
+``TAKEOFF_LOCKDOWN_S`` of arming (PX4's ``COM_SPOOLUP_TIME`` + 3 s) a lockdown: disarm ("Critical
+failure detected: lockdown"); later flight termination, unless ``CBRK_FLIGHTTERM`` is 121212
+(then only a warning): the motors stop, the vehicle is disarmed, "Critical failure detected:
+terminate flight" (CRITICAL), ``terminated`` turns true and stays true (PX4: "Terminate never
+clears"; the HEARTBEAT says MAV_STATE_FLIGHT_TERMINATION) and arming is refused, even forced,
+until the autopilot is restarted (PX4 needs a reboot). Disarmed, a flagged attitude failure
+refuses arming unless forced (PX4's arming check "Attitude failure detected").
 """
 
 from __future__ import annotations
@@ -51,6 +70,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from autopilot import quaternion as quat
 from autopilot import vec
 from autopilot.control.types import PositionSetpoint, VehicleState
+from autopilot.failure_detector import FailureDetector, FailureLimits, FailureStatus
 from autopilot.params import Parameters
 from autopilot.px4_modes import FlightMode
 from autopilot.targets import TargetTracker
@@ -76,7 +96,11 @@ TAKEOFF_DONE_TOLERANCE_M = 0.2
 BRAKE_TIME_S = 0.5
 QUINTIC_PEAK = 1.875         # peak of the minimum-jerk profile's speed, in units of Δz / duration
 CLIMB_SPEED_MIN_M_S = 0.05   # a setpoint asks to climb: above the vehicle or rising this fast
+LIFTOFF_TILT_MAX_DEG = 60.0  # landed and tilted more than this, it cannot lift off: it idles
+LIFTOFF_COS_TILT_MIN = math.cos(math.radians(LIFTOFF_TILT_MAX_DEG))
 FORCE_MAGIC = 21196  # MAV_CMD_COMPONENT_ARM_DISARM param2: skip the checks, as PX4
+TAKEOFF_LOCKDOWN_S = 1.0 + 3.0  # PX4: COM_SPOOLUP_TIME (default 1 s) + 3 s after arming
+CBRK_FLIGHTTERM_KEY = 121212  # CBRK_FLIGHTTERM: this value disables flight termination
 
 
 @dataclass(frozen=True, slots=True)
@@ -141,6 +165,11 @@ class Commander:
         self._offboard_lost = False
         self._gcs_heard_s: float | None = None  # last ground-station message (sim time)
         self.data_link_lost = False
+        self.failure_detector = FailureDetector()
+        self.failure = FailureStatus(False, False, 0.0, 0.0)  # the detector's last verdict
+        self.terminated = False  # flight termination: stays until the autopilot restarts
+        self.terminated_at_s: float | None = None
+        self._failure_warned = False
 
     # --- inputs --------------------------------------------------------------------------------
 
@@ -175,7 +204,12 @@ class Commander:
     def arm(self, link_ok: bool, force: bool = False) -> CommandResult:
         if self.armed:
             return CommandResult(ACCEPTED)
+        if self.terminated:
+            return CommandResult(DENIED, "Arming denied: flight terminated, restart the "
+                                         "autopilot")
         if not force:
+            if self.failure.failure:
+                return CommandResult(DENIED, "Arming denied: Attitude failure detected")
             if not link_ok:
                 return CommandResult(DENIED, "Arming denied: no simulator link")
             if not _state_valid(self.state):
@@ -241,6 +275,13 @@ class Commander:
             self._landed_z_m = state.position_m[2]
             self.targets.hold(state.position_m, _yaw(state), now_s)
             self._enter(self.mode)
+        self.failure = self.failure_detector.update(now_s, state.attitude,
+                                                    self._failure_limits())
+        if self.failure.failure:
+            if self.armed:
+                self._attitude_failure(now_s)
+        else:
+            self._failure_warned = False
         self._detect_landing(now_s, state, thrust_N)
         if self.armed:
             self._auto_disarm(now_s)
@@ -270,9 +311,16 @@ class Commander:
         (PX4's landed idle) instead of the cascade pushing against the ground."""
         if not (self.armed and self.landed) or self.state is None:
             return False
-        climb = (self.state.position_m[2] - setpoint.position_m[2] > CLIMB_SPEED_MIN_M_S
-                 or setpoint.velocity_m_s[2] < -CLIMB_SPEED_MIN_M_S)
-        return not climb
+        return not self._lifts_off(setpoint)
+
+    def _lifts_off(self, setpoint: PositionSetpoint) -> bool:
+        """The setpoint asks to climb and the vehicle can: tilted less than
+        LIFTOFF_TILT_MAX_DEG (one lying on its side or upside down idles whatever its target)."""
+        st = self.state
+        x, y, z, w = st.attitude
+        upright = w * w - x * x - y * y + z * z > LIFTOFF_COS_TILT_MIN
+        return upright and (st.position_m[2] - setpoint.position_m[2] > CLIMB_SPEED_MIN_M_S
+                            or setpoint.velocity_m_s[2] < -CLIMB_SPEED_MIN_M_S)
 
     def hold_setpoint(self) -> PositionSetpoint:
         """Where the vehicle is (for telemetry while disarmed)."""
@@ -372,7 +420,9 @@ class Commander:
                 self._flew_since_arming = True
             return
         slow = vec.norm(state.velocity_m_s) < LAND_SPEED_MAX_M_S
-        low_thrust = (not self.armed) or thrust_N < LAND_THRUST_FRACTION * self.hover_thrust_N
+        x, y, z, w = state.attitude
+        lift_N = thrust_N * (w * w - x * x - y * y + z * z)  # u1 cos(tilt): its vertical part
+        low_thrust = (not self.armed) or lift_N < LAND_THRUST_FRACTION * self.hover_thrust_N
         if slow and low_thrust:
             if self._maybe_landed_since is None:
                 self._maybe_landed_since = now_s
@@ -384,8 +434,38 @@ class Commander:
         else:
             self._maybe_landed_since = None
 
+    def _failure_limits(self) -> FailureLimits:
+        get = self.params.get
+        return FailureLimits(float(get("FD_FAIL_R")), float(get("FD_FAIL_P")),
+                             float(get("FD_FAIL_R_TTRI")), float(get("FD_FAIL_P_TTRI")))
+
+    def _attitude_failure(self, now_s: float) -> None:
+        """The failure detector flags an armed vehicle: PX4's failsafe action for
+        fd_critical_failure (lockdown early after arming, else termination or a warning)."""
+        f = self.failure
+        what = (f"roll {f.roll_deg:.0f} deg beyond FD_FAIL_R" if f.roll else
+                f"pitch {f.pitch_deg:.0f} deg beyond FD_FAIL_P")
+        if now_s - self._armed_at < TAKEOFF_LOCKDOWN_S:
+            self.events.append((CRITICAL, f"Attitude failure detected: {what}"))
+            self.events.append((CRITICAL, "Critical failure detected: lockdown"))
+            self.disarm(force=True, reason="failure detector (lockdown)")
+        elif int(self.params.get("CBRK_FLIGHTTERM")) != CBRK_FLIGHTTERM_KEY:
+            self.terminated = True
+            self.terminated_at_s = now_s
+            self.events.append((CRITICAL, f"Attitude failure detected: {what}"))
+            self.events.append((CRITICAL, "Critical failure detected: terminate flight"))
+            self.disarm(force=True, reason="flight termination")
+        elif not self._failure_warned:
+            self._failure_warned = True
+            self.events.append((WARNING, f"Attitude failure detected: {what} (flight "
+                                         "termination disabled by CBRK_FLIGHTTERM)"))
+
     def _auto_disarm(self, now_s: float) -> None:
         if not self.landed or self._landed_since is None:
+            return
+        sp = self._last_setpoint
+        if sp is not None and self.state is not None and self._lifts_off(sp):
+            self._landed_since = now_s  # the motors run to lift it off: no countdown
             return
         if self._flew_since_arming:
             limit, why = float(self.params.get("COM_DISARM_LAND")), "auto disarm after landing"

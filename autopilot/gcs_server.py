@@ -320,7 +320,9 @@ class GroundStationServer:
             base |= M.MAV_MODE_FLAG_AUTO_ENABLED
         if cmd.armed:
             base |= M.MAV_MODE_FLAG_SAFETY_ARMED
-        if not plant_link_ok:
+        if cmd.terminated:  # PX4: force_failsafe (flight termination) overrides the rest
+            status = M.MAV_STATE_FLIGHT_TERMINATION
+        elif not plant_link_ok:
             status = M.MAV_STATE_CRITICAL
         else:
             status = M.MAV_STATE_ACTIVE if cmd.armed else M.MAV_STATE_STANDBY

@@ -235,6 +235,21 @@ def build_table(controller: ControllerConfig, system_id: int) -> tuple[ParamSpec
                "Geofence: maximum horizontal distance of a target from home; 0 disables"),
         _float("GF_MAX_VER_DIST", 0.0, 0.0, 10000.0, "m",
                "Geofence: maximum height of a target or takeoff above home; 0 disables"),
+        # --- Failure detector (PX4 names and defaults; autopilot.failure_detector, commander)
+        _int("FD_FAIL_R", 60, 0, 180,
+             "FailureDetector max roll: |roll| beyond this for FD_FAIL_R_TTRI is an attitude "
+             "failure (lockdown early in the flight, else flight termination); 0 disables",
+             unit="deg"),
+        _int("FD_FAIL_P", 60, 0, 180,
+             "FailureDetector max pitch: |pitch| beyond this for FD_FAIL_P_TTRI is an attitude "
+             "failure; 0 disables", unit="deg"),
+        _float("FD_FAIL_R_TTRI", 0.3, 0.02, 5.0, "s",
+               "Roll failure trigger time: roll must exceed FD_FAIL_R this long"),
+        _float("FD_FAIL_P_TTRI", 0.3, 0.02, 5.0, "s",
+               "Pitch failure trigger time: pitch must exceed FD_FAIL_P this long"),
+        _int("CBRK_FLIGHTTERM", 0, 0, 121212,
+             "Circuit breaker for flight termination: 121212 turns the failure detector's "
+             "termination into a warning (PX4's default; 0 here, so a flip is terminated)"),
         # --- Identity (what QGroundControl and MAVSDK read to recognise a PX4 multicopter)
         _int("MAV_SYS_ID", system_id, 1, 255, "MAVLink system id of this vehicle",
              read_only=True),

@@ -144,6 +144,7 @@ class AutopilotProcess:
         self.bad_states = 0  # ODOMETRY on the simulator link that could not be flown on
         self.last_thrust_N = 0.0
         self.was_flying = False
+        self.termination_sent = False  # the HEARTBEAT announcing a flight termination
         self.plant_link_lost = False
         self.started = False
         self.now_s = 0.0
@@ -270,6 +271,9 @@ class AutopilotProcess:
         self.server.on_step(tick, stamp, state, telemetry_setpoint, out)
         if cmd.events:
             self.announce(self.server.flush_events())
+        if cmd.terminated and not self.termination_sent:
+            self.termination_sent = True
+            self.server.heartbeat(self.plant_link_ok())  # FLIGHT_TERMINATION now, not 1 s later
 
     def announce(self, events) -> None:
         for _severity, text in events:
