@@ -10,6 +10,19 @@ seed's model. Built-in kinds (the ``[disturbance]`` table of a scenario):
 - ``sinusoids``: user-defined sums of a sin(ω t + φ) + offset per axis, given as data.
 - ``python``: user code, ``callable = "package.module:function"``, a function of t returning
   (force, torque).
+- ``impulse`` (for tests: a knock that flips the vehicle): a constant ``torque_Nm`` (3, body
+  FRD) and ``force_N`` (3, NED), each default zero, applied for ``start_s`` <= t <
+  ``start_s + duration_s`` and zero outside; alone, or added to another disturbance given as a
+  table ``plus`` (any kind, ``plus = { kind = "seed" }``), e.g. in a scenario::
+
+      [disturbance]
+      kind = "impulse"
+      start_s = 8.0
+      duration_s = 0.1
+      torque_Nm = [20.0, 0.0, 0.0]     # roll
+      plus = { kind = "seed" }         # and the seed's disturbance as before
+
+  ``scale`` multiplies the impulse (``plus`` takes its own); pure when ``plus`` is.
 
 A disturbance whose wrench is a function of time alone may say so with ``pure = True``: the
 plant then evaluates it once per distinct time (RK4 asks twice at a step's midpoint, and a
@@ -110,6 +123,36 @@ class PythonDisturbance:
         return (k * f[0], k * f[1], k * f[2]), (k * t[0], k * t[1], k * t[2])
 
 
+class Impulse:
+    """``torque_Nm`` (FRD) and ``force_N`` (NED) while start_s <= t < start_s + duration_s,
+    plus the wrench of ``plus`` (another disturbance, or none), times ``scale``."""
+
+    def __init__(self, start_s: float, duration_s: float, torque_Nm: Vec3 = ZERO,
+                 force_N: Vec3 = ZERO, plus: Disturbance | None = None,
+                 scale: float = 1.0) -> None:
+        if not (math.isfinite(start_s) and math.isfinite(duration_s) and duration_s >= 0.0):
+            raise ValueError(f"impulse: start_s {start_s!r} and duration_s {duration_s!r} must "
+                             "be finite, duration_s >= 0")
+        self.start_s, self.end_s = float(start_s), float(start_s) + float(duration_s)
+        k = float(scale)
+        self.torque_Nm = tuple(k * v for v in torque_Nm)
+        self.force_N = tuple(k * v for v in force_N)
+        self.plus = plus
+        # a function of time alone when what it adds to is
+        self.pure = plus is None or bool(getattr(plus, "pure", False))
+
+    def wrench(self, time_s: float) -> Wrench:
+        on = self.start_s <= time_s < self.end_s
+        if self.plus is None:
+            return (self.force_N, self.torque_Nm) if on else (ZERO, ZERO)
+        force, torque = self.plus.wrench(time_s)
+        if not on:
+            return force, torque
+        f, t = self.force_N, self.torque_Nm
+        return ((force[0] + f[0], force[1] + f[1], force[2] + f[2]),
+                (torque[0] + t[0], torque[1] + t[1], torque[2] + t[2]))
+
+
 def _terms(config: dict, key: str) -> list[list[SinusoidTerm]]:
     axes = config.get(key, [[], [], []])
     return [[SinusoidTerm(float(t["amplitude"]), float(t["angular_rate_rad_s"]),
@@ -135,5 +178,16 @@ def from_config(config: dict) -> Disturbance:
             raise ValueError(f"disturbance callable must be 'module:function', got {target!r}")
         function = getattr(importlib.import_module(module_name), attr)
         return PythonDisturbance(function, scale)
+    if kind == "impulse":
+        plus = config.get("plus")
+        if plus is not None and not isinstance(plus, dict):
+            raise ValueError("impulse: plus must be a disturbance table, e.g. { kind = \"seed\" }")
+        try:
+            start, duration = float(config["start_s"]), float(config["duration_s"])
+        except KeyError as exc:
+            raise ValueError(f"impulse: missing {exc.args[0]!r}") from None
+        return Impulse(start, duration, as_vec3(config.get("torque_Nm", ZERO), "torque_Nm"),
+                       as_vec3(config.get("force_N", ZERO), "force_N"),
+                       from_config(plus) if plus is not None else None, scale)
     raise ValueError(f"unknown disturbance kind {kind!r} "
-                     "(expected 'none', 'seed', 'sinusoids' or 'python')")
+                     "(expected 'none', 'seed', 'sinusoids', 'python' or 'impulse')")

@@ -8,10 +8,26 @@ with R(Q) the consistent body-to-inertial matrix (SPEC erratum 1). Classical RK4
 inputs (u1, τ) held over the step and the disturbance evaluated at each stage's time; the
 quaternion is renormalised after every step.
 
-Ground: a horizontal plane at z = ground_z_m (NED, so the vehicle is airborne while z < it).
-A vehicle that reaches the plane stops on it (inelastic, no sliding or tipping: v = Ω = 0) and
-rests there, reported by ``on_ground``, until its thrust lifts it off. ``ground_z_m = inf``
-(or any plane the flight never reaches, as in the seed's scenario) is free space.
+Ground: a horizontal plane at z = ground_z_m (NED, so the vehicle is airborne while z < it),
+a contact the vehicle can rest on, lift off from and tip over on. ``ground_z_m = inf`` (or any
+plane the flight never reaches, as in the seed's scenario) is free space.
+
+- Touchdown: the step that ends with the centre of mass at or below the plane. The vehicle
+  stops there (inelastic, no bounce or sliding: z = ground_z_m, v = Ω = 0), and the contact is
+  recorded (``Contact``: time, downward speed at contact, tilt from level, tipped or not) in
+  ``Plant.contacts`` and as ``PlantState.contact`` (the latest one, carried on).
+- Upright (tilt at most ``tip_over_deg``): it rests at the attitude it touched down with,
+  reported by ``on_ground``, until its thrust lifts it off (the net vertical force points up).
+- Tipped (tilt beyond ``tip_over_deg``): a vehicle whose centre of mass is h above the plane of
+  its feet, the feet at l from the centre, topples once the tilt exceeds atan(l/h); the default
+  45 deg is a vehicle as tall (h) as it is wide (l), and ``plant.tip_over_deg`` in a scenario sets
+  it (0 < tip_over_deg <= 90). The model: it falls to the nearest resting attitude, on its side
+  (body z horizontal, tilt 90 deg) when tilted less than 135 deg, upside down (180 deg) beyond,
+  turning about the horizontal axis it was tilted about (heading and tilt direction kept), and
+  stays there until the run ends: its thrust points along or into the ground, so it never lifts
+  off (``Plant.tipped``; the motors' force is taken by the ground, friction holds it). A vehicle
+  that starts on the ground tilted beyond the angle (``reset``) lies tipped from the start (not
+  counted as a touchdown).
 """
 
 from __future__ import annotations
@@ -28,13 +44,30 @@ from sitl_plant.disturbances import Disturbance, NoDisturbance
 from sitl_plant.vehicle import VehicleParams
 
 
+TIP_OVER_DEG_DEFAULT = 45.0
+"""atan(l / h) for a vehicle whose centre of mass is as high above its feet as they are wide."""
+
+
+@dataclass(frozen=True, slots=True)
+class Contact:
+    """A touchdown. time_s : the step's end; speed_m_s : the downward (NED z) speed at contact;
+    tilt_deg : the angle between body z and the vertical at contact; tipped : beyond the
+    tip-over angle, so it toppled and lies on its side or upside down."""
+
+    time_s: float
+    speed_m_s: float
+    tilt_deg: float
+    tipped: bool
+
+
 @dataclass(frozen=True, slots=True)
 class PlantState:
     """The plant's true state at ``time_s``. Frames as in ``VehicleState``.
 
     on_ground : resting on the ground plane. specific_force_m_s2 : (3,) FRD, the thrust's
     acceleration over the last step, (0, 0, −u1/m): what an accelerometer reads, less the
-    disturbance force (not yet modelled in the IMU) and contact forces.
+    disturbance force (not yet modelled in the IMU) and contact forces. contact : the latest
+    touchdown so far (None before the first).
     """
 
     time_s: float
@@ -44,6 +77,7 @@ class PlantState:
     body_rate_rad_s: Vec3
     on_ground: bool = False
     specific_force_m_s2: Vec3 = (0.0, 0.0, 0.0)
+    contact: Contact | None = None
 
     def vehicle_state(self) -> VehicleState:
         return VehicleState(self.position_m, self.velocity_m_s, self.attitude,
@@ -54,13 +88,22 @@ class Plant:
     """Rigid body + actuator model + disturbance + ground, advanced by ``step(command)``.
 
     physics_hz : integration rate (whole hertz). The time is ``tick / physics_hz`` with an
-    integer tick, so it never drifts.
+    integer tick, so it never drifts. tip_over_deg : the tilt beyond which a vehicle on the
+    ground topples (see the module doc). contacts : every touchdown, in order; tipped : it lies
+    toppled (for good).
     """
 
     def __init__(self, vehicle: VehicleParams, actuators: ActuatorModel, physics_hz: int,
-                 disturbance: Disturbance | None = None, ground_z_m: float = math.inf) -> None:
+                 disturbance: Disturbance | None = None, ground_z_m: float = math.inf,
+                 tip_over_deg: float = TIP_OVER_DEG_DEFAULT) -> None:
         if not isinstance(physics_hz, int) or physics_hz <= 0:
             raise ValueError(f"physics_hz must be a positive whole number, got {physics_hz!r}")
+        if not 0.0 < tip_over_deg <= 90.0:
+            raise ValueError(f"tip_over_deg must be in (0, 90], got {tip_over_deg!r}")
+        self.tip_over_deg = float(tip_over_deg)
+        self._cos_tip = math.cos(math.radians(self.tip_over_deg))
+        self.contacts: list[Contact] = []
+        self.tipped = False
         self.vehicle = vehicle
         self.actuators = actuators
         self.physics_hz = physics_hz
@@ -79,12 +122,18 @@ class Plant:
     def reset(self, position_m: Vec3, velocity_m_s: Vec3, attitude: Quat,
               body_rate_rad_s: Vec3, tick: int = 0) -> None:
         self.tick = tick
+        self.contacts = []
+        self.tipped = False
+        attitude = quat.normalize(attitude)
         on_ground = position_m[2] >= self.ground_z_m
         if on_ground:
             position_m = (position_m[0], position_m[1], self.ground_z_m)
             velocity_m_s = body_rate_rad_s = (0.0, 0.0, 0.0)
+            if _cos_tilt(attitude) < self._cos_tip:
+                attitude = _resting_attitude(attitude)
+                self.tipped = True
         self.state = PlantState(tick * self.dt_s, position_m, velocity_m_s,
-                                quat.normalize(attitude), body_rate_rad_s, on_ground)
+                                attitude, body_rate_rad_s, on_ground)
         self.actuators.reset((0.0, 0.0, 0.0, 0.0))
 
     def _derivative(self, t: float, s: tuple, u1: float, tau: Vec3):
@@ -127,10 +176,10 @@ class Plant:
         veh = self.vehicle
         m = veh.mass_kg
         specific = (0.0, 0.0, -u1 / m)
-        if st.on_ground and self._free_acceleration_down(u1, t0) >= 0.0:
-            # Resting: the ground carries the weight; nothing moves.
+        if st.on_ground and (self.tipped or self._free_acceleration_down(u1, t0) >= 0.0):
+            # Resting (or lying toppled): the ground carries the weight; nothing moves.
             self.state = PlantState(t1, st.position_m, (0.0, 0.0, 0.0), st.attitude,
-                                    (0.0, 0.0, 0.0), True, (0.0, 0.0, 0.0))
+                                    (0.0, 0.0, 0.0), True, (0.0, 0.0, 0.0), st.contact)
             return self.state
         g = veh.gravity_m_s2
         jx, jy, jz = veh.inertia_kg_m2
@@ -189,12 +238,53 @@ class Plant:
             quat.normalize((x, y, z, w))  # raises its ValueError
         attitude = (x / n, y / n, z / n, w / n)
         on_ground = False
+        contact = st.contact
         if position[2] >= self.ground_z_m:
+            if not st.on_ground:
+                contact, attitude = self._touchdown(t1, velocity[2], attitude)
             position = (position[0], position[1], self.ground_z_m)
             velocity = rate = (0.0, 0.0, 0.0)
             on_ground = True
-        self.state = PlantState(t1, position, velocity, attitude, rate, on_ground, specific)
+        self.state = PlantState(t1, position, velocity, attitude, rate, on_ground, specific,
+                                contact)
         return self.state
+
+    def _touchdown(self, time_s: float, speed_m_s: float, attitude: Quat):
+        """Record a touchdown at ``attitude``; topple it when tilted beyond the tip-over angle.
+        Returns the Contact and the attitude it rests at."""
+        cos_tilt = _cos_tilt(attitude)
+        tipped = cos_tilt < self._cos_tip
+        contact = Contact(time_s, speed_m_s, math.degrees(math.acos(max(-1.0, min(1.0, cos_tilt)))),
+                          tipped)
+        self.contacts.append(contact)
+        if tipped:
+            self.tipped = True
+            attitude = _resting_attitude(attitude)
+        return contact, attitude
+
+
+def _cos_tilt(attitude: Quat) -> float:
+    """cos of the angle between the body z axis and the NED vertical (1 level, -1 inverted)."""
+    x, y, z, w = attitude
+    return w * w - x * x - y * y + z * z
+
+
+def _resting_attitude(attitude: Quat) -> Quat:
+    """Where a toppled vehicle comes to rest: tilted to 90 deg (on its side) when it is tilted
+    less than 135 deg, else to 180 deg (upside down), turned about the horizontal axis it is
+    tilted about, so heading and tilt direction stay."""
+    x, y, z, w = attitude
+    bz = (2.0 * (x * z + w * y), 2.0 * (y * z - w * x), w * w - x * x - y * y + z * z)
+    tilt = math.acos(max(-1.0, min(1.0, bz[2])))
+    rest = math.pi / 2 if tilt < 0.75 * math.pi else math.pi
+    axis = (-bz[1], bz[0], 0.0)  # down x bz: the horizontal axis that tilts down onto bz
+    norm = math.hypot(axis[0], axis[1])
+    if norm < 1e-12:  # level (cannot topple) or exactly upside down (already at rest)
+        return attitude
+    turn = rest - tilt
+    k = turn / norm
+    return quat.normalize(quat.multiply(quat.from_rotation_vector((axis[0] * k, axis[1] * k,
+                                                                   0.0)), attitude))
 
 
 def _rates(vx, vy, vz, x, y, z, w, p, q, r, u1, tau, force, torque, m, g, jx, jy, jz):

@@ -7,6 +7,12 @@ and HIL_SENSOR (IMU) in one datagram — and advances the physics only when the
 HIL_ACTUATOR_CONTROLS stamped with that same time has arrived (lockstep). Its rotor commands are
 ``controls[0:4]`` as a fraction of the vehicle's ``thrust_max_N`` (unbounded for ``ideal``).
 
+At exit it prints (and with ``--summary`` writes) a JSON summary: the link counters below, and
+what the vehicle did: ``touchdowns`` (``count``, ``max_speed_m_s`` the fastest downward contact
+speed, ``tipped`` whether it lies toppled, ``events`` the first ones with time, speed, tilt and
+tipped; ``sitl_plant.dynamics``) and ``rotors_last_on_s``, the start of the last step for which
+any rotor was commanded a non-zero thrust (None: never), so a test sees that the motors stopped.
+
 A lost or late datagram never deadlocks the pair: after ``RESEND_FIRST_S`` (2 ms) of silence the
 state is sent again, ``RESEND_QUICK`` + 1 times at that pace, then after twice as long each time up
 to ``RESEND_S`` (50 ms, ``--resend``); the controller answers a repeated stamp from its cache,
@@ -66,6 +72,8 @@ PEER_SILENT_S = 1.5
 its plant every second (HEARTBEAT), even while it holds the clock for a ground station."""
 LINK_TIMEOUT_S = 5.0
 EXIT_LINK_LOST = 3
+TOUCHDOWNS_LISTED = 20
+"""The summary lists this many touchdowns (the first ones); it counts them all."""
 
 
 def resend_wait_s(resent: int, cap_s: float = RESEND_S) -> float:
@@ -82,6 +90,7 @@ class PlantProcess:
                  keep_samples: bool = False) -> None:
         self.max_lag_s = max_lag_s
         self.bad_actuators = 0
+        self.rotors_last_on_s: float | None = None  # the last step any rotor was commanded
         self.resyncs = 0
         self.lag_s = 0.0
         self.pace_start = 0.0
@@ -302,6 +311,8 @@ class PlantProcess:
                 # than poisoning the state; counted in the summary
                 rotors = tuple(r if math.isfinite(r) else 0.0 for r in rotors)
                 self.bad_actuators += 1
+            if rotors[0] or rotors[1] or rotors[2] or rotors[3]:
+                self.rotors_last_on_s = self.tick / self.attitude_hz
             for _ in range(self.substeps):
                 self.plant.step(rotors)
             self.tick += 1
@@ -319,7 +330,20 @@ class PlantProcess:
                 "foreign_greetings": self.foreign_greetings,
                 "rx_errors": self.codec.rx_errors, "bad_actuators": self.bad_actuators,
                 "resyncs": self.resyncs,
-                "lag_s": self.lag_s}
+                "lag_s": self.lag_s,
+                "touchdowns": self.touchdowns(),
+                "rotors_last_on_s": self.rotors_last_on_s}
+
+    def touchdowns(self) -> dict:
+        """The ground contacts of the run (``sitl_plant.dynamics.Contact``): how many, the
+        fastest, whether the vehicle lies toppled, and the first TOUCHDOWNS_LISTED."""
+        contacts = self.plant.contacts
+        return {"count": len(contacts),
+                "max_speed_m_s": max((c.speed_m_s for c in contacts), default=None),
+                "tipped": self.plant.tipped,
+                "events": [{"time_s": c.time_s, "speed_m_s": c.speed_m_s,
+                            "tilt_deg": c.tilt_deg, "tipped": c.tipped}
+                           for c in contacts[:TOUCHDOWNS_LISTED]]}
 
     def write_samples(self, path: str) -> None:
         rows = np.asarray(self.samples, dtype=float).reshape(-1, 13)

@@ -58,7 +58,8 @@ class RunResult:
 
 def make_plant(scenario: Scenario) -> Plant:
     plant = Plant(scenario.vehicle, make_actuators(scenario.actuator, scenario.vehicle),
-                  scenario.physics_hz, scenario.disturbance(), scenario.ground_z_m)
+                  scenario.physics_hz, scenario.disturbance(), scenario.ground_z_m,
+                  scenario.tip_over_deg)
     init = scenario.initial
     plant.reset(init.position_m, init.velocity_m_s, init.attitude, init.body_rate_rad_s)
     return plant

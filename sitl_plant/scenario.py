@@ -7,7 +7,9 @@ key; tables merge key by key. The tables:
 
 - ``duration_s``, ``description``
 - ``[plant]``: ``vehicle`` (a file in ``sitl_plant/vehicles``), ``actuator`` (ideal | quad_x),
-  ``physics_hz``, ``ground_z_m`` (NED z of the ground plane; the seed's is out of reach)
+  ``physics_hz``, ``ground_z_m`` (NED z of the ground plane; the seed's is out of reach),
+  ``tip_over_deg`` (the tilt beyond which a vehicle on the ground topples, default 45;
+  ``sitl_plant.dynamics``)
 - ``[controller]``: the gains (k1, k2, rho1, eps1, lambda_1_s, k_omega_Nms, rho2_Nm,
   eps2_rad_s, k_q_Nm), ``attitude_law`` (consistent | printed), ``rate_feedforward``,
   ``position_hz``, ``attitude_hz``; ``[controller.model]`` may override the mass and inertia the
@@ -71,6 +73,7 @@ class Scenario:
     trajectory_config: dict = field(repr=False)
     disturbance_config: dict = field(repr=False)
     data: dict = field(repr=False)
+    tip_over_deg: float = 45.0  # plant.tip_over_deg (sitl_plant.dynamics.TIP_OVER_DEG_DEFAULT)
 
     def trajectory(self) -> trajectories.Trajectory:
         return trajectories.from_config(self.trajectory_config)
@@ -204,7 +207,11 @@ def scenario_from_data(name: str, path: Path, data: dict) -> Scenario:
         controller=controller, initial=init,
         trajectory_config=dict(data.get("trajectory", {})),
         disturbance_config=dict(data.get("disturbance", {})), data=data,
+        tip_over_deg=float(plant.get("tip_over_deg", 45.0)),
     )
+    if not 0.0 < scenario.tip_over_deg <= 90.0:
+        raise ValueError(f"scenario {name}: plant.tip_over_deg must be in (0, 90], got "
+                         f"{scenario.tip_over_deg:g}")
     scenario.trajectory()  # validate now, with a clear error, rather than mid-run
     scenario.disturbance()
     return scenario
