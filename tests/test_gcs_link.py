@@ -382,6 +382,87 @@ def test_a_new_ground_station_is_heard_after_sixteen_others_came_and_went(tmp_pa
         p.stop()
 
 
+README_PEER_FORGOTTEN_S = 10.0   # "an address silent for 10 s is forgotten"
+
+
+class FakeClock:
+    """Stands in for the ``time`` module inside ``autopilot.gcs_server`` (its wall clock)."""
+
+    def __init__(self, now: float) -> None:
+        self.now = now
+
+    def monotonic(self) -> float:
+        return self.now
+
+
+def test_a_ground_station_silent_for_10_s_is_forgotten_and_the_remote_never(monkeypatch):
+    """The ground-station server on real loopback sockets, its wall clock replaced (ten real
+    seconds would be spent waiting): a station that talked is sent the once-a-second HEARTBEAT
+    until it has been silent for 10 s, then no more; the configured remote gets it always; a
+    station that talks again is a peer again. (In-process: the process's loop is not used.)"""
+    from autopilot import gcs_server
+    from autopilot.codec import PX4_SITL_HOME
+    from autopilot.commander import Commander
+    from autopilot.gcs_server import GroundStationServer, Link
+    from autopilot.params import Parameters, build_table
+    from sitl_plant.scenario import load_scenario
+    clock = FakeClock(1000.0)
+    monkeypatch.setattr(gcs_server, "time", clock)
+    c = load_scenario("ground").controller
+    params = Parameters(build_table(c, VEHICLE_SYS))
+    commander = Commander(params, c.mass_kg * c.gravity_m_s2)
+    vehicle, remote = UdpEndpoint(), UdpEndpoint()
+    station = Gcs(vehicle.address)
+    link = Link("gcs", vehicle, [remote.address])
+    server = GroundStationServer(Codec(VEHICLE_SYS, 1), commander, params, [link], c.attitude_hz,
+                                 50.0, PX4_SITL_HOME)
+    remote_codec = Codec(ME_SYS, ME_COMP)
+
+    def hears_heartbeat(g: Gcs) -> bool:
+        return any(m.get_type() == "HEARTBEAT" and m.get_srcSystem() == VEHICLE_SYS
+                   for m in g.collect(0.2))
+
+    def remote_hears_heartbeat() -> bool:
+        wait_readable([remote], 0.2)
+        got = []
+        while (d := remote.recv()) is not None:
+            got += remote_codec.parse(d[0])
+        return any(m.get_type() == "HEARTBEAT" for m in got)
+
+    def deliver() -> None:
+        """What the station sent, handed to the server as the process does."""
+        assert wait_readable([vehicle], 2.0)
+        while (d := vehicle.recv()) is not None:
+            for m in server.codec.parse(d[0]):
+                server.handle(link, m, d[1])
+    try:
+        station.heartbeat()
+        deliver()
+        assert station.ep.address in link.peers
+        station.collect(0.2)                       # the greeting of a new peer
+        for silent_s in (1.0, 5.0, README_PEER_FORGOTTEN_S - 0.1):
+            clock.now = 1000.0 + silent_s
+            server.heartbeat()
+            assert hears_heartbeat(station), silent_s
+            assert remote_hears_heartbeat()
+        clock.now = 1000.0 + README_PEER_FORGOTTEN_S + 0.1
+        server.heartbeat()
+        assert station.ep.address not in link.peers
+        assert not hears_heartbeat(station)
+        assert remote_hears_heartbeat()             # the configured remote is never forgotten
+        clock.now += 3600.0
+        server.heartbeat()
+        assert remote_hears_heartbeat() and link.peers == [remote.address]
+        station.heartbeat()                         # it talks again: a peer again
+        deliver()
+        server.heartbeat()
+        assert hears_heartbeat(station)
+    finally:
+        station.close()
+        vehicle.close()
+        remote.close()
+
+
 # --- message intervals, timesync --------------------------------------------------------------
 
 
@@ -659,6 +740,64 @@ def test_params_set_refuse_bytewise_int_and_persist_across_a_restart(tmp_path):
         g.close()
     finally:
         p.stop()
+
+
+# The sampled-loop bound of SPEC section 4: a loop chatters once its gain times its period
+# reaches 2. With the seed's gains (k2 = 5, rho1 = 5; K_Omega = 15, rho2 = 15, J = 0.039) and
+# this project's rates (100 Hz, 500 Hz), from those numbers, not from the code's:
+CHATTER_BOUND = 2.0
+CHATTERING_SETS = {   # name, value -> the loop gain x T the warning must quote
+    ("SMC_EPS2", 0.5): ("attitude", (15.0 + 15.0 / 0.5) * (1 / 500) / 0.039),   # 2.31
+    ("SMC_EPS1", 0.02): ("position", (5.0 + 5.0 / 0.02) * (1 / 100)),          # 2.55
+}
+SMOOTH_SETS = {       # just inside the bound: no warning
+    ("SMC_EPS2", 0.7): (15.0 + 15.0 / 0.7) * (1 / 500) / 0.039,                 # 1.87
+    ("SMC_EPS1", 0.06): (5.0 + 5.0 / 0.06) * (1 / 100),                         # 0.88
+}
+
+
+def wait_text(g: Gcs, needle: str, timeout_s=WAIT_S):
+    """The first STATUSTEXT from now on whose text (chunks of one id joined, as MAVLink splits
+    texts longer than 50 characters) contains ``needle``: (severity, text)."""
+    deadline = time.monotonic() + timeout_s
+    chunks: dict[int, str] = {}
+    while (m := g._next(deadline)) is not None:
+        if m.get_type() != "STATUSTEXT":
+            continue
+        text = m.text if m.id == 0 else chunks.get(m.id, "") + m.text
+        if m.id:
+            chunks[m.id] = text
+        if needle in text:
+            return m.severity, text
+    raise AssertionError(f"no STATUSTEXT with {needle!r} within {timeout_s:g} s")
+
+
+def test_a_gain_that_makes_a_loop_chatter_is_accepted_with_a_warning(pair, gcs):
+    """README: a set whose gains break the sampled-loop bound (SPEC section 4) is accepted
+    with a STATUSTEXT warning that it will chatter; a set inside the bound says nothing."""
+    g = gcs
+    defaults = {"SMC_EPS1": 0.05, "SMC_EPS2": 1.0}   # the scenario's chosen values
+    try:
+        for (name, value), (loop, product) in CHATTERING_SETS.items():
+            assert product >= CHATTER_BOUND
+            g.param_set(name, value)
+            assert param_value(g, name).param_value == pytest.approx(value, rel=1e-6)
+            severity, text = wait_text(g, "chatter")
+            assert severity == M.MAV_SEVERITY_WARNING
+            assert f"SMC {loop} loop gain x T = {product:.2f} >= 2: it will chatter" in text, text
+            g.param_set(name, defaults[name])
+            param_value(g, name)
+            g.collect(QUIET_S)
+        for (name, value), product in SMOOTH_SETS.items():
+            assert product < CHATTER_BOUND
+            g.param_set(name, value)
+            assert param_value(g, name).param_value == pytest.approx(value, rel=1e-6)
+            said = [m.text for m in g.collect(QUIET_S, lambda m: m.get_type() == "STATUSTEXT")]
+            assert not [t for t in said if "chatter" in t or "SMC " in t], said
+    finally:
+        for name, value in defaults.items():
+            g.param_set(name, value)
+            param_value(g, name)
 
 
 # --- the tlog ---------------------------------------------------------------------------------
