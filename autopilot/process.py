@@ -55,14 +55,11 @@ from autopilot.params import Parameters, build_table
 from autopilot.px4_modes import parse_mode_name
 from autopilot.signing import SigningGate, key_from_file
 from autopilot.tlog import TlogWriter
-from autopilot.udp import UdpEndpoint, parse_address, wait_readable
+from autopilot.udp import (API_LOCAL_PORT_BASE, API_REMOTE_PORT_BASE, GCS_LOCAL_PORT_BASE,
+                           GCS_REMOTE_PORT_BASE, SIM_PORT_BASE, UdpEndpoint, parse_address,
+                           wait_readable)
 from sitl_plant.scenario import load_scenario
 
-SIM_PORT_BASE = 4560
-GCS_LOCAL_PORT_BASE = 18570
-GCS_REMOTE_PORT_BASE = 14550
-API_LOCAL_PORT_BASE = 14580
-API_REMOTE_PORT_BASE = 14540
 COMPONENT_ID = mavlink2.MAV_COMP_ID_AUTOPILOT1
 HEARTBEAT_PERIOD_S = 1.0
 SIM_HELLO_PERIOD_S = 0.2

@@ -2,7 +2,8 @@
 
 Thin wrappers over ``socket``: bind (port 0 picks a free port), send without raising when the
 peer is gone (UDP has no connection; an ICMP "port unreachable" must not kill a flight
-controller), receive with a timeout. No MAVLink here: bytes only.
+controller), receive with a timeout; and PX4 SITL's port plan (``*_PORT_BASE``), which every
+process of the pair and the ground-station tools share. No MAVLink here: bytes only.
 """
 
 from __future__ import annotations
@@ -11,6 +12,20 @@ import select
 import socket
 
 MAX_DATAGRAM_BYTES = 65535
+
+# PX4 SITL's UDP port plan; instance I adds I to every port (and has MAVLink system id I + 1).
+SIM_PORT_BASE = 4560
+"""The plant (simulator) binds it; the autopilot sends there."""
+GCS_LOCAL_PORT_BASE = 18570
+"""The autopilot's ground-station link binds it and answers every address that talks to it:
+any number of scripts (every ``gcs`` command by default) call it here."""
+GCS_REMOTE_PORT_BASE = 14550
+"""The ground-station link sends here unasked: the one ground station that listens
+(QGroundControl, or ``mavproxy.py --master=udp:127.0.0.1:14550``)."""
+API_LOCAL_PORT_BASE = 14580
+"""The autopilot's offboard-API link binds it and answers every address that talks to it."""
+API_REMOTE_PORT_BASE = 14540
+"""The offboard-API link sends here unasked (MAVSDK's ``udpin://0.0.0.0:14540``)."""
 
 Address = tuple[str, int]
 

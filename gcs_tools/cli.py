@@ -1,14 +1,19 @@
 """``gcs``: ground-station tools that talk MAVLink 2 to a running autopilot (PX4 semantics).
 
-    gcs watch                                       # listen on udp 14550, as QGroundControl does
+    gcs watch                                       # in one terminal, while in another:
     gcs arm && gcs takeoff --alt 1.5 --wait
     gcs mode POSCTL
     gcs land --wait
     gcs param get SMC_K1 && gcs param set SMC_K1 3.0
-    gcs lissajous --master udpout:127.0.0.1:18570   # or call the autopilot's own port
+    gcs watch --instance 1                          # the pair started with sitl --instance 1
+    gcs watch --master udpin:127.0.0.1:14550        # listen there instead (one process can)
 
-Connection strings as MAVProxy's: ``udpin:HOST:PORT`` listens and answers whoever sends
-(the autopilot sends to 14550 + instance unasked); ``udpout:HOST:PORT`` sends first.
+Every command calls the autopilot's own ground-station port by default (udpout:127.0.0.1:18570
++ instance), which answers every address that talks to it: any number of gcs commands run side
+by side, and udp 14550 + instance stays free for QGroundControl or MAVProxy, as with PX4 SITL.
+Each sends a GCS HEARTBEAT once a second, so even one that only listens (watch, record) stays
+heard. Connection strings as MAVProxy's: ``udpout:HOST:PORT`` sends first; ``udpin:HOST:PORT``
+listens and answers whoever sends.
 Exit status: 0 done, 1 refused by the vehicle or timed out, 2 usage error.
 """
 
@@ -19,7 +24,8 @@ import sys
 
 from autopilot.signing import key_from_file
 from gcs_tools import commands
-from gcs_tools.client import GCS_PORT_BASE, ParamError, Vehicle, default_master
+from gcs_tools.client import (INSTANCE_HELP, MASTER_HELP, MASTER_METAVAR, ParamError, Vehicle,
+                              default_master)
 
 try:
     from gcs_tools import report as _report_module
@@ -35,10 +41,8 @@ _RAW = argparse.RawDescriptionHelpFormatter
 def _common(timeout_flags=("--timeout",)) -> argparse.ArgumentParser:
     common = argparse.ArgumentParser(add_help=False)
     group = common.add_argument_group("connection")
-    group.add_argument("--master", metavar="udpin:HOST:PORT|udpout:HOST:PORT",
-                       help=f"the link (default udpin:127.0.0.1:{GCS_PORT_BASE} + instance)")
-    group.add_argument("--instance", type=int, default=0,
-                       help="vehicle instance: the default listening port is 14550 + instance")
+    group.add_argument("--master", metavar=MASTER_METAVAR, help=MASTER_HELP)
+    group.add_argument("--instance", type=int, default=0, metavar="I", help=INSTANCE_HELP)
     group.add_argument(*timeout_flags, dest="timeout", type=float, default=DEFAULT_TIMEOUT_S,
                        metavar="S", help="bound on every wait: the vehicle's heartbeat, each "
                                          f"acknowledgement, --wait (default {DEFAULT_TIMEOUT_S:g})")
@@ -64,8 +68,11 @@ def build_parser() -> argparse.ArgumentParser:
     p = _sub(sub, "watch", common, "print the vehicle's state, one line per period",
              "  gcs watch                      # 2 lines a second until Ctrl-C\n"
              "  gcs watch --count 3 --rate 10\n"
+             "  gcs watch --master udpin:127.0.0.1:14550   # listen as QGroundControl (alone)\n"
              "columns: sim time, mode, armed, landed state, position NED (m), target (m), "
-             "|position - target|", commands.cmd_watch)
+             "|position - target|.\nIt sends nothing but a GCS HEARTBEAT once a second, which "
+             "keeps it one of the\nautopilot's peers (a peer silent for 10 s is forgotten).",
+             commands.cmd_watch)
     p.add_argument("--count", type=int, default=None, metavar="N", help="stop after N lines")
     p.add_argument("--rate", type=float, default=2.0, metavar="HZ",
                    help="lines per wall-clock second (default 2)")
@@ -123,7 +130,7 @@ def build_parser() -> argparse.ArgumentParser:
     lis = _sub(sub, "lissajous", _common(("--timeout", "--connect-timeout")),
                "stream the seed's Lissajous as position targets",
                "  gcs lissajous --duration 20\n"
-               "  gcs lissajous --master udpout:127.0.0.1:18570 --t0 0\n"
+               "  gcs lissajous --instance 1 --t0 0          # the pair of sitl --instance 1\n"
                "  gcs lissajous --takeover --z-direction up   # OFFBOARD + arm, then fly",
                commands.cmd_lissajous)
     lis.add_argument("--rate", type=float, default=50.0, help="targets per simulated second")
@@ -171,15 +178,14 @@ def main(argv: list[str] | None = None) -> int:
         except (OSError, ValueError) as exc:
             print(f"gcs: error: signing passphrase: {exc}", file=sys.stderr)
             return 2
+    master = args.master or default_master(args.instance)
     try:
-        vehicle = Vehicle(args.master or default_master(args.instance), echo=echo,
-                          signing_key=key)
+        vehicle = Vehicle(master, echo=echo, signing_key=key)
     except ValueError as exc:
         print(f"gcs: error: {exc}", file=sys.stderr)
         return 2
     except OSError as exc:
-        print(f"gcs: error: cannot open {args.master or default_master(args.instance)}: {exc}",
-              file=sys.stderr)
+        print(f"gcs: error: cannot open {master}: {exc}", file=sys.stderr)
         return 1
     try:
         return args.func(args, vehicle)

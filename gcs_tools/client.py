@@ -1,8 +1,11 @@
 """A ground-station client for one vehicle over one MAVLink 2 UDP link (PX4 semantics).
 
-``Vehicle`` opens a MAVProxy-style connection (``udpin:HOST:PORT`` listens and answers whoever
-sends; ``udpout:HOST:PORT`` sends first), speaks as system 255, component
-MAV_COMP_ID_MISSIONPLANNER, sends a GCS HEARTBEAT at 1 Hz and keeps the vehicle's latest
+``Vehicle`` opens a MAVProxy-style connection (``open_link``: ``udpout:HOST:PORT`` sends first;
+``udpin:HOST:PORT`` listens and answers whoever sends); without one, every ``gcs`` command calls
+the autopilot's own ground-station port (``default_master``), so any number of them run side by
+side and udp 14550 + instance stays free for QGroundControl or MAVProxy. It speaks as system
+255, component MAV_COMP_ID_MISSIONPLANNER, sends a GCS HEARTBEAT at 1 Hz (which keeps it one
+of the autopilot's peers, however long it only listens) and keeps the vehicle's latest
 HEARTBEAT (mode, armed), LOCAL_POSITION_NED, POSITION_TARGET_LOCAL_NED, EXTENDED_SYS_STATE
 (landed state) and HOME_POSITION; every STATUSTEXT is printed as it arrives ("vehicle: ...").
 The vehicle's clock (``vehicle_time_ms``) is the ``time_boot_ms`` of the last message that
@@ -37,12 +40,11 @@ from autopilot import px4_modes
 from autopilot.codec import Codec
 from autopilot.px4_modes import FlightMode
 from autopilot.signing import SigningGate
-from autopilot.udp import UdpEndpoint, parse_address, wait_readable
+from autopilot.udp import GCS_LOCAL_PORT_BASE, Address, UdpEndpoint, parse_address, wait_readable
 
 GCS_SYSTEM_ID = 255
 GCS_COMPONENT_ID = mavlink2.MAV_COMP_ID_MISSIONPLANNER
 VEHICLE_COMPONENT_ID = mavlink2.MAV_COMP_ID_AUTOPILOT1
-GCS_PORT_BASE = 14550
 HEARTBEAT_PERIOD_S = 1.0
 RETRY_PERIOD_S = 1.0
 PARAM_QUIET_S = 0.5
@@ -73,7 +75,41 @@ def enum_name(enum: str, value: int) -> str:
 
 
 def default_master(instance: int) -> str:
-    return f"udpin:127.0.0.1:{GCS_PORT_BASE + instance}"
+    """The link every ``gcs`` command opens without ``--master``: udpout to the autopilot's own
+    ground-station port, 127.0.0.1:18570 + ``instance``.
+
+    The autopilot answers every address that talks to it there (up to 16 at once, each
+    forgotten after 10 s of silence; the client's 1 Hz GCS HEARTBEAT keeps even a command that
+    only listens heard), so any number of ``gcs`` commands run side by side, and udp 14550 +
+    instance, where the autopilot sends unasked, stays free for the one ground station that
+    listens there (QGroundControl, MAVProxy), as PX4 SITL leaves it."""
+    return f"udpout:127.0.0.1:{GCS_LOCAL_PORT_BASE + instance}"
+
+
+MASTER_METAVAR = "udpout:HOST:PORT|udpin:HOST:PORT"
+MASTER_HELP = ("the link: udpout:HOST:PORT calls the autopilot there (sends first), "
+               "udpin:HOST:PORT listens and answers whoever sends. Default "
+               f"{default_master(0)} + instance, the autopilot's own ground-station port, "
+               "which answers every address that talks to it: any number of gcs commands run "
+               "side by side, and udp 14550 + instance stays free for QGroundControl or MAVProxy")
+INSTANCE_HELP = ("vehicle instance I (default 0): the default link is udpout:127.0.0.1:"
+                 f"{GCS_LOCAL_PORT_BASE} + I")
+
+
+def open_link(master: str) -> tuple[UdpEndpoint, Address | None]:
+    """The socket of a MAVProxy-style connection string, and the peer to send to.
+
+    ``udpout:HOST:PORT``: a socket on a free port (on loopback when HOST is), peer (HOST, PORT).
+    ``udpin:HOST:PORT``: a socket bound to HOST:PORT, peer None (the caller learns it from the
+    first datagram). ValueError for any other string; OSError when the bind fails."""
+    kind, _, rest = master.partition(":")
+    if kind not in ("udpin", "udpout") or not rest:
+        raise ValueError(f"--master {master!r}: expected udpout:HOST:PORT or udpin:HOST:PORT")
+    address = parse_address(rest)
+    if kind == "udpin":
+        return UdpEndpoint(address[0], address[1]), None
+    local_host = "127.0.0.1" if address[0].startswith("127.") else "0.0.0.0"
+    return UdpEndpoint(local_host, 0), address
 
 
 # --- parameter values: PX4's bytewise encoding ---------------------------------------------------
@@ -193,7 +229,7 @@ class ParamError(RuntimeError):
 class Vehicle:
     """One vehicle (component 1 of the first system heard) over one UDP link.
 
-    master : ``udpin:HOST:PORT`` or ``udpout:HOST:PORT`` (ValueError otherwise)
+    master : ``udpout:HOST:PORT`` or ``udpin:HOST:PORT`` (``open_link``; ValueError otherwise)
     echo : stream STATUSTEXTs are printed to (None: not printed)
     signing_key : a MAVLink 2 signing key (``autopilot.signing.key_from_file``): everything
     sent is signed, and only the vehicle's correctly signed, fresh messages are taken
@@ -201,20 +237,11 @@ class Vehicle:
     """
 
     def __init__(self, master: str, echo=sys.stdout, signing_key: bytes | None = None) -> None:
-        kind, _, rest = master.partition(":")
-        if kind not in ("udpin", "udpout") or not rest:
-            raise ValueError(f"--master {master!r}: expected udpin:HOST:PORT or udpout:HOST:PORT")
-        address = parse_address(rest)
+        self.endpoint, self.peer = open_link(master)
         self.codec = Codec(GCS_SYSTEM_ID, GCS_COMPONENT_ID, signing_key=signing_key)
         self.signing = None if signing_key is None else SigningGate(signing_key)
         self.refused: dict[str, int] = {}
         self._mav = self.codec._mav  # for messages the codec has no helper for
-        if kind == "udpin":
-            self.endpoint = UdpEndpoint(address[0], address[1])
-            self.peer = None
-        else:
-            self.endpoint = UdpEndpoint("127.0.0.1" if address[0].startswith("127.") else "0.0.0.0")
-            self.peer = address
         self.echo = echo
         self.system_id: int | None = None
         self.heartbeat_msg = None

@@ -1,6 +1,6 @@
 """A flight's telemetry log (``.tlog``): record it, read it back, draw the seed's figures.
 
-    gcs record flight.tlog --duration 30                 # listen on udp 14550, as QGroundControl
+    gcs record flight.tlog --duration 30                 # call the autopilot (udpout 18570)
     gcs report flight.tlog --out report/                 # PNGs + claims.md, table on stdout
 
 The log
@@ -60,13 +60,12 @@ from pymavlink.dialects.v20 import common as mavlink2
 from autopilot.codec import Codec, wxyz_to_xyzw
 from autopilot.px4_modes import decode_custom_mode, mode_name
 from autopilot.tlog import TlogWriter
-from autopilot.udp import UdpEndpoint, parse_address, wait_readable
+from autopilot.udp import wait_readable
+from gcs_tools.client import (GCS_COMPONENT_ID, GCS_SYSTEM_ID, HEARTBEAT_PERIOD_S,
+                              INSTANCE_HELP, MASTER_HELP, MASTER_METAVAR, default_master,
+                              open_link)
 from sitl_plant.metrics import claims_table, compute_metrics, format_value
 
-GCS_SYSTEM_ID = 255
-GCS_COMPONENT_ID = mavlink2.MAV_COMP_ID_MISSIONPLANNER
-GCS_PORT_BASE = 14550
-HEARTBEAT_PERIOD_S = 1.0
 POLL_PERIOD_S = 0.2
 PROGRESS_EVERY_MESSAGES = 2000
 
@@ -627,25 +626,13 @@ def write_report(log: FlightLog, out_dir: str | os.PathLike, title: str = "") ->
 
 # --- the gcs subcommands ------------------------------------------------------------------------
 
-def _open_link(master: str) -> tuple[UdpEndpoint, tuple[str, int] | None, bool]:
-    """(endpoint, peer or None, learn_peer) from ``udpin:HOST:PORT`` / ``udpout:HOST:PORT``."""
-    kind, _, rest = master.partition(":")
-    if kind not in ("udpin", "udpout") or not rest:
-        raise ValueError(f"--master {master!r}: expected udpin:HOST:PORT or udpout:HOST:PORT")
-    address = parse_address(rest)
-    if kind == "udpin":
-        return UdpEndpoint(address[0], address[1]), None, True
-    local = "127.0.0.1" if address[0].startswith("127.") else "0.0.0.0"
-    return UdpEndpoint(local, 0), address, False
-
-
 def cmd_record(args) -> int:
     """``gcs record``: write every datagram's frames to a .tlog until --duration or a signal."""
     if args.duration is not None and not args.duration > 0:
         raise ValueError("--duration must be > 0")
-    master = args.master or f"udpin:127.0.0.1:{GCS_PORT_BASE + args.instance}"
+    master = args.master or default_master(args.instance)
     try:
-        endpoint, peer, learn_peer = _open_link(master)
+        endpoint, peer = open_link(master)
     except OSError as exc:
         print(f"gcs record: error: cannot bind for {master}: {exc}", file=sys.stderr)
         return 1
@@ -656,6 +643,7 @@ def cmd_record(args) -> int:
         for sig in (signal.SIGINT, signal.SIGTERM):
             old_handlers[sig] = signal.signal(sig, lambda signum, _frame: stop.append(signum))
     received = datagrams = heartbeats = 0
+    learn_peer = peer is None  # udpin: answer whoever sends
     host, port = endpoint.address
     try:
         with TlogWriter(args.file) as writer:
@@ -721,11 +709,14 @@ def cmd_report(args) -> int:
 
 RECORD_HELP = """\
 Record a flight's telemetry to a .tlog (MAVProxy/QGroundControl format: 8-byte big-endian
-wall-clock µs, then one MAVLink frame, per record), as a ground station does. Listens on udp
-127.0.0.1:14550 + instance by default (the autopilot sends there unasked); with
---master udpout:HOST:PORT it sends a HEARTBEAT first so the autopilot answers. A GCS HEARTBEAT
-(system 255, component MISSIONPLANNER) goes out once a second to whoever it talks to, so the
-vehicle keeps streaming; the heartbeats are logged too. Stops after --duration seconds of wall
+wall-clock µs, then one MAVLink frame, per record), as a ground station does. By default it
+calls the autopilot's own ground-station port (udpout:127.0.0.1:18570 + instance), which
+answers every address that talks to it, so it records beside other gcs commands and beside
+QGroundControl or MAVProxy on udp 14550 + instance; --master udpin:HOST:PORT listens instead
+(e.g. on 14550 + instance, where the autopilot sends unasked, when nothing else does). A GCS
+HEARTBEAT (system 255, component MISSIONPLANNER) goes out once a second to whoever it talks
+to, so the vehicle keeps streaming to it (a peer silent for 10 s is forgotten); the heartbeats
+are logged too. Stops after --duration seconds of wall
 time, or on Ctrl-C / SIGTERM, and prints how many messages it recorded. The first line printed
 names the UDP address bound ("bound udp HOST:PORT"), useful with port 0.
 """
@@ -749,14 +740,11 @@ def register(subparsers) -> None:
                                 epilog="examples:\n"
                                        "  gcs record flight.tlog                  # until Ctrl-C\n"
                                        "  gcs record flight.tlog --duration 30 --instance 1\n"
-                                       "  gcs record f.tlog --master udpout:127.0.0.1:18570",
+                                       "  gcs record f.tlog --master udpin:127.0.0.1:14550",
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     rec.add_argument("file", metavar="FILE.tlog", help="the log to write (replaced if present)")
-    rec.add_argument("--master", help="udpin:HOST:PORT (listen) or udpout:HOST:PORT (call the "
-                                      f"autopilot); default udpin:127.0.0.1:{GCS_PORT_BASE} + "
-                                      "instance")
-    rec.add_argument("--instance", type=int, default=0,
-                     help="SITL instance I: the default port is 14550 + I (default 0)")
+    rec.add_argument("--master", metavar=MASTER_METAVAR, help=MASTER_HELP)
+    rec.add_argument("--instance", type=int, default=0, metavar="I", help=INSTANCE_HELP)
     rec.add_argument("--duration", type=float, default=None, metavar="S",
                      help="stop after S seconds of wall time (default: until Ctrl-C/SIGTERM)")
     rec.set_defaults(func=cmd_record)

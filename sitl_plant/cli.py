@@ -14,6 +14,7 @@ import json
 import sys
 from pathlib import Path
 
+from autopilot.udp import API_REMOTE_PORT_BASE, GCS_REMOTE_PORT_BASE
 from sitl_plant.metrics import claims_passed, claims_table, compute_metrics, format_value
 from sitl_plant.runner import run_inprocess
 from sitl_plant.scenario import builtin_scenarios, load_scenario, merge_tables, parse_override
@@ -83,11 +84,14 @@ def cmd_run(args) -> int:
               f"{pair.gcs_address[0]}:{pair.gcs_address[1]}, offboard-API link udp "
               f"{pair.api_address[0]}:{pair.api_address[1]} (nothing sent unasked)", flush=True)
     else:
+        gcs_remote, api_remote = GCS_REMOTE_PORT_BASE + i, API_REMOTE_PORT_BASE + i
+        gcs_flag = f" --instance {i}" if i else ""
         print(f"sitl: pair running (system id {i + 1}). Ground stations: the autopilot sends to "
-              f"udp 127.0.0.1:{14550 + i} (QGroundControl; MAVProxy --master=udp:127.0.0.1:"
-              f"{14550 + i}; gcs watch --instance {i}) and to udp 127.0.0.1:{14540 + i} (MAVSDK "
-              f"udpin://0.0.0.0:{14540 + i}); it answers on udp {pair.gcs_address[0]}:"
-              f"{pair.gcs_address[1]} and {pair.api_address[0]}:{pair.api_address[1]}. "
+              f"udp 127.0.0.1:{gcs_remote} (QGroundControl; MAVProxy --master=udp:127.0.0.1:"
+              f"{gcs_remote}) and to udp 127.0.0.1:{api_remote} (MAVSDK udpin://0.0.0.0:"
+              f"{api_remote}); it answers every address that talks to it on udp "
+              f"{pair.gcs_address[0]}:{pair.gcs_address[1]} (gcs watch{gcs_flag}, and every "
+              f"gcs command) and {pair.api_address[0]}:{pair.api_address[1]}. "
               "Ctrl-C stops both.", flush=True)
     name, code = pair.watch(stop)
     if name == "sitl":
