@@ -11,7 +11,8 @@ import pytest
 from autopilot.control.cascade import Cascade
 from autopilot.control.position_smc import PositionSMC
 from autopilot.control.types import PositionSetpoint, VehicleState
-from sitl_plant.metrics import SEED_CLAIMS, METRIC_KEYS, below_from, compute_metrics
+from sitl_plant.metrics import (METRIC_KEYS, ROTOR_METRIC_KEYS, SEED_CLAIMS, below_from,
+                                compute_metrics)
 from sitl_plant.runner import run_inprocess
 from sitl_plant.scenario import builtin_scenarios, load_scenario
 
@@ -37,7 +38,7 @@ def test_seed_scenario_meets_the_seed_claims(seed_run):
     assert m["tau_step_rms_after_3s_Nm"] <= 0.1
     assert m["tau_max_after_3s_Nm"] <= 1.0
     assert all(c.passed(m) for c in SEED_CLAIMS)
-    assert set(m) == set(METRIC_KEYS)
+    assert set(m) == set(METRIC_KEYS) | set(ROTOR_METRIC_KEYS)
 
 
 def test_seed_scenario_starts_with_the_stated_attitude_error(seed_run):
@@ -145,7 +146,7 @@ def test_cli_simulate_writes_the_json_and_prints_the_claims(tmp_path):
     assert proc.returncode == 0, proc.stderr
     assert "max_pos_err_after_3s_m" in proc.stdout and "seed's claim" in proc.stdout
     data = json.loads(out.read_text())
-    assert set(data) == set(METRIC_KEYS)
+    assert set(data) == set(METRIC_KEYS) | set(ROTOR_METRIC_KEYS)
     assert data["transport"] == "inprocess" and data["sim_time_s"] == pytest.approx(4.0)
 
 

@@ -152,8 +152,8 @@ def armed(hb) -> bool:
     return bool(hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
 
 
-def start_pair(tmp_path, speed=2.0) -> Pair:
-    return Pair("ground", speed=speed, plant_port=0, gcs_port=0, gcs_remote="none", api_port=0,
+def start_pair(tmp_path, speed=2.0, scenario="ground") -> Pair:
+    return Pair(scenario, speed=speed, plant_port=0, gcs_port=0, gcs_remote="none", api_port=0,
                 api_remote="none", data_dir=str(tmp_path), echo=False)
 
 
@@ -772,10 +772,25 @@ def wait_text(g: Gcs, needle: str, timeout_s=WAIT_S):
     raise AssertionError(f"no STATUSTEXT with {needle!r} within {timeout_s:g} s")
 
 
-def test_a_gain_that_makes_a_loop_chatter_is_accepted_with_a_warning(pair, gcs):
+@pytest.fixture
+def seed_gcs(tmp_path):
+    """A ground station on a pair flying the seed's gains (the idealized `seed_ground`)."""
+    p = start_pair(tmp_path, scenario="seed_ground")
+    g = Gcs(p.gcs_address)
+    try:
+        g.heartbeat()
+        g.heartbeat_msg()
+        yield g
+    finally:
+        g.close()
+        p.stop()
+
+
+def test_a_gain_that_makes_a_loop_chatter_is_accepted_with_a_warning(seed_gcs):
     """README: a set whose gains break the sampled-loop bound (SPEC section 4) is accepted
-    with a STATUSTEXT warning that it will chatter; a set inside the bound says nothing."""
-    g = gcs
+    with a STATUSTEXT warning that it will chatter; a set inside the bound says nothing.
+    With the seed's gains (`seed_ground`), which the products below are computed from."""
+    g = seed_gcs
     defaults = {"SMC_EPS1": 0.05, "SMC_EPS2": 1.0}   # the scenario's chosen values
     try:
         for (name, value), (loop, product) in CHATTERING_SETS.items():

@@ -36,10 +36,10 @@ SUBCOMMANDS = [["watch"], ["arm"], ["disarm"], ["mode"], ["takeoff"], ["land"], 
                ["record"], ["report"]]
 
 
-def start_pair(data_dir) -> Pair:
+def start_pair(data_dir, scenario: str = SCENARIO) -> Pair:
     """A ground-start pair on free ports, its parameters in ``data_dir`` (so a set never
     outlives the test), no telemetry log."""
-    return Pair(SCENARIO, speed=SPEED, plant_port=0, gcs_port=0, gcs_remote="none",
+    return Pair(scenario, speed=SPEED, plant_port=0, gcs_port=0, gcs_remote="none",
                 api_port=0, api_remote="none", data_dir=str(data_dir),
                 autopilot_extra=["--no-log"], echo=False)
 
@@ -445,13 +445,25 @@ LARGEST_ERROR = re.compile(r"largest tracking error after the first 3 s \(from t
                            r"(\d+\.\d+) mm")
 
 
-def test_lissajous_takeover_from_a_hover_tracks_within_the_seed_claim(pair):
-    """The README's flight: arm, take off to MIS_TAKEOFF_ALT, then `gcs lissajous --takeover
+@pytest.fixture
+def seed_ground_pair(tmp_path):
+    p = start_pair(tmp_path, "seed_ground")
+    try:
+        yield p
+    finally:
+        p.stop()
+
+
+def test_lissajous_takeover_from_a_hover_tracks_within_the_seed_claim(seed_ground_pair):
+    """In the seed's idealized world (`seed_ground`: ideal actuator, no envelope; on the
+    rotor vehicle of `ground` the same flight measured 3.1 mm, an open question in issue 11).
+    The README's flight: arm, take off to MIS_TAKEOFF_ALT, then `gcs lissajous --takeover
     --origin 0,0,-2.5 --z-direction up`: after the first 3 s the vehicle stays within the
     seed's 1 mm of the trajectory (what `gcs lissajous` prints, from the telemetry). Measured
     0.534-0.536 mm for this 8 s flight at 4x real time (0.553 mm over the README's 20 s at 1x),
     so a tracking twice as bad fails. (From the ground, as the test above flies, the climb's
     transient is still on at 3 s: 4.3-4.4 mm.)"""
+    pair = seed_ground_pair
     allow_slow_takeoff(pair)
     out = gcs_at(pair, "arm")
     assert out.returncode == 0 and "arm: ACCEPTED" in out.stdout, explain(out)

@@ -275,7 +275,7 @@ def test_gcs_lissajous_help_and_bad_master():
     assert out.returncode == 0 and "--z-direction" in out.stdout
     bad = subprocess.run([sys.executable, "-m", "gcs_tools", "lissajous", "--master", "tcp:x"],
                          capture_output=True, text=True, timeout=60)
-    assert bad.returncode == 2 and "expected udpin" in bad.stderr
+    assert bad.returncode == 2 and "expected udpout" in bad.stderr
 
 
 def test_cpu_pinning_of_the_pair():
