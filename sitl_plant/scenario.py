@@ -7,11 +7,18 @@ key; tables merge key by key. The tables:
 
 - ``duration_s``, ``description``
 - ``[plant]``: ``vehicle`` (a file in ``sitl_plant/vehicles``), ``actuator`` (ideal | quad_x),
-  ``physics_hz``, ``ground_z_m`` (NED z of the ground plane; the seed's is out of reach)
+  ``physics_hz``, ``ground_z_m`` (NED z of the ground plane; the seed's is out of reach),
+  ``tip_over_deg`` (the tilt beyond which a vehicle on the ground topples, default 45;
+  ``sitl_plant.dynamics``)
 - ``[controller]``: the gains (k1, k2, rho1, eps1, lambda_1_s, k_omega_Nms, rho2_Nm,
   eps2_rad_s, k_q_Nm), ``attitude_law`` (consistent | printed), ``rate_feedforward``,
-  ``position_hz``, ``attitude_hz``; ``[controller.model]`` may override the mass and inertia the
-  controller assumes (a model mismatch), which default to the vehicle's
+  ``position_hz``, ``attitude_hz``, ``envelope`` (true, the default: PX4's flight envelope and
+  the rotor-range allocation, ``autopilot.control.envelope``; false: the seed's idealized
+  world), ``motor_lead_s`` (motor-lag compensation, default the vehicle's motor time
+  constant); ``[controller.model]`` may override the mass and inertia the controller assumes
+  (a model mismatch), which default to the vehicle's
+- ``[envelope]``: the envelope's limits, ``EnvelopeLimits``' field names (PX4's defaults
+  where absent; the autopilot's MPC_* parameters start from these)
 - ``[trajectory]``: see ``autopilot.trajectory.from_config``
 - ``[disturbance]``: see ``sitl_plant.disturbances.from_config``
 - ``[initial]``: ``position_m``, ``velocity_m_s``, ``attitude_rpy_deg`` (roll, pitch, yaw),
@@ -24,6 +31,7 @@ attitude_hz and of position_hz, and attitude_hz of position_hz.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 import tomllib
 from dataclasses import dataclass, field
@@ -32,6 +40,7 @@ from pathlib import Path
 from autopilot import quaternion as quat
 from autopilot import trajectory as trajectories
 from autopilot.control.cascade import ControllerConfig, check_rate_ratio
+from autopilot.control.envelope import EnvelopeLimits
 from autopilot.control.types import AttitudeLaw
 from autopilot.px4_modes import parse_mode_name
 from autopilot.quaternion import Quat
@@ -71,6 +80,7 @@ class Scenario:
     trajectory_config: dict = field(repr=False)
     disturbance_config: dict = field(repr=False)
     data: dict = field(repr=False)
+    tip_over_deg: float = 45.0  # plant.tip_over_deg (sitl_plant.dynamics.TIP_OVER_DEG_DEFAULT)
 
     def trajectory(self) -> trajectories.Trajectory:
         return trajectories.from_config(self.trajectory_config)
@@ -160,6 +170,15 @@ def scenario_from_data(name: str, path: Path, data: dict) -> Scenario:
     except ValueError:
         raise ValueError(f"scenario {name}: attitude_law must be one of "
                          f"{[m.value for m in AttitudeLaw]}") from None
+    envelope = None
+    if bool(ctrl.get("envelope", True)):
+        limits = data.get("envelope", {})
+        known = {f.name for f in dataclasses.fields(EnvelopeLimits)}
+        unknown = sorted(set(limits) - known)
+        if unknown:
+            raise ValueError(f"scenario {name}: [envelope] has unknown keys {unknown} "
+                             f"(expected some of {sorted(known)})")
+        envelope = EnvelopeLimits(**{k: float(v) for k, v in limits.items()})
     controller = ControllerConfig(
         mass_kg=float(model.get("mass_kg", vehicle.mass_kg)),
         gravity_m_s2=float(model.get("gravity_m_s2", vehicle.gravity_m_s2)),
@@ -179,6 +198,9 @@ def scenario_from_data(name: str, path: Path, data: dict) -> Scenario:
         rate_feedforward=bool(ctrl.get("rate_feedforward", True)),
         position_hz=position_hz,
         attitude_hz=attitude_hz,
+        envelope=envelope,
+        rotor_thrust_max_N=vehicle.thrust_max_N,
+        motor_lead_s=float(ctrl.get("motor_lead_s", vehicle.motor_time_constant_s)),
     )
     rpy = as_vec3(initial.get("attitude_rpy_deg", (0.0, 0.0, 0.0)), "attitude_rpy_deg")
     init = InitialState(
@@ -204,7 +226,11 @@ def scenario_from_data(name: str, path: Path, data: dict) -> Scenario:
         controller=controller, initial=init,
         trajectory_config=dict(data.get("trajectory", {})),
         disturbance_config=dict(data.get("disturbance", {})), data=data,
+        tip_over_deg=float(plant.get("tip_over_deg", 45.0)),
     )
+    if not 0.0 < scenario.tip_over_deg <= 90.0:
+        raise ValueError(f"scenario {name}: plant.tip_over_deg must be in (0, 90], got "
+                         f"{scenario.tip_over_deg:g}")
     scenario.trajectory()  # validate now, with a clear error, rather than mid-run
     scenario.disturbance()
     return scenario
