@@ -664,6 +664,8 @@ def test_motor_outputs_are_the_rotor_commands_sent_to_the_plant(tmp_path):
             assert answer is not None, f"no answer to the state at {stamp} us"
             sent[stamp] = answer
             g.poll(0.0)
+            if k % 50 == 0:  # a ground station silent for 10 s (a loaded host) is forgotten
+                g.heartbeat()
         g.collect_until(lambda m: m.get_type() == "SERVO_OUTPUT_RAW" and m.time_usec == 600_000)
     finally:
         if g is not None:
