@@ -575,7 +575,11 @@ def test_motor_outputs_are_the_rotor_commands_sent_to_the_plant(tmp_path):
             assert answer is not None, f"no answer to the state at {stamp} us"
             sent[stamp] = answer
             g.poll(0.0)
-        g.collect_until(lambda m: m.get_type() == "SERVO_OUTPUT_RAW" and m.time_usec == 600_000)
+        deadline = time.monotonic() + WAIT_S  # the last step's telemetry (maybe heard already)
+        while not any(m.get_type() == "SERVO_OUTPUT_RAW" and m.time_usec == 600_000
+                      for m in g.heard):
+            assert time.monotonic() < deadline, "no SERVO_OUTPUT_RAW of the last step"
+            g.poll(0.1)
     finally:
         if g is not None:
             g.close()
