@@ -79,7 +79,6 @@ BATTERY_REMAINING_PCT = 100
 SMC_MESSAGES = (M.MAVLINK_MSG_ID_DEBUG_VECT, M.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT)
 FAST = (M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
         M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED)
-MOTORS = (M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW, M.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS)
 API_SERVO_OUTPUT_RAW_HZ = 10.0
 """SERVO_OUTPUT_RAW on the offboard-API link: PX4's rate in its ``onboard`` MAVLink mode, which
 PX4 SITL starts on that link (``ROMFS/px4fmu_common/init.d-posix/px4-rc.mavlink``). On the
@@ -156,9 +155,9 @@ def default_rates_hz(telemetry_hz: float, gcs_link: bool) -> dict[int, float]:
     link (QGroundControl, MAVProxy, the log) rather than the offboard-API link (MAVSDK).
 
     The ground-station link also carries the SMC internals and ACTUATOR_OUTPUT_STATUS at
-    ``telemetry_hz``, for tuning and for ``gcs report`` (PX4 streams neither unasked: its
-    ACTUATOR_OUTPUT_STATUS is in none of its default stream lists); on the API link they are
-    off until asked for.
+    ``telemetry_hz``, for tuning and for ``gcs report`` (PX4's ground-station link sends its
+    DEBUG_VECT and NAMED_VALUE_FLOAT at 1 Hz, and ACTUATOR_OUTPUT_STATUS only when asked: it is
+    in none of PX4's default stream lists); on the API link they are off until asked for.
     """
     rates = {msg_id: telemetry_hz for msg_id in FAST}
     rates[M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW] = telemetry_hz if gcs_link else API_SERVO_OUTPUT_RAW_HZ
