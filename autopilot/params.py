@@ -237,12 +237,12 @@ def build_table(controller: ControllerConfig, system_id: int) -> tuple[ParamSpec
                "Geofence: maximum height of a target or takeoff above home; 0 disables"),
         # --- Failure detector (PX4 names and defaults; autopilot.failure_detector, commander)
         _int("FD_FAIL_R", 60, 0, 180,
-             "FailureDetector max roll: |roll| beyond this for FD_FAIL_R_TTRI is an attitude "
-             "failure (lockdown early in the flight, else flight termination); 0 disables",
-             unit="deg"),
+             "FailureDetector max roll: a roll beyond +/- this for FD_FAIL_R_TTRI is an "
+             "attitude failure (lockdown within 4 s of arming, else flight termination); "
+             "0 disables", unit="deg"),
         _int("FD_FAIL_P", 60, 0, 180,
-             "FailureDetector max pitch: |pitch| beyond this for FD_FAIL_P_TTRI is an attitude "
-             "failure; 0 disables", unit="deg"),
+             "FailureDetector max pitch: a pitch beyond +/- this for FD_FAIL_P_TTRI is an "
+             "attitude failure, as for roll; 0 disables", unit="deg"),
         _float("FD_FAIL_R_TTRI", 0.3, 0.02, 5.0, "s",
                "Roll failure trigger time: roll must exceed FD_FAIL_R this long"),
         _float("FD_FAIL_P_TTRI", 0.3, 0.02, 5.0, "s",
