@@ -166,7 +166,8 @@ class Commander:
         self._gcs_heard_s: float | None = None  # last ground-station message (sim time)
         self.data_link_lost = False
         self.failure_detector = FailureDetector()
-        self.failure = FailureStatus(False, False, 0.0, 0.0)  # the detector's last verdict
+        self.failure = FailureStatus(False, False)  # the detector's last verdict
+        self._failure_limits_of: tuple[int, FailureLimits] | None = None  # params version
         self.terminated = False  # flight termination: stays until the autopilot restarts
         self.terminated_at_s: float | None = None
         self._failure_warned = False
@@ -435,16 +436,23 @@ class Commander:
             self._maybe_landed_since = None
 
     def _failure_limits(self) -> FailureLimits:
-        get = self.params.get
-        return FailureLimits(float(get("FD_FAIL_R")), float(get("FD_FAIL_P")),
-                             float(get("FD_FAIL_R_TTRI")), float(get("FD_FAIL_P_TTRI")))
+        """FD_FAIL_* as FailureLimits, made anew only when a parameter changed."""
+        cached = self._failure_limits_of
+        version = self.params.version
+        if cached is None or cached[0] != version:
+            get = self.params.get
+            cached = self._failure_limits_of = (version, FailureLimits(
+                float(get("FD_FAIL_R")), float(get("FD_FAIL_P")),
+                float(get("FD_FAIL_R_TTRI")), float(get("FD_FAIL_P_TTRI"))))
+        return cached[1]
 
     def _attitude_failure(self, now_s: float) -> None:
         """The failure detector flags an armed vehicle: PX4's failsafe action for
         fd_critical_failure (lockdown early after arming, else termination or a warning)."""
         f = self.failure
-        what = (f"roll {f.roll_deg:.0f} deg beyond FD_FAIL_R" if f.roll else
-                f"pitch {f.pitch_deg:.0f} deg beyond FD_FAIL_P")
+        roll_deg, pitch_deg = self.failure_detector.angles_deg()
+        what = (f"roll {roll_deg:.0f} deg beyond FD_FAIL_R" if f.roll else
+                f"pitch {pitch_deg:.0f} deg beyond FD_FAIL_P")
         if now_s - self._armed_at < TAKEOFF_LOCKDOWN_S:
             self.events.append((CRITICAL, f"Attitude failure detected: {what}"))
             self.events.append((CRITICAL, "Critical failure detected: lockdown"))

@@ -92,13 +92,10 @@ class FailureLimits:
 
 @dataclass(frozen=True, slots=True)
 class FailureStatus:
-    """One step's verdict: the roll and pitch flags (PX4's ``fd_roll``, ``fd_pitch``) and the
-    angles they were judged on (deg)."""
+    """One step's verdict: the roll and pitch flags (PX4's ``fd_roll``, ``fd_pitch``)."""
 
     roll: bool
     pitch: bool
-    roll_deg: float
-    pitch_deg: float
 
     @property
     def failure(self) -> bool:
@@ -106,28 +103,55 @@ class FailureStatus:
         return self.roll or self.pitch
 
 
+_STATUS = {(r, p): FailureStatus(r, p) for r in (False, True) for p in (False, True)}
+
+
 class FailureDetector:
-    """Roll and pitch checks with their trigger times, fed once per step (see the module doc)."""
+    """Roll and pitch checks with their trigger times, fed once per step (see the module doc).
+
+    attitude : the last attitude judged; ``angles_deg()`` its roll and pitch.
+    """
 
     def __init__(self) -> None:
         self._roll = Hysteresis()
         self._pitch = Hysteresis()
-        self.status = FailureStatus(False, False, 0.0, 0.0)
+        self.status = _STATUS[False, False]
+        self.attitude: Quat = (0.0, 0.0, 0.0, 1.0)
+        self._limits: FailureLimits | None = None
+        self._cos_clear = 2.0  # tilt cosine above which neither check can fail (see update)
+
+    def angles_deg(self) -> tuple[float, float]:
+        """(roll, pitch) of the last attitude judged, in degrees."""
+        return roll_pitch_deg(self.attitude)
 
     def update(self, now_s: float, attitude: Quat, limits: FailureLimits) -> FailureStatus:
         """Judge ``attitude`` (body to NED, scalar last) at simulation time ``now_s``."""
-        now_us = round(now_s * 1e6)
-        roll, pitch = roll_pitch_deg(attitude)
-        max_roll, max_pitch = abs(limits.roll_deg), abs(limits.pitch_deg)
-        roll_bad = max_roll > 0.0 and abs(roll) > max_roll
-        pitch_bad = max_pitch > 0.0 and abs(pitch) > max_pitch
-        self.status = FailureStatus(
-            self._roll.update(roll_bad, now_us, round(limits.roll_trigger_s * 1e6)),
-            self._pitch.update(pitch_bad, now_us, round(limits.pitch_trigger_s * 1e6)),
-            roll, pitch)
+        self.attitude = attitude
+        if limits is not self._limits:
+            self._limits = limits
+            enabled = [abs(a) for a in (limits.roll_deg, limits.pitch_deg) if a != 0.0]
+            # cos(tilt) = cos(roll) cos(pitch): above cos(L), L <= 90 deg, both are under L
+            low = min(enabled, default=180.0)
+            self._cos_clear = math.cos(math.radians(low)) if low <= 90.0 else 2.0
+        x, y, z, w = attitude
+        if w * w - x * x - y * y + z * z > self._cos_clear:
+            roll_bad = pitch_bad = False
+        else:
+            roll, pitch = roll_pitch_deg(attitude)
+            max_roll, max_pitch = abs(limits.roll_deg), abs(limits.pitch_deg)
+            roll_bad = max_roll > 0.0 and abs(roll) > max_roll
+            pitch_bad = max_pitch > 0.0 and abs(pitch) > max_pitch
+        roll_h, pitch_h = self._roll, self._pitch
+        if roll_bad or pitch_bad or roll_h.state or pitch_h.state or roll_h._requested \
+                or pitch_h._requested:
+            now_us = round(now_s * 1e6)
+            self.status = _STATUS[roll_h.update(roll_bad, now_us,
+                                                round(limits.roll_trigger_s * 1e6)),
+                                  pitch_h.update(pitch_bad, now_us,
+                                                 round(limits.pitch_trigger_s * 1e6))]
         return self.status
 
     def reset(self) -> None:
         self._roll.reset()
         self._pitch.reset()
-        self.status = FailureStatus(False, False, 0.0, 0.0)
+        self.status = _STATUS[False, False]

@@ -89,7 +89,7 @@ def test_the_flag_rises_exactly_trigger_time_after_the_first_sample_over_the_lim
     assert flagged and flagged[0] * DT == pytest.approx(0.3, abs=1e-12)  # sample 150: t0 + 0.300
     assert all(statuses[i].roll for i in range(flagged[0], len(statuses)))
     assert not any(s.pitch for s in statuses)
-    assert statuses[-1].roll_deg == pytest.approx(61.0)
+    assert det.angles_deg()[0] == pytest.approx(61.0)
 
 
 def test_one_sample_under_the_limit_restarts_the_trigger_time():
@@ -269,3 +269,19 @@ def test_the_heartbeat_says_flight_termination():
                                                 mavlink2.MAV_STATE_FLIGHT_TERMINATION,
                                                 mavlink2.MAV_STATE_FLIGHT_TERMINATION]
     assert not beats[-1].base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
+
+
+@pytest.mark.parametrize("limits", [PX4, FailureLimits(30.0, 80.0), FailureLimits(0.0, 45.0),
+                                    FailureLimits(120.0, 90.0), FailureLimits(0.0, 0.0)])
+def test_the_level_fast_path_judges_as_the_full_computation(limits):
+    """Under the smallest limit of tilt, neither check can fail: the detector skips the angles
+    there; on a grid of attitudes it flags exactly what the angles say."""
+    import itertools
+    for r, p, y in itertools.product(range(-180, 181, 15), range(-90, 91, 15), (0, 70)):
+        att = rpy(r, p, y)
+        det = FailureDetector()
+        det.update(0.0, att, limits)
+        status = det.update(1.0, att, limits)  # past any trigger time
+        roll, pitch = roll_pitch_deg(att)
+        assert status.roll == (limits.roll_deg > 0 and abs(roll) > limits.roll_deg), (r, p, y)
+        assert status.pitch == (limits.pitch_deg > 0 and abs(pitch) > limits.pitch_deg), (r, p)
