@@ -107,21 +107,34 @@ def run_until_exit(pair: Pair, vehicle: Vehicle, summary) -> dict:
     return json.loads(summary.read_text())
 
 
-def stretches(samples, limit_deg: float, after_s: float):
-    """(start, end) of the stretches of ATTITUDE samples with |roll| or |pitch| past the limit
-    (end: the first sample back under it, or None while still past it)."""
-    out, start = [], None
+class Stretch:
+    """ATTITUDE samples past the limit in a row: the sample before (last under it), the first
+    and last past it, the sample after (None: still past it at the end). The true crossing lies
+    in (before, first], the true return in (last, after]; a lost sample only widens that."""
+
+    def __init__(self, before: float, first: float) -> None:
+        self.before, self.first, self.last = before, first, first
+        self.after: float | None = None
+
+    def __repr__(self) -> str:
+        return f"Stretch({self.before:.3f}, {self.first:.3f}..{self.last:.3f}, {self.after})"
+
+
+def stretches(samples, limit_deg: float, after_s: float) -> list[Stretch]:
+    out: list[Stretch] = []
+    current, previous = None, after_s
     for t, roll, pitch in samples:
         if t < after_s:
             continue
         over = abs(roll) > limit_deg or abs(pitch) > limit_deg
-        if over and start is None:
-            start = t
-        elif not over and start is not None:
-            out.append((start, t))
-            start = None
-    if start is not None:
-        out.append((start, None))
+        if over:
+            if current is None:
+                current = Stretch(previous, t)
+                out.append(current)
+            current.last = t
+        elif current is not None:
+            current.after, current = t, None
+        previous = t
     return out
 
 
@@ -168,20 +181,22 @@ plus = {{ kind = "seed" }}
     after = [(status, armed) for t, status, armed in rec.beats if t is not None and t >= t_term]
     assert after and all(s == mavlink2.MAV_STATE_FLIGHT_TERMINATION and not a for s, a in after)
 
-    # the tilt, from ATTITUDE at every step
+    # the tilt, from ATTITUDE at every step: the detector acts exactly FD_FAIL_R_TTRI after the
+    # first step of the stretch past the limit the termination falls in, and no earlier stretch
+    # lasted that long
     over = stretches(rec.attitude, limit, IMPULSE_AT_S)
     assert over, "the knock never tilted the vehicle past the limit"
-    first_crossing = over[0][0]
-    acting = [s for s in over if s[0] <= t_term + 1e-9 and (s[1] is None or s[1] > t_term)]
+    acting = [s for s in over if s.before < t_term and (s.after is None or s.after > t_term)]
     assert len(acting) == 1, (over, t_term)
-    delay = t_term - acting[0][0]
-    assert ttri - 1e-6 <= delay <= ttri + 0.2, (delay, over)
-    for s, e in over:
-        if e is not None and e <= t_term:
-            assert e - s < ttri + 1e-6, f"a stretch of {e - s:.3f} s past the limit was missed"
+    stretch = acting[0]
+    assert t_term - stretch.first <= ttri + 1e-6 <= t_term - stretch.before, (stretch, t_term)
+    delay = t_term - stretch.first
+    assert delay <= ttri + 0.2
+    for s in over[:over.index(stretch)]:
+        assert s.last - s.first < ttri, f"{s}: past the limit for {ttri:g} s, not acted on"
+    first_crossing = over[0].first
     if actuator == "ideal":  # today's vehicle: the first stretch is the one the detector acts on
-        assert acting[0][0] == first_crossing
-        assert t_term - first_crossing <= ttri + 0.2
+        assert stretch is over[0] and t_term - first_crossing <= ttri + 0.2
 
     # and it ends on the ground, toppled
     touch = summary["touchdowns"]
