@@ -49,7 +49,8 @@ below it is disarmed, as PX4's auto-disarm follows its land detector.
 
 Failure detector (PX4's, ``autopilot.failure_detector``): roll beyond ``FD_FAIL_R`` for
 ``FD_FAIL_R_TTRI``, or pitch beyond ``FD_FAIL_P`` for ``FD_FAIL_P_TTRI``, judged every step,
-armed or not. Armed, as PX4's failsafe (``failsafe.cpp``, ``checkStateAndMode``): within
+armed or not, landed or not (PX4 runs it whenever the attitude is controlled, which here is
+always). Armed, as PX4's failsafe (``failsafe.cpp``, ``checkStateAndMode``): within
 ``TAKEOFF_LOCKDOWN_S`` of arming (PX4's ``COM_SPOOLUP_TIME`` + 3 s) a lockdown: disarm ("Critical
 failure detected: lockdown"); later flight termination, unless ``CBRK_FLIGHTTERM`` is 121212
 (then only a warning): the motors stop, the vehicle is disarmed, "Critical failure detected:

@@ -413,7 +413,8 @@ class GroundStationServer:
 
     def _armable(self) -> bool:
         cmd = self.commander
-        return self.link_ok() and cmd.landed and cmd.state is not None
+        return (self.link_ok() and cmd.landed and cmd.state is not None and not cmd.terminated
+                and not cmd.failure.failure)
 
     # --- receiving -----------------------------------------------------------------------------
 
