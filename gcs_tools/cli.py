@@ -66,7 +66,7 @@ def build_parser() -> argparse.ArgumentParser:
     common = _common()
 
     p = _sub(sub, "watch", common, "print the vehicle's state, one line per period",
-             "  gcs watch                      # 2 lines a second until Ctrl-C\n"
+             "  gcs watch                      # 2 lines a second until Ctrl-C (exit 0)\n"
              "  gcs watch --count 3 --rate 10\n"
              "  gcs watch --master udpin:127.0.0.1:14550   # listen as QGroundControl (alone)\n"
              "columns: sim time, mode, armed, landed state, position NED (m), target (m), "

@@ -104,7 +104,7 @@ def open_link(master: str) -> tuple[UdpEndpoint, Address | None]:
     first datagram). ValueError for any other string; OSError when the bind fails."""
     kind, _, rest = master.partition(":")
     if kind not in ("udpin", "udpout") or not rest:
-        raise ValueError(f"--master {master!r}: expected udpout:HOST:PORT or udpin:HOST:PORT")
+        raise ValueError(f"--master {master!r}: expected udpin:HOST:PORT or udpout:HOST:PORT")
     address = parse_address(rest)
     if kind == "udpin":
         return UdpEndpoint(address[0], address[1]), None

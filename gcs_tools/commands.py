@@ -70,10 +70,19 @@ def status_line(vehicle: Vehicle) -> str:
 
 
 def cmd_watch(args, vehicle: Vehicle) -> int:
+    """Status lines at ``--rate`` per wall-clock second, until ``--count`` lines or Ctrl-C
+    (its normal end: exit 0, as ``gcs record``)."""
     if not args.rate > 0:
         raise ValueError("--rate must be > 0")
     if args.count is not None and args.count < 1:
         raise ValueError("--count must be >= 1")
+    try:
+        return _watch(args, vehicle)
+    except KeyboardInterrupt:
+        return 0
+
+
+def _watch(args, vehicle: Vehicle) -> int:
     vehicle.wait_vehicle(args.timeout)
     try:  # PX4 sends EXTENDED_SYS_STATE at a low rate; a vehicle that does not shows "?"
         vehicle.wait_until(lambda: vehicle.landed_state is not None,

@@ -52,19 +52,25 @@ class Child:
     cpu : pin the process to this CPU (None: wherever the scheduler puts it). A lockstep pair
     on one CPU hands each step over without waking an idle CPU, which on this class of machine
     costs tens of microseconds per exchange (bench/README.md).
+    env, cwd : the child's environment and working directory (None: ours, as ``Popen``).
     """
 
-    def __init__(self, name: str, argv: list[str], echo=None, cpu: int | None = None) -> None:
+    def __init__(self, name: str, argv: list[str], echo=None, cpu: int | None = None,
+                 env: dict[str, str] | None = None, cwd: str | os.PathLike | None = None
+                 ) -> None:
         self.name = name
         self.argv = argv
 
         def prepare() -> None:  # in the child, between fork and exec
             _die_with_parent()
+            # Ctrl-C (SIGINT) as a program started from a terminal gets it, even when we run
+            # in the background with it ignored (which a child would inherit).
+            signal.signal(signal.SIGINT, signal.SIG_DFL)
             if cpu is not None:
                 os.sched_setaffinity(0, {cpu})
         self.proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                      stdin=subprocess.DEVNULL, text=True, bufsize=1,
-                                     preexec_fn=prepare)
+                                     preexec_fn=prepare, env=env, cwd=cwd)
         self.lines: queue.Queue[str] = queue.Queue()
         self.output: list[str] = []
         self._echo = echo if echo is not None else sys.stdout
