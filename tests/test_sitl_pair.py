@@ -16,6 +16,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from sitl_plant.demo import run_demo
 from sitl_plant.metrics import SEED_CLAIMS
 from sitl_plant.supervisor import Child, Pair, pid_alive, python_module
+from tests.helpers import free_instance
 
 WAIT_S = 30.0
 
@@ -195,26 +196,26 @@ def listen_telemetry(endpoint, codec, seconds):
 def test_two_instances_side_by_side_without_crosstalk(tmp_path):
     """Instances shift every port and the system id (PX4's convention): each ground-station
     port (14550 + I) and each offboard-API port (14540 + I) hears only its own vehicle."""
-    base = 40 + os.getpid() % 200  # keep parallel test runs on different instances
-    listeners = []
-    pairs = []
-    try:
-        for instance in (base, base + 1):
-            listeners.append(UdpEndpoint("127.0.0.1", 14550 + instance))
-            listeners.append(UdpEndpoint("127.0.0.1", 14540 + instance))
-            pairs.append(Pair("seed", instance=instance, speed=1, echo=False,
-                              data_dir=str(tmp_path / str(instance))))
-        for pair, instance in zip(pairs, (base, base + 1)):
-            assert pair.sim_address[1] == 4560 + instance
-            assert pair.gcs_address[1] == 18570 + instance
-            assert pair.api_address[1] == 14580 + instance
-        for listener, instance in zip(listeners, (base, base, base + 1, base + 1)):
-            assert listen_telemetry(listener, Codec(255, 190), 1.5) == {instance + 1}
-    finally:
-        for pair in pairs:
-            pair.stop()
-        for listener in listeners:
-            listener.close()
+    with free_instance(2) as base:  # every port of both free, and kept from parallel tests
+        listeners = []
+        pairs = []
+        try:
+            for instance in (base, base + 1):
+                listeners.append(UdpEndpoint("127.0.0.1", 14550 + instance))
+                listeners.append(UdpEndpoint("127.0.0.1", 14540 + instance))
+                pairs.append(Pair("seed", instance=instance, speed=1, echo=False,
+                                  data_dir=str(tmp_path / str(instance))))
+            for pair, instance in zip(pairs, (base, base + 1)):
+                assert pair.sim_address[1] == 4560 + instance
+                assert pair.gcs_address[1] == 18570 + instance
+                assert pair.api_address[1] == 14580 + instance
+            for listener, instance in zip(listeners, (base, base, base + 1, base + 1)):
+                assert listen_telemetry(listener, Codec(255, 190), 1.5) == {instance + 1}
+        finally:
+            for pair in pairs:
+                pair.stop()
+            for listener in listeners:
+                listener.close()
 
 
 def test_gcs_lissajous_help_and_bad_master():
