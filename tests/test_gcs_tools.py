@@ -8,7 +8,9 @@ sleeps for a fixed time, and every process is stopped in a ``finally``.
 
 import json
 import math
+import queue
 import re
+import signal
 import struct
 import subprocess
 import sys
@@ -19,10 +21,13 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
 from autopilot.codec import Codec
-from autopilot.udp import UdpEndpoint, wait_readable
-from gcs_tools.client import (Vehicle, decode_param_value, encode_param_value, enum_name,
-                              format_param)
-from sitl_plant.supervisor import Pair
+from autopilot.gcs_server import PEER_TIMEOUT_S
+from autopilot.udp import GCS_LOCAL_PORT_BASE, GCS_REMOTE_PORT_BASE, UdpEndpoint, wait_readable
+from gcs_tools.cli import build_parser
+from gcs_tools.client import (Vehicle, decode_param_value, default_master, encode_param_value,
+                              enum_name, format_param, open_link)
+from sitl_plant.supervisor import Child, Pair, python_module
+from tests.helpers import free_instance
 
 SCENARIO = "ground"
 SPEED = 4.0
@@ -515,3 +520,89 @@ def test_record_then_report_as_a_user_runs_them(tmp_path):
     assert "| `max_pos_err_after_3s_m` |" in out.stdout
     for name in ("path_3d", "tracking_error", "attitude_error", "inputs"):
         assert (tmp_path / "report" / f"{name}.png").read_bytes()[:4] == b"\x89PNG"
+
+
+# --- the default link: side by side, past the peer timeout, across an autopilot restart ----------
+
+def test_default_link_is_udpout_to_the_autopilot_for_every_command():
+    """One default for every command, gcs record's included: udpout to 18570 + instance, from a
+    port of its own, so any number open at once and 14550 + instance stays free."""
+    assert default_master(3) == f"udpout:127.0.0.1:{GCS_LOCAL_PORT_BASE + 3}"
+    for sub in (["watch"], ["arm"], ["param", "get", "X"], ["lissajous"], ["record", "f.tlog"]):
+        args = build_parser().parse_args([*sub, "--instance", "3"])
+        assert args.master is None and args.instance == 3  # main() uses default_master
+    links = [open_link(default_master(3)) for _ in range(3)]
+    try:
+        ports = {endpoint.address[1] for endpoint, _ in links}
+        assert len(ports) == 3 and GCS_REMOTE_PORT_BASE + 3 not in ports
+        assert {peer for _, peer in links} == {("127.0.0.1", GCS_LOCAL_PORT_BASE + 3)}
+    finally:
+        for endpoint, _ in links:
+            endpoint.close()
+
+
+def _lines_until(child: Child, predicate, timeout_s: float, what: str) -> re.Match:
+    """Read ``child``'s lines until ``predicate(line)`` returns a truthy value (returned)."""
+    deadline = time.monotonic() + timeout_s
+    while (remaining := deadline - time.monotonic()) > 0:
+        try:
+            line = child.lines.get(timeout=min(remaining, 0.2))
+        except queue.Empty:
+            assert child.alive(), f"{child.name} exited:\n{''.join(child.output)}"
+            continue
+        found = predicate(line)
+        if found:
+            return found
+    raise AssertionError(f"{what} within {timeout_s:g} s; {child.name} printed:\n"
+                         f"{''.join(child.output)[-3000:]}")
+
+
+def test_watch_and_record_keep_streaming_past_the_peer_timeout_and_an_autopilot_restart(
+        tmp_path):
+    """`gcs watch` and `gcs record` on their default link only listen; their 1 Hz heartbeats
+    keep them peers for longer than PEER_TIMEOUT_S, and a restarted autopilot (same port)
+    learns them again at their next heartbeat: both keep receiving, and exit 0 on Ctrl-C."""
+    log = tmp_path / "listen.tlog"
+    with free_instance() as instance:
+        pair = Pair(SCENARIO, instance=instance, speed=1.0, data_dir=str(tmp_path / "data"),
+                    autopilot_extra=["--no-log"], echo=False)
+        listeners: list[Child] = []
+        second = None
+        try:
+            flag = ["--instance", str(instance)]
+            watch = Child("gcs watch", python_module("gcs_tools", "watch", *flag), echo=False)
+            record = Child("gcs record", python_module("gcs_tools", "record", str(log), *flag),
+                           echo=False)
+            listeners = [watch, record]
+            m = record.wait_for_line(r"sending to 127\.0\.0\.1:(\d+)")
+            assert int(m.group(1)) == GCS_LOCAL_PORT_BASE + instance
+            watch.wait_for_line(r"^t +\d+\.\d+ s ")
+            pair.autopilot.proc.kill()                 # a crash: no goodbye
+            pair.autopilot.wait(RUN_TIMEOUT_S)
+            second = Child("autopilot", pair.autopilot.argv, echo=False)
+            restart_t = float(pair.plant.wait_for_line(
+                r"flight controller now at .* at t = ([\d.]+) s").group(1))
+            restarted_at = time.monotonic()
+
+            def fresh_line_after_the_timeout(line: str):
+                m = re.match(r"^t +(\d+\.\d+) s ", line)
+                return (m and float(m.group(1)) > restart_t and
+                        time.monotonic() - restarted_at > PEER_TIMEOUT_S + 1.0)
+            _lines_until(watch, fresh_line_after_the_timeout, RUN_TIMEOUT_S,
+                         "no fresh status line a peer timeout after the restart")
+            for child in listeners:
+                child.proc.send_signal(signal.SIGINT)
+                assert child.wait(RUN_TIMEOUT_S) == 0, "".join(child.output)
+        finally:
+            for child in (*listeners, second):
+                if child is not None:
+                    child.stop()
+            pair.stop()
+    from pymavlink import mavutil
+    tlog = mavutil.mavlink_connection(str(log))
+    stamps = []  # (wall s of the record, vehicle time_boot_ms) of every LOCAL_POSITION_NED
+    while (msg := tlog.recv_match(type="LOCAL_POSITION_NED")) is not None:
+        stamps.append((msg._timestamp, msg.time_boot_ms))
+    after = [(wall, t_ms) for wall, t_ms in stamps if t_ms > restart_t * 1000.0]
+    assert stamps[0][1] < restart_t * 1000.0 and after, "no telemetry on both sides of it"
+    assert after[-1][0] - after[0][0] > PEER_TIMEOUT_S, "recording stopped within the timeout"
