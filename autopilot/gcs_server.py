@@ -3,7 +3,8 @@
 Links (UDP, each bound to a local port of its own, sending unasked to a configured remote and
 answering every address that talks to it — several ground stations at once):
 
-- ``gcs``: local 18570 + instance -> 14550 + instance (QGroundControl, MAVProxy);
+- ``gcs``: local 18570 + instance -> 14550 + instance (QGroundControl, MAVProxy); every
+  ``gcs`` tool calls the local port, so they never contend for 14550;
 - ``api``: local 14580 + instance -> 14540 + instance (MAVSDK, offboard programs).
 
 This module turns received messages into commander and parameter calls and answers them
