@@ -141,6 +141,7 @@ class AutopilotProcess:
         self.bad_states = 0  # ODOMETRY on the simulator link that could not be flown on
         self.last_thrust_N = 0.0
         self.was_flying = False
+        self.termination_sent = False  # the HEARTBEAT announcing a flight termination
         self.plant_link_lost = False
         self.started = False
         self.now_s = 0.0
@@ -250,7 +251,9 @@ class AutopilotProcess:
             r = out.rotor_thrust_N
             controls = (r[0] * scale, r[1] * scale, r[2] * scale, r[3] * scale)
             self.last_thrust_N = out.thrust_N
-            telemetry_setpoint = setpoint
+            # on a real vehicle, the setpoint flown is the reference governor's
+            telemetry_setpoint = (setpoint if self.cascade.governor is None
+                                  else out.setpoint or setpoint)
             if self.samples is not None:
                 err = out.attitude.error
                 self.samples.append((stamp, *err, out.thrust_N, *out.torque_Nm,
@@ -264,9 +267,13 @@ class AutopilotProcess:
         self.sim.send(reply, self.sim_address)
         self.last_stamp_usec = stamp
         self.last_reply = reply
-        self.server.on_step(tick, stamp, state, telemetry_setpoint, out)
+        self.server.on_step(tick, stamp, state, telemetry_setpoint, out, rotors=controls,
+                            armed=cmd.armed)
         if cmd.events:
             self.announce(self.server.flush_events())
+        if cmd.terminated and not self.termination_sent:
+            self.termination_sent = True
+            self.server.heartbeat(self.plant_link_ok())  # FLIGHT_TERMINATION now, not 1 s later
 
     def announce(self, events) -> None:
         for _severity, text in events:

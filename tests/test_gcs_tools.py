@@ -41,10 +41,10 @@ SUBCOMMANDS = [["watch"], ["arm"], ["disarm"], ["mode"], ["takeoff"], ["land"], 
                ["record"], ["report"]]
 
 
-def start_pair(data_dir) -> Pair:
+def start_pair(data_dir, scenario: str = SCENARIO) -> Pair:
     """A ground-start pair on free ports, its parameters in ``data_dir`` (so a set never
     outlives the test), no telemetry log."""
-    return Pair(SCENARIO, speed=SPEED, plant_port=0, gcs_port=0, gcs_remote="none",
+    return Pair(scenario, speed=SPEED, plant_port=0, gcs_port=0, gcs_remote="none",
                 api_port=0, api_remote="none", data_dir=str(data_dir),
                 autopilot_extra=["--no-log"], echo=False)
 
@@ -445,6 +445,46 @@ def test_lissajous_takeover_switches_to_offboard_arms_and_flies(pair):
     assert re.search(r"gcs: sent \d+ targets", out.stdout), explain(out)
 
 
+SEED_CLAIM_M = 1.0e-3   # the seed: position error of the order of 1e-3 m after 2-3 s
+LARGEST_ERROR = re.compile(r"largest tracking error after the first 3 s \(from telemetry\): "
+                           r"(\d+\.\d+) mm")
+
+
+@pytest.fixture
+def seed_ground_pair(tmp_path):
+    p = start_pair(tmp_path, "seed_ground")
+    try:
+        yield p
+    finally:
+        p.stop()
+
+
+def test_lissajous_takeover_from_a_hover_tracks_within_the_seed_claim(seed_ground_pair):
+    """In the seed's idealized world (`seed_ground`: ideal actuator, no envelope; on the
+    rotor vehicle of `ground` the same flight measured 3.1 mm, an open question in issue 11).
+    The README's flight: arm, take off to MIS_TAKEOFF_ALT, then `gcs lissajous --takeover
+    --origin 0,0,-2.5 --z-direction up`: after the first 3 s the vehicle stays within the
+    seed's 1 mm of the trajectory (what `gcs lissajous` prints, from the telemetry). Measured
+    0.534-0.536 mm for this 8 s flight at 4x real time (0.553 mm over the README's 20 s at 1x),
+    so a tracking twice as bad fails. (From the ground, as the test above flies, the climb's
+    transient is still on at 3 s: 4.3-4.4 mm.)"""
+    pair = seed_ground_pair
+    allow_slow_takeoff(pair)
+    out = gcs_at(pair, "arm")
+    assert out.returncode == 0 and "arm: ACCEPTED" in out.stdout, explain(out)
+    out = gcs_at(pair, "takeoff", "--wait")
+    assert out.returncode == 0 and "takeoff: ACCEPTED" in out.stdout, explain(out)
+    out = gcs_at(pair, "lissajous", "--takeover", "--duration", "8", "--z-direction", "up",
+                 "--origin", "0,0,-2.5")
+    assert out.returncode == 0, explain(out)
+    assert "lissajous: mode OFFBOARD: ACCEPTED" in out.stdout, explain(out)
+    m = LARGEST_ERROR.search(out.stdout)
+    assert m, explain(out)
+    largest_m = float(m.group(1)) / 1000.0
+    print(f"takeover from a hover: largest tracking error after 3 s {largest_m * 1e3:.3f} mm")
+    assert 0.0 < largest_m <= SEED_CLAIM_M, explain(out)
+
+
 def worst_error_m(p: Pair, window_s: float, timeout_s: float = 60.0) -> tuple[float, float]:
     """Listen to the vehicle for ``window_s`` of its time; return (largest ‖p − target‖ over
     messages with equal stamps, vehicle time at the end)."""
@@ -518,8 +558,10 @@ def test_record_then_report_as_a_user_runs_them(tmp_path):
     out = gcs("report", str(log), "--out", str(tmp_path / "report"), "--window", "all")
     assert out.returncode == 0, explain(out)
     assert "| `max_pos_err_after_3s_m` |" in out.stdout
-    for name in ("path_3d", "tracking_error", "attitude_error", "inputs"):
+    for name in ("path_3d", "tracking_error", "attitude_error", "inputs", "rotors"):
         assert (tmp_path / "report" / f"{name}.png").read_bytes()[:4] == b"\x89PNG"
+    claims = (tmp_path / "report" / "claims.md").read_text()
+    assert "## Rotor commands" in claims and "From ACTUATOR_OUTPUT_STATUS (50 Hz" in claims
 
 
 # --- the default link: side by side, past the peer timeout, across an autopilot restart ----------
@@ -557,6 +599,25 @@ def _lines_until(child: Child, predicate, timeout_s: float, what: str) -> re.Mat
                          f"{''.join(child.output)[-3000:]}")
 
 
+TLOG_POLL_S = 0.1  # gcs record flushes its log at least every 0.5 s
+
+
+def _wait_logged(path, msg_type: str, timeout_s: float) -> None:
+    """Until the .tlog at ``path`` (being written) holds a ``msg_type`` message."""
+    from pymavlink import mavutil
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if path.exists():
+            log = mavutil.mavlink_connection(str(path))
+            try:
+                if log.recv_match(type=msg_type) is not None:
+                    return
+            finally:
+                log.close()
+        time.sleep(TLOG_POLL_S)  # polling a file, bounded by the deadline
+    raise AssertionError(f"no {msg_type} in {path} within {timeout_s:g} s")
+
+
 def test_watch_and_record_keep_streaming_past_the_peer_timeout_and_an_autopilot_restart(
         tmp_path):
     """`gcs watch` and `gcs record` on their default link only listen; their 1 Hz heartbeats
@@ -577,6 +638,7 @@ def test_watch_and_record_keep_streaming_past_the_peer_timeout_and_an_autopilot_
             m = record.wait_for_line(r"sending to 127\.0\.0\.1:(\d+)")
             assert int(m.group(1)) == GCS_LOCAL_PORT_BASE + instance
             watch.wait_for_line(r"^t +\d+\.\d+ s ")
+            _wait_logged(log, "LOCAL_POSITION_NED", RUN_TIMEOUT_S)  # both hear the first one
             pair.autopilot.proc.kill()                 # a crash: no goodbye
             pair.autopilot.wait(RUN_TIMEOUT_S)
             second = Child("autopilot", pair.autopilot.argv, echo=False)
