@@ -3,7 +3,8 @@
 Links (UDP, each bound to a local port of its own, sending unasked to a configured remote and
 answering every address that talks to it — several ground stations at once):
 
-- ``gcs``: local 18570 + instance -> 14550 + instance (QGroundControl, MAVProxy);
+- ``gcs``: local 18570 + instance -> 14550 + instance (QGroundControl, MAVProxy); every
+  ``gcs`` tool calls the local port, so they never contend for 14550;
 - ``api``: local 14580 + instance -> 14540 + instance (MAVSDK, offboard programs).
 
 This module turns received messages into commander and parameter calls and answers them
@@ -79,7 +80,6 @@ BATTERY_REMAINING_PCT = 100
 SMC_MESSAGES = (M.MAVLINK_MSG_ID_DEBUG_VECT, M.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT)
 FAST = (M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
         M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED)
-MOTORS = (M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW, M.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS)
 API_SERVO_OUTPUT_RAW_HZ = 10.0
 """SERVO_OUTPUT_RAW on the offboard-API link: PX4's rate in its ``onboard`` MAVLink mode, which
 PX4 SITL starts on that link (``ROMFS/px4fmu_common/init.d-posix/px4-rc.mavlink``). On the
@@ -156,9 +156,9 @@ def default_rates_hz(telemetry_hz: float, gcs_link: bool) -> dict[int, float]:
     link (QGroundControl, MAVProxy, the log) rather than the offboard-API link (MAVSDK).
 
     The ground-station link also carries the SMC internals and ACTUATOR_OUTPUT_STATUS at
-    ``telemetry_hz``, for tuning and for ``gcs report`` (PX4 streams neither unasked: its
-    ACTUATOR_OUTPUT_STATUS is in none of its default stream lists); on the API link they are
-    off until asked for.
+    ``telemetry_hz``, for tuning and for ``gcs report`` (PX4's ground-station link sends its
+    DEBUG_VECT and NAMED_VALUE_FLOAT at 1 Hz, and ACTUATOR_OUTPUT_STATUS only when asked: it is
+    in none of PX4's default stream lists); on the API link they are off until asked for.
     """
     rates = {msg_id: telemetry_hz for msg_id in FAST}
     rates[M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW] = telemetry_hz if gcs_link else API_SERVO_OUTPUT_RAW_HZ
@@ -445,7 +445,8 @@ class GroundStationServer:
 
     def _armable(self) -> bool:
         cmd = self.commander
-        return self.link_ok() and cmd.landed and cmd.state is not None
+        return (self.link_ok() and cmd.landed and cmd.state is not None and not cmd.terminated
+                and not cmd.failure.failure)
 
     # --- receiving -----------------------------------------------------------------------------
 

@@ -666,7 +666,11 @@ def test_motor_outputs_are_the_rotor_commands_sent_to_the_plant(tmp_path):
             g.poll(0.0)
             if k % 50 == 0:  # a ground station silent for 10 s (a loaded host) is forgotten
                 g.heartbeat()
-        g.collect_until(lambda m: m.get_type() == "SERVO_OUTPUT_RAW" and m.time_usec == 600_000)
+        deadline = time.monotonic() + WAIT_S  # the last step's telemetry (maybe heard already)
+        while not any(m.get_type() == "SERVO_OUTPUT_RAW" and m.time_usec == 600_000
+                      for m in g.heard):
+            assert time.monotonic() < deadline, "no SERVO_OUTPUT_RAW of the last step"
+            g.poll(0.1)
     finally:
         if g is not None:
             g.close()
