@@ -69,6 +69,10 @@ def takeoff_to_offboard_hover(tmp_path):
     g.heartbeat()
     g.heartbeat_msg(timeout_s=5.0)
     g.wait_type("LOCAL_POSITION_NED")
+    # offboard loss is not under test: a loaded host may pause this script for longer than
+    # COM_OF_LOSS_T's 1 s of simulated time (0.25 s of wall time at 4x)
+    g.param_set("COM_OF_LOSS_T", 10.0)
+    g.wait_type("PARAM_VALUE", lambda m: m.param_id == "COM_OF_LOSS_T")
     g.command_long(M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
     assert g.ack(M.MAV_CMD_COMPONENT_ARM_DISARM).result == M.MAV_RESULT_ACCEPTED
     g.command_long(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, NAN, NAN, NAN, NAN)

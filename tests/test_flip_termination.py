@@ -210,14 +210,14 @@ plus = {{ kind = "seed" }}
 
 
 def test_a_target_under_the_ground_in_offboard_never_leaves_the_motors_pushing(tmp_path):
-    """From a 2.5 m hover in OFFBOARD, a target 50 m under the ground for 3 s, then the hover
-    target again: whatever the controller does with it (today's unbounded SMC turns over and is
-    terminated; with the envelope the vehicle lands upright at its minimum thrust, idles, and
-    COM_DISARM_LAND disarms it), the motors are off within LAND_DETECT_S + 0.2 s of the first
-    touchdown and stay off, and the vehicle ends disarmed."""
+    """From a 2.5 m hover in OFFBOARD, a target 50 m under the ground from then on: the vehicle
+    (PX4's envelope) descends, lands upright at its minimum thrust, idles, and COM_DISARM_LAND
+    disarms it; the motors are off within LAND_DETECT_S + 0.2 s of the first touchdown and stay
+    off, and the vehicle ends disarmed. (The same target for 3 s and then the hover again,
+    where the vehicle takes off back to the hover: tests/test_envelope_udp.py.)"""
     scenario = write_scenario(tmp_path, "under")
     summary_path = tmp_path / "summary.json"
-    below_s, below_for_s, end_s = 12.0, 3.0, 22.0
+    below_s, end_s = 12.0, 22.0
     pair = start(scenario, end_s, summary_path)
     try:
         host, port = pair.gcs_address
@@ -237,7 +237,7 @@ def test_a_target_under_the_ground_in_offboard_never_leaves_the_motors_pushing(t
                 if t is None or t - sent["t"] < 0.05:
                     return
                 sent["t"] = t
-                sp = under if below_s <= t < below_s + below_for_s else hover
+                sp = under if below_s <= t else hover
                 vehicle.send(vehicle.codec.encode_set_position_target_local_ned(
                     vehicle.vehicle_time_ms, vehicle.system_id,
                     mavlink2.MAV_COMP_ID_AUTOPILOT1, sp))

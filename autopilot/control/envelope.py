@@ -56,8 +56,8 @@ CAPTURE_YAW_RAD = 1e-4
 BLEND_S = 0.5
 """The hand-over: the reference's offset from the target fades out on a minimum-jerk profile
 over this long, then the output is the target itself."""
-STREAM_POSITION_JUMP_M = 1e-4
-STREAM_VELOCITY_JUMP_M_S = 1e-3
+STREAM_POSITION_JUMP_M = 2e-3
+STREAM_VELOCITY_JUMP_M_S = 3e-2
 """A locked stream whose next setpoint lands further than this from where the previous one's
 position, velocity and acceleration lead is a jump (a new target): the governor takes over."""
 LIMIT_SLACK = 1e-9
