@@ -15,6 +15,10 @@ Stamps: a target whose ``time_boot_ms`` lies within ``STAMP_WINDOW_S`` of the ve
 taken as valid at that time (a stamp ahead of the clock waits in a queue until it is due),
 which makes a stream computed from the vehicle's own clock independent of when the operating
 system delivers it. Any other stamp (a client with a clock of its own) counts as "now".
+The queue is kept in stamp order whatever order the targets arrive in, the latest one received
+for a time replacing an earlier one for it (a duplicate changes nothing; a new stream on the
+same grid replaces an old one's queued targets time for time), and a target older than the one
+being flown is dropped: a reordered, duplicated or late datagram changes nothing.
 """
 
 from __future__ import annotations
@@ -65,12 +69,23 @@ class TargetTracker:
         if stamp_ms is not None and abs(stamp_ms / 1000.0 - now_s) <= STAMP_WINDOW_S:
             stamp_s = stamp_ms / 1000.0
         self.received += 1
+        target = Target(stamp_s, setpoint)
         if stamp_s > now_s:
-            if self._queue and stamp_s < self._queue[-1].stamp_s:
-                self._queue.clear()  # a stream restarted: drop what it had queued
-            self._queue.append(Target(stamp_s, setpoint))
+            queue = self._queue
+            if not queue or stamp_s > queue[-1].stamp_s:
+                queue.append(target)
+                return
+            # out of order (reordered, duplicated, or a new stream over an old one's queue):
+            # in stamp order, the latest target for a time replacing an earlier one for it
+            items = [t for t in queue if t.stamp_s != stamp_s]
+            items.append(target)
+            items.sort(key=lambda t: t.stamp_s)
+            queue.clear()
+            queue.extend(items[-QUEUE_MAX:])
             return
-        self._activate(Target(stamp_s, setpoint), now_s)
+        if self.active is not None and stamp_s < self.active.stamp_s:
+            return  # late: older than the target flown now, it changes nothing
+        self._activate(target, now_s)
 
     def covers(self, time_s: float) -> bool:
         """True when a target valid at or after ``time_s`` has been received."""

@@ -69,3 +69,64 @@ def test_queued_stream_bridges_with_continuous_acceleration_and_tracks_the_curve
     assert np.max(np.abs(pos - exact)) < 1e-6
     # p̈_d changes step to step as the curve's own does: no steps at the 50 Hz targets
     assert np.max(np.abs(np.diff(acc, axis=0) - np.diff(exact_acc, axis=0))) < 1e-5
+
+
+def _fly_stream(deliveries, until_s=1.9):
+    """Setpoints of a tracker at every 2 ms step while ``deliveries`` (a list of (arrival
+    time, stamp ms, setpoint)) arrive: what the autopilot does with a stream as it comes."""
+    tr, out, pending = TargetTracker(), [], sorted(deliveries, key=lambda d: d[0])
+    for t in np.arange(0.0, until_s, 0.002):
+        while pending and pending[0][0] <= t:
+            _, ms, sp = pending.pop(0)
+            tr.accept(sp, ms, t)
+        out.append(tr.setpoint(t))
+    return out
+
+
+def _lissajous_stream(lead_s=0.2):
+    """The Lissajous at 50 Hz, each target sent ``lead_s`` before it is due (``gcs
+    lissajous``): (arrival time, stamp ms, setpoint)."""
+    curve = Lissajous()
+    return [(ms / 1000.0 - lead_s, ms, curve.setpoint(ms / 1000.0)) for ms in range(0, 2200, 20)]
+
+
+def test_a_reordered_and_duplicated_stream_flies_as_the_stream_in_order():
+    """docs/RELIABILITY.md: "a duplicated or late one changes nothing". Every fourth pair of
+    targets swapped on the way, every fifth target twice and once more 30 ms late: the same
+    setpoints as the stream in order, to the last bit (before, an out-of-order target emptied
+    the queue: the targets behind it were dropped and the setpoint extrapolated, 1-3 mm off the
+    curve on a loaded host over the lossy link of test_faults.py)."""
+    stream = _lissajous_stream()
+    mixed = []
+    for i, (at, ms, sp) in enumerate(stream):
+        if i % 8 == 1:
+            at += 0.025                          # arrives after the next one
+        mixed.append((at, ms, sp))
+        if i % 5 == 0:
+            mixed += [(at + 0.001, ms, sp), (at + 0.03, ms, sp)]   # duplicated, and late
+    assert _fly_stream(mixed) == _fly_stream(stream)
+
+
+def test_a_target_older_than_the_one_flown_changes_nothing():
+    curve = Lissajous()
+    tr = TargetTracker()
+    for ms in (0, 20, 40):
+        tr.accept(curve.setpoint(ms / 1000.0), ms, 0.04)   # the first two due at once
+    before = [tr.setpoint(t) for t in (0.04, 0.05)]
+    tr.accept(PositionSetpoint(position_m=(9.0, 9.0, 9.0)), 20, 0.05)   # late, and wrong
+    assert [tr.setpoint(t) for t in (0.04, 0.05)] == before
+
+
+def test_a_new_stream_over_a_queued_one_replaces_its_targets_time_for_time():
+    """A second stream on the same 20 ms grid of the vehicle's clock, starting inside what
+    the first had queued ahead: its targets replace the first one's of the same times."""
+    tr = TargetTracker()
+    old = PositionSetpoint(position_m=(1.0, 0.0, -1.0))
+    new = PositionSetpoint(position_m=(0.0, 2.0, -1.0))
+    for ms in range(0, 220, 20):
+        tr.accept(old, ms, 0.0)
+    for ms in range(100, 320, 20):
+        tr.accept(new, ms, 0.01)
+    assert tr.setpoint(0.08).position_m == pytest.approx((1.0, 0.0, -1.0))
+    for t in (0.1, 0.15, 0.2, 0.3):
+        assert tr.setpoint(t).position_m == pytest.approx((0.0, 2.0, -1.0)), t
