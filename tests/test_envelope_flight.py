@@ -46,8 +46,8 @@ def fly_step(goal, seconds):
     ((707.1, 707.1, -2.5), 95.0),       # 1 km diagonal: inside the limits all the way
 ])
 def test_a_position_step_is_flown_inside_px4s_envelope(goal, seconds):
-    """Measured: peak 8.24 / 12.01 m/s horizontal (30 m, 1 km), 3.003 up, 1.503 down, tilt
-    28.3 deg at most, arrival within 0.3-3 mm, commands within [0, 25] N."""
+    """Measured: peak 8.241 / 12.003 m/s horizontal (30 m, 1 km), 3.002 up, 1.503 down, tilt
+    26.8 deg at most, arrival within 1.0-1.6 mm, commands within [0, 22.5] N."""
     scenario, rows, error_m, cascade = fly_step(goal, seconds)
     env = scenario.controller.envelope
     assert (env.xy_vel_max_m_s, env.z_vel_max_up_m_s, env.z_vel_max_dn_m_s) == (12.0, 3.0, 1.5)
