@@ -13,7 +13,7 @@ from test_gcs_link import Gcs, armed, mode_of, start_pair
 
 NAN = float("nan")
 XY_VEL_MAX, Z_UP_MAX, Z_DN_MAX, TILT_MAX_DEG = 12.0, 3.0, 1.5, 45.0   # PX4's defaults
-STREAM_PERIOD_S = 0.04        # 25 Hz of wall time (6 Hz of simulated time at 4×)
+STREAM_PERIOD_S = 0.01        # 100 Hz of wall time (25 Hz of simulated time at 4×, 8 at 12×)
 
 
 class Flight:
@@ -23,6 +23,7 @@ class Flight:
         self.g = g
         self.position = None     # the last LOCAL_POSITION_NED
         self.peak = {"vxy": 0.0, "up": 0.0, "down": 0.0, "tilt": 0.0}
+        self.rotor_us = [math.inf, -math.inf]   # ACTUATOR_OUTPUT_STATUS while armed (PWM µs)
         self.armed = True
         self.mode = None
         self._next = time.monotonic()
@@ -41,6 +42,9 @@ class Flight:
             elif kind == "ATTITUDE":
                 tilt = math.degrees(math.acos(math.cos(m.roll) * math.cos(m.pitch)))
                 self.peak["tilt"] = max(self.peak["tilt"], tilt)
+            elif kind == "ACTUATOR_OUTPUT_STATUS" and self.armed:
+                outputs = m.actuator[:4]
+                self.rotor_us = [min(self.rotor_us[0], *outputs), max(self.rotor_us[1], *outputs)]
             elif kind == "HEARTBEAT" and m.type != M.MAV_TYPE_GCS:
                 self.armed, self.mode = armed(m), mode_of(m)
 
@@ -63,8 +67,8 @@ class Flight:
             self.pump(target)
 
 
-def takeoff_to_offboard_hover(tmp_path):
-    p = start_pair(tmp_path, speed=4.0)
+def takeoff_to_offboard_hover(tmp_path, speed=4.0):
+    p = start_pair(tmp_path, speed=speed)
     g = Gcs(p.gcs_address)
     g.heartbeat()
     g.heartbeat_msg(timeout_s=5.0)
@@ -107,6 +111,22 @@ def test_steps_north_up_and_down_are_flown_inside_the_envelope(tmp_path):
         assert peak["tilt"] <= TILT_MAX_DEG + 2.0
         assert peak["vxy"] > 5.0 and peak["up"] > 2.5    # the limits were reached, not dodged
         assert flight.armed and flight.mode is FlightMode.OFFBOARD
+        # every rotor command inside [0, thrust_max]: PX4 SITL's 1000..2000 µs, not clipped
+        assert 1000.0 <= flight.rotor_us[0] and flight.rotor_us[1] <= 2000.0, flight.rotor_us
+    finally:
+        g.close()
+        p.stop()
+
+
+def test_a_1_km_diagonal_is_flown_inside_the_limits_all_the_way(tmp_path):
+    """The 1 km step: 85 s of simulated time, every telemetry sample inside the envelope."""
+    p, g, flight = takeoff_to_offboard_hover(tmp_path, speed=12.0)
+    try:
+        flight.fly_to((707.1, 707.1, -2.5), tolerance_m=0.05, timeout_s=60.0)
+        print(f"1 km over UDP: {flight.peak}, rotors {flight.rotor_us} us")
+        assert flight.peak["vxy"] <= XY_VEL_MAX * 1.05 and flight.peak["vxy"] > 11.0
+        assert flight.peak["tilt"] <= TILT_MAX_DEG + 2.0
+        assert 1000.0 <= flight.rotor_us[0] and flight.rotor_us[1] <= 2000.0
     finally:
         g.close()
         p.stop()

@@ -44,7 +44,11 @@ IMPULSE_AT_S = 12.0         # simulation time of the knock: well after the takeo
 STEP_S = 0.002              # one attitude step
 TERMINATE_TEXT = "Critical failure detected: terminate flight"
 IMPULSES = {"ideal": (200.0, 0.6)}   # N.m of roll, s; anything else: a rotor model
-ROTOR_IMPULSE = (12.0, 0.4)
+ROTOR_IMPULSE = (9.0, 1.0)
+"""Just above the rotors' 8.8 N.m of roll for a second: the vehicle rolls over and stays over.
+A harder, shorter knock (12 N.m for 0.4 s) makes the allocation's roll-first priority spin it
+through a full turn and back upright faster than FD_FAIL_R_TTRI (measured in process: 0.16 s
+past 60 deg at most), which PX4's detector rightly lets go."""
 
 
 def write_scenario(tmp_path, name, disturbance: str = "") -> str:
