@@ -4,30 +4,34 @@ Two pure stages, both at the position rate, both off in the seed's idealized wor
 (``ControllerConfig.envelope = None``):
 
 ``ReferenceGovernor`` (before the position SMC): the setpoint the SMC flies is always feasible.
-A target stream that is itself feasible — within the velocity and acceleration limits, with
-no jump between consecutive setpoints beyond what their own derivatives explain — passes
-through *unchanged* (the governor is "locked" onto it), so a smooth stream such as the seed's
-Lissajous is tracked exactly as without the governor. Anything else (a position step, a
-velocity or acceleration over the limits, a target the vehicle has fallen behind) is approached
-along a reference generated here: continuous in position, velocity and acceleration, with
+A target stream that is itself feasible — within the velocity and acceleration limits, its
+acceleration changing within the jerk limit and its heading within the yaw-rate limit, each
+setpoint where the previous one's position, velocity and acceleration lead (to within
+``STREAM_*_JUMP``: the few millimetres a late target's extrapolation leaves on a loaded link) —
+passes through *unchanged* (the governor is "locked" onto it: the output is the target object
+itself), so a smooth stream such as the seed's Lissajous is tracked exactly as without the
+governor. Anything else (a position step, a velocity or acceleration over the limits, a target
+the vehicle has fallen behind) is approached along a reference generated here: continuous in
+position, velocity and acceleration, with
 
     |v_xy| ≤ MPC_XY_VEL_MAX,  −MPC_Z_VEL_MAX_UP ≤ v_z ≤ MPC_Z_VEL_MAX_DN   (NED: z down)
     |a_xy| ≤ MPC_ACC_HOR_MAX,  −MPC_ACC_UP_MAX ≤ a_z ≤ MPC_ACC_DOWN_MAX
-    |j| ≤ MPC_JERK_MAX
+    |j| ≤ MPC_JERK_MAX,  heading rate ≤ MPC_YAWRAUTO_MAX, its rate of change ≤ MPC_YAWRAUTO_ACC
 
 (the velocity vector is scaled as a whole, so a diagonal step flies a straight line). The
-reference is a third-order tracking filter with saturations: a velocity demand toward the
-target (v_t plus a braking profile min(K_P d, √(2 A_B d)) along the error, A_B half the
-smallest acceleration limit), an acceleration demand a_t + K_V (v_dem − v_r), a jerk
-K_A (a_dem − a_r), each clipped to its limit, integrated exactly over the step (constant
-jerk). In its linear region the three gains place a triple pole at −``GOVERNOR_BANDWIDTH_RAD_S``.
-The reference locks onto the target once it is within ``LOCK_*`` of it in position, velocity
-and acceleration, tolerances small enough that the hand-over is invisible to the attitude loop
-(a step of 1e-6 m in p_d moves F by ~1e-3 N through the SMC's gains). As PX4's trajectory
-generator (MPC_XY_ERR_MAX, MPC_Z_ERR_MAX), the reference waits for a vehicle that cannot follow
-it (on the ground, pushed away): once the vehicle is more than half those distances from the
-reference, its advance toward the target is scaled down linearly, to a stop at them (the
-reference then comes to rest within its braking distance beyond).
+reference is a third-order tracking filter with saturations, stepped from the previous step's
+reference and target to this step's: a velocity demand toward the target (v_t plus a braking
+profile min(K_P d, √(2 A_B d)) along the error, A_B half the smallest acceleration limit), an
+acceleration demand a_t plus the velocity error times min(K_V, √(J/|Δv|)) (what the jerk limit
+can still ramp to zero as the velocity arrives), a jerk j_t + K_A (a_dem − a_r) (j_t the
+target's own, from its accelerations), each clipped to its limit and integrated exactly over
+the step (constant jerk). In its linear region the three gains place a triple pole at
+−``GOVERNOR_BANDWIDTH_RAD_S``. Once the reference has caught the target (within ``CAPTURE_*``)
+its small offset fades out over ``BLEND_S`` on a minimum-jerk profile and the governor locks.
+As PX4's trajectory generator (MPC_XY_ERR_MAX, MPC_Z_ERR_MAX), the reference waits for a
+vehicle that cannot follow it (on the ground, pushed away): once the vehicle is more than half
+those distances from the reference, its advance toward the target is scaled down linearly, to
+a stop at them (the reference then comes to rest within its braking distance beyond).
 
 ``limit_force`` (after the position SMC): the force demand F (N, NED: the rotors push along
 −F, so F points down for upward thrust) is held inside PX4's thrust envelope with PX4's
@@ -153,9 +157,10 @@ class ReferenceGovernor:
     """Target setpoints -> feasible reference setpoints, once per position period (module doc).
 
     ``update(state, target)`` returns ``target`` itself while locked onto a feasible stream,
-    else the governed reference (a new PositionSetpoint; yaw is the target's). ``locked`` tells
-    which. ``reset(state)`` starts the reference at the vehicle's position and velocity with
-    zero acceleration (the cascade calls it whenever it starts flying).
+    else the governed reference (a new PositionSetpoint with the governed heading). ``mode``
+    (``locked``) tells which. ``reset(state)`` starts the reference at the vehicle's position,
+    velocity and heading with zero acceleration (the cascade calls it whenever it starts
+    flying). state : the vehicle's (NED), read for the reset and for the wait.
     """
 
     def __init__(self, limits: EnvelopeLimits, period_s: float,
