@@ -164,7 +164,9 @@ def test_a_target_stream_that_ends_early_holds_the_clock_once_not_every_step(tmp
     speed (it held every later step for as long before)."""
     summary = tmp_path / "plant.json"
     pair = Pair("seed", plant_port=0, gcs_port=0, gcs_remote="none", duration_s=3.0,
-                plant_extra=["--summary", str(summary)],
+                # t = 0 is held for the first target: a loaded host may take the plant's 5 s
+                # link timeout to start `gcs` (as in test_faults.py's lossy-link flights)
+                plant_extra=["--summary", str(summary), "--link-timeout", "60"],
                 autopilot_extra=["--hold-for-target", "--no-log"], echo=False)
     gcs = None
     try:
