@@ -14,7 +14,9 @@ moves with the commanded velocity; no yaw keeps the last yaw.
 Stamps: a target whose ``time_boot_ms`` lies within ``STAMP_WINDOW_S`` of the vehicle's clock is
 taken as valid at that time (a stamp ahead of the clock waits in a queue until it is due),
 which makes a stream computed from the vehicle's own clock independent of when the operating
-system delivers it. Any other stamp (a client with a clock of its own) counts as "now".
+system delivers it; a queued stamp that arrives late or twice (a link that reorders or
+duplicates) takes its place in the queue. Any other stamp (a client with a clock of its own)
+counts as "now".
 """
 
 from __future__ import annotations
@@ -66,9 +68,21 @@ class TargetTracker:
             stamp_s = stamp_ms / 1000.0
         self.received += 1
         if stamp_s > now_s:
-            if self._queue and stamp_s < self._queue[-1].stamp_s:
-                self._queue.clear()  # a stream restarted: drop what it had queued
-            self._queue.append(Target(stamp_s, setpoint))
+            queue = self._queue
+            if not queue or stamp_s > queue[-1].stamp_s:
+                queue.append(Target(stamp_s, setpoint))
+                return
+            # Out of order: a datagram the link reordered or duplicated. It takes its place in
+            # the queue (a copy of a queued stamp changes nothing). Wiping the queue instead
+            # would drop every target sent ahead of it and leave the setpoint extrapolating
+            # across the gap (millimetres over the 200 ms a stream is sent ahead).
+            for i, queued in enumerate(queue):
+                if queued.stamp_s == stamp_s:
+                    return
+                if queued.stamp_s > stamp_s:
+                    if len(queue) < QUEUE_MAX:
+                        queue.insert(i, Target(stamp_s, setpoint))
+                    return
             return
         self._activate(Target(stamp_s, setpoint), now_s)
 

@@ -69,3 +69,24 @@ def test_queued_stream_bridges_with_continuous_acceleration_and_tracks_the_curve
     assert np.max(np.abs(pos - exact)) < 1e-6
     # p̈_d changes step to step as the curve's own does: no steps at the 50 Hz targets
     assert np.max(np.abs(np.diff(acc, axis=0) - np.diff(exact_acc, axis=0))) < 1e-5
+
+
+def test_a_reordered_or_duplicated_target_takes_its_place_in_the_queue():
+    """A link that reorders: the late datagram is slotted in by its stamp, a copy changes
+    nothing, and the targets queued after it are kept (they used to be wiped, leaving the
+    setpoint to extrapolate across the gap)."""
+    from autopilot.targets import TargetTracker
+    from autopilot.trajectory import Lissajous
+
+    trajectory = Lissajous()
+    in_order, reordered = TargetTracker(), TargetTracker()
+    stamps = list(range(20, 420, 20))                       # ms, sent 0.4 s ahead at t = 0
+    swapped = stamps[:]
+    swapped[3], swapped[4] = swapped[4], swapped[3]          # one pair arrives swapped
+    for tracker, order in ((in_order, stamps), (reordered, swapped + [stamps[6]])):
+        tracker.hold((0.0, 0.0, 0.0), 0.0, 0.0)
+        for ms in order:
+            tracker.accept(trajectory.setpoint(ms / 1000.0), ms, 0.0)
+    for k in range(1, 400):
+        t = k / 1000.0
+        assert reordered.setpoint(t) == in_order.setpoint(t), t
