@@ -14,9 +14,11 @@ moves with the commanded velocity; no yaw keeps the last yaw.
 Stamps: a target whose ``time_boot_ms`` lies within ``STAMP_WINDOW_S`` of the vehicle's clock is
 taken as valid at that time (a stamp ahead of the clock waits in a queue until it is due),
 which makes a stream computed from the vehicle's own clock independent of when the operating
-system delivers it; a queued stamp that arrives late or twice (a link that reorders or
-duplicates) takes its place in the queue. Any other stamp (a client with a clock of its own)
-counts as "now".
+system delivers it. Any other stamp (a client with a clock of its own) counts as "now".
+The queue is kept in stamp order whatever order the targets arrive in, the latest one received
+for a time replacing an earlier one for it (a duplicate changes nothing; a new stream on the
+same grid replaces an old one's queued targets time for time), and a target older than the one
+being flown is dropped: a reordered, duplicated or late datagram changes nothing.
 """
 
 from __future__ import annotations
@@ -67,24 +69,23 @@ class TargetTracker:
         if stamp_ms is not None and abs(stamp_ms / 1000.0 - now_s) <= STAMP_WINDOW_S:
             stamp_s = stamp_ms / 1000.0
         self.received += 1
+        target = Target(stamp_s, setpoint)
         if stamp_s > now_s:
             queue = self._queue
             if not queue or stamp_s > queue[-1].stamp_s:
-                queue.append(Target(stamp_s, setpoint))
+                queue.append(target)
                 return
-            # Out of order: a datagram the link reordered or duplicated. It takes its place in
-            # the queue (a copy of a queued stamp changes nothing). Wiping the queue instead
-            # would drop every target sent ahead of it and leave the setpoint extrapolating
-            # across the gap (millimetres over the 200 ms a stream is sent ahead).
-            for i, queued in enumerate(queue):
-                if queued.stamp_s == stamp_s:
-                    return
-                if queued.stamp_s > stamp_s:
-                    if len(queue) < QUEUE_MAX:
-                        queue.insert(i, Target(stamp_s, setpoint))
-                    return
+            # out of order (reordered, duplicated, or a new stream over an old one's queue):
+            # in stamp order, the latest target for a time replacing an earlier one for it
+            items = [t for t in queue if t.stamp_s != stamp_s]
+            items.append(target)
+            items.sort(key=lambda t: t.stamp_s)
+            queue.clear()
+            queue.extend(items[-QUEUE_MAX:])
             return
-        self._activate(Target(stamp_s, setpoint), now_s)
+        if self.active is not None and stamp_s < self.active.stamp_s:
+            return  # late: older than the target flown now, it changes nothing
+        self._activate(target, now_s)
 
     def covers(self, time_s: float) -> bool:
         """True when a target valid at or after ``time_s`` has been received."""
