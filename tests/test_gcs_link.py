@@ -1081,7 +1081,8 @@ def test_full_flight_takeoff_offboard_loss_land_disarm(tmp_path):
         # offboard: a 25 Hz stream to (1, 1, -3), then the switch
         target = (1.0, 1.0, -3.0)
         stream_targets(g, M.MAV_FRAME_LOCAL_NED, seconds=0.3, xyz=target)
-        g.set_mode(FlightMode.OFFBOARD)
+        g.target(*target)   # one just before the switch, as MAVSDK's Offboard.start sends: a
+        g.set_mode(FlightMode.OFFBOARD)   # loaded host may pause this script past the window
         acked = reached = offboard_seen = None
         deadline = time.monotonic() + 15.0
         next_t = time.monotonic()
