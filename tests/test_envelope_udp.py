@@ -87,10 +87,14 @@ def takeoff_to_offboard_hover(tmp_path, speed=4.0):
     hover = (0.0, 0.0, -2.5)
     for _ in range(10):
         flight.pump(hover)
-    g.set_mode(FlightMode.OFFBOARD)
-    deadline = time.monotonic() + 5.0
+    deadline = time.monotonic() + 10.0
+    asked = 0.0
     while flight.mode is not FlightMode.OFFBOARD:   # heartbeats come at 1 Hz of wall time
         assert time.monotonic() < deadline
+        if time.monotonic() - asked > 1.5:   # ask again, as MAVSDK does, if a loaded host
+            g.target(*hover)                  # paused this script past the stream's window
+            g.set_mode(FlightMode.OFFBOARD)
+            asked = time.monotonic()
         flight.pump(hover)
     flight.fly_to(hover)
     assert flight.armed
