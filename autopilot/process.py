@@ -59,7 +59,7 @@ from autopilot.tlog import TlogWriter
 from autopilot.udp import (API_LOCAL_PORT_BASE, API_REMOTE_PORT_BASE, GCS_LOCAL_PORT_BASE,
                            GCS_REMOTE_PORT_BASE, SIM_PORT_BASE, UdpEndpoint, parse_address,
                            wait_readable)
-from sitl_plant.scenario import load_scenario
+from autopilot.airframe import load_airframe
 
 COMPONENT_ID = mavlink2.MAV_COMP_ID_AUTOPILOT1
 HEARTBEAT_PERIOD_S = 1.0
@@ -82,11 +82,11 @@ def default_data_dir(instance: int) -> Path:
 
 
 class AutopilotProcess:
-    def __init__(self, scenario, instance: int, sim_address, gcs_bind, gcs_remote, api_bind,
+    def __init__(self, airframe, instance: int, sim_address, gcs_bind, gcs_remote, api_bind,
                  api_remote, telemetry_hz: int, onboard_trajectory: bool, hold_for_target: bool,
                  data_dir: Path, log_path: Path | None, timing_enabled: bool = False,
                  keep_samples: bool = False, signing_key: bytes | None = None) -> None:
-        self.scenario = scenario
+        self.airframe = airframe
         self.system_id = instance + 1
         self.codec = Codec(self.system_id, COMPONENT_ID)
         # the ground-station links' codec: the same one unsigned; signed, one of their own (the
@@ -94,21 +94,21 @@ class AutopilotProcess:
         self.gcs_codec = (self.codec if signing_key is None else
                           Codec(self.system_id, COMPONENT_ID, signing_key=signing_key))
         self.signing = signing_key is not None
-        self.base_config = scenario.controller
-        self.attitude_hz = scenario.controller.attitude_hz
-        self.thrust_scale_N = scenario.vehicle.thrust_max_N
+        self.base_config = airframe.controller
+        self.attitude_hz = airframe.controller.attitude_hz
+        self.thrust_scale_N = airframe.link_thrust_scale_N
         if telemetry_hz <= 0 or self.attitude_hz % telemetry_hz:
             raise ValueError(f"--telemetry-hz {telemetry_hz} must divide attitude_hz "
                              f"{self.attitude_hz}")
-        self.params = Parameters(param_table(scenario, self.system_id), data_dir / "params.json")
+        self.params = Parameters(param_table(airframe, self.system_id), data_dir / "params.json")
         self.param_warnings = self.params.load()
         self.applied_params = self.params.version
         self.cascade = Cascade(self.params.controller_config(self.base_config))
-        trajectory = scenario.trajectory() if onboard_trajectory else None
+        trajectory = airframe.trajectory() if onboard_trajectory else None
         self.commander = Commander(self.params, self.base_config.mass_kg *
                                    self.base_config.gravity_m_s2,
-                                   parse_mode_name(scenario.initial.mode),
-                                   scenario.initial.armed, trajectory)
+                                   parse_mode_name(airframe.initial.mode),
+                                   airframe.initial.armed, trajectory)
         self.sim = UdpEndpoint("127.0.0.1" if sim_address[0] in ("127.0.0.1", "localhost")
                                else "0.0.0.0", 0)
         self.sim_address = sim_address
@@ -128,7 +128,7 @@ class AutopilotProcess:
             PX4_SITL_HOME, self.log, self.plant_link_ok,
             thrust_total_N=4 * self.thrust_scale_N)
         # the onboard estimator (None: the controller flies on the plant's true state)
-        self.estimator = make_estimator(scenario, self.params)
+        self.estimator = make_estimator(airframe, self.params)
         self.imu_dt_s = 1.0 / self.attitude_hz
         self.position_valid = True
         self.server.estimator = self.estimator
@@ -161,7 +161,7 @@ class AutopilotProcess:
         if timing_enabled:
             self.timing = timing.TimingRecorder(
                 ("tick", "state_received_ns", "actuator_sent_ns"),
-                attitude_hz=self.attitude_hz, position_hz=scenario.controller.position_hz)
+                attitude_hz=self.attitude_hz, position_hz=airframe.controller.position_hz)
             self._t_tick = self.timing.append("tick")
             self._t_received = self.timing.append("state_received_ns")
             self._t_sent = self.timing.append("actuator_sent_ns")
@@ -455,7 +455,7 @@ class AutopilotProcess:
         width = 12 if self.estimator is None else 12 + 15
         rows = np.asarray(self.samples, dtype=float).reshape(-1, width)
         extra = {}
-        if self.estimator is not None:  # the SampleLog's ESTIMATE_FIELDS (sitl_plant.runner)
+        if self.estimator is not None:  # the SampleLog's ESTIMATE_FIELDS (sitl.runner)
             extra = dict(est_position_m=rows[:, 12:15], est_attitude=rows[:, 15:19],
                          est_error_position_m=rows[:, 19:22],
                          est_error_attitude_rad=rows[:, 22:25], nees_position=rows[:, 25],
@@ -528,10 +528,10 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def param_table(scenario, system_id: int):
-    """The parameter table of ``scenario``'s autopilot (its gains, estimator and settings)."""
-    return build_table(scenario.controller, system_id, scenario.estimator,
-                       estimator_config(scenario))
+def param_table(airframe, system_id: int):
+    """The parameter table of ``airframe``'s autopilot (its gains, estimator and settings)."""
+    return build_table(airframe.controller, system_id, airframe.estimator,
+                       estimator_config(airframe))
 
 
 def params_markdown(table) -> str:
@@ -551,10 +551,10 @@ def params_markdown(table) -> str:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        scenario = load_scenario(args.scenario)
+        airframe = load_airframe(args.scenario)
         i = args.instance
         if args.list_params:
-            print(params_markdown(param_table(scenario, i + 1)))
+            print(params_markdown(param_table(airframe, i + 1)))
             return 0
         sim = parse_address(args.sim) if args.sim else ("127.0.0.1", SIM_PORT_BASE + i)
         gcs_port = GCS_LOCAL_PORT_BASE + i if args.gcs_port is None else args.gcs_port
@@ -566,7 +566,7 @@ def main(argv: list[str] | None = None) -> int:
         if not args.no_log:
             stamp = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d_%H-%M-%S")
             log_path = Path(args.log) if args.log else data_dir / "logs" / f"{stamp}.tlog"
-        proc = AutopilotProcess(scenario, i, sim, (args.gcs_bind, gcs_port),
+        proc = AutopilotProcess(airframe, i, sim, (args.gcs_bind, gcs_port),
                                 _remote(args.gcs_remote, GCS_REMOTE_PORT_BASE, i),
                                 (args.gcs_bind, api_port),
                                 _remote(args.api_remote, API_REMOTE_PORT_BASE, i),

@@ -30,7 +30,7 @@ from autopilot import quaternion as quat  # noqa: E402
 from autopilot.codec import Codec  # noqa: E402
 from autopilot.estimation.samples import (BaroSample, GpsSample, ImuSample, MagSample,  # noqa: E402
                                           MocapSample, SensorFrame)
-from sitl_plant.runner import make_plant  # noqa: E402
+from sitl_plant.plant import make_plant  # noqa: E402
 from sitl_plant.scenario import load_scenario  # noqa: E402
 
 

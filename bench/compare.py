@@ -3,7 +3,7 @@
     python bench/compare.py BASE [HEAD] [--runs N] [--cpu auto|none]
 
 Each commit is checked out into a temporary directory (``git archive``: the working tree is not
-touched); then, ``--runs`` times, the seed's `sitl demo` flight (``sitl_plant.demo.run_demo``,
+touched); then, ``--runs`` times, the seed's `sitl demo` flight (``sitl.demo.run_demo``,
 the path of ``lockstep_speed_factor``) is flown once from each, alternating, so a machine that
 slows down or speeds up during the comparison affects both alike. ``HEAD`` defaults to the
 working tree itself (uncommitted changes included). Prints each run's speed factor (simulated
@@ -27,8 +27,8 @@ ROOT = Path(__file__).resolve().parent.parent
 FLIGHT_TIMEOUT_S = 300.0
 FLY = """
 import sys
-from sitl_plant.demo import run_demo
-from sitl_plant.supervisor import pick_cpu
+from sitl.demo import run_demo
+from sitl.supervisor import pick_cpu
 
 
 class Quiet:

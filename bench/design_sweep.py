@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import sys
 
-from sitl_plant.metrics import compute_metrics, format_value
-from sitl_plant.runner import run_inprocess
+from gcs_tools.metrics import compute_metrics, format_value
+from sitl.runner import run_inprocess
 from sitl_plant.scenario import load_scenario
 
 ROWS = [

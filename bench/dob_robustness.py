@@ -1,6 +1,6 @@
 """The seed's law (``quad_x``) and smc_dob (``quad_x_dob``) side by side on the same drawn flights.
 
-The draws are the ``robustness`` campaign's (``sitl_plant/campaigns/robustness.toml`` where the
+The draws are the ``robustness`` campaign's (``sitl/campaigns/robustness.toml`` where the
 campaign runner is merged): the plant's mass and each axis of its inertia ×U(0.8, 1.2), its
 rotors' full thrust ×U(0.8, 1.2) and motor time constant ×U(0.5, 2), the seed's disturbance
 scaled U(0.5, 10), the start's attitude U(−45°, 45°) per angle. The plant's vehicle is written
@@ -22,10 +22,10 @@ from pathlib import Path
 
 import numpy as np
 
-from sitl_plant.metrics import compute_metrics
-from sitl_plant.runner import run_inprocess
+from gcs_tools.metrics import compute_metrics
+from sitl.runner import run_inprocess
 from sitl_plant.scenario import load_scenario
-from sitl_plant.vehicle import load_vehicle
+from autopilot.airframe import load_vehicle
 
 KEYS = ("max_pos_err_after_3s_m", "rms_pos_err_after_5s_m", "tau_step_rms_after_3s_Nm",
         "tau_max_after_3s_Nm")

@@ -23,8 +23,9 @@ import numpy as np
 
 from autopilot.codec import Codec
 from autopilot.process import AutopilotProcess
-from sitl_plant.metrics import compute_metrics
-from sitl_plant.runner import make_plant, run_inprocess
+from gcs_tools.metrics import compute_metrics
+from sitl.runner import run_inprocess
+from sitl_plant.plant import make_plant
 from sitl_plant.scenario import load_scenario, merge_tables, parse_override
 
 CLAIM_ROWS = ["", "envelope.jerk_max_m_s3=8", "envelope.jerk_max_m_s3=12",
@@ -62,7 +63,7 @@ def takeoff(eps1: float, takeoff_at_s: float) -> tuple[float, float]:
     """(RMS step change of τ, largest |τ|) in N·m over FLIGHT_S after a takeoff command."""
     scenario = load_scenario("ground_truth", {"controller": {"eps1": eps1}})
     with tempfile.TemporaryDirectory() as tmp, contextlib.redirect_stdout(io.StringIO()):
-        ap = AutopilotProcess(scenario, 0, ("127.0.0.1", 9), ("127.0.0.1", 0), None,
+        ap = AutopilotProcess(scenario.airframe, 0, ("127.0.0.1", 9), ("127.0.0.1", 0), None,
                               ("127.0.0.1", 0), None, 50, False, False, Path(tmp), None,
                               keep_samples=True)
         plant = make_plant(scenario)

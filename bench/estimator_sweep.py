@@ -25,8 +25,8 @@ from concurrent.futures import ProcessPoolExecutor
 import numpy as np
 from scipy import stats
 
-from sitl_plant.metrics import compute_metrics
-from sitl_plant.runner import run_inprocess
+from gcs_tools.metrics import compute_metrics
+from sitl.runner import run_inprocess
 from sitl_plant.scenario import load_scenario, merge_tables, parse_override
 
 KEYS = ("max_pos_err_after_3s_m", "rms_pos_err_after_5s_m", "tau_step_rms_after_3s_Nm",

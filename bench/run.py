@@ -13,7 +13,7 @@ the JSON; what each one measures and models is in ``bench/README.md``):
   on one CPU like the flight; ``floor_fraction`` = lockstep / floor, per run pair; and the
   unpinned pair of figures, ``socket_floor_unpinned_speed_factor`` and
   ``floor_fraction_unpinned``;
-- ``inprocess_speed_factor``: the seed through ``sitl_plant.runner.run_inprocess``;
+- ``inprocess_speed_factor``: the seed through ``sitl.runner.run_inprocess``;
 - ``lockstep_speed_factor_seed_gps``, ``inprocess_speed_factor_seed_gps``: the same two on
   ``seed_gps``, flown on its sensors and the onboard estimator;
 - ``realtime_*``: a seed pair at ``--speed 1`` with ``gcs lissajous`` streaming, both
@@ -136,7 +136,7 @@ def measure_traffic(scenario_name: str = "seed", ticks: int = TRAFFIC_TICKS) -> 
     nowhere = ("127.0.0.1", 9)
     with tempfile.TemporaryDirectory(prefix="bench-traffic-") as tmp:
         plant = PlantProcess(scenario, "127.0.0.1", 0, 0.0, None)
-        ap = AutopilotProcess(scenario, 0, nowhere, ("127.0.0.1", 0), None, ("127.0.0.1", 0),
+        ap = AutopilotProcess(scenario.airframe, 0, nowhere, ("127.0.0.1", 0), None, ("127.0.0.1", 0),
                               None, TELEMETRY_HZ, False, False, Path(tmp), None)
         try:
             sim, gcs = _Capture(), _Capture()
@@ -330,7 +330,7 @@ BARE_ROTORS = struct.Struct("<4d")   # rotor thrusts, N
 def _bare_plant(sock, peer, ticks, cpu, barrier, conn) -> None:
     """The plant's side of the bare pair: the seed's physics, the state as 13 doubles."""
     try:
-        from sitl_plant.runner import make_plant
+        from sitl_plant.plant import make_plant
         from sitl_plant.scenario import load_scenario
         _blocking(sock, peer, cpu)
         scenario = load_scenario("seed")
@@ -426,7 +426,7 @@ class _Tail:
 def lockstep_speed_factor(cpu: int | None, scenario: str = "seed") -> float:
     """`sitl demo`'s flight of ``scenario``; ``cpu``: its processes pinned there (``sitl demo``'s
     default ``--cpu auto``), or None (unpinned, ``--cpu none``)."""
-    from sitl_plant.demo import run_demo
+    from sitl.demo import run_demo
     tail = _Tail()
     try:
         metrics, _ = run_demo(scenario, echo=tail, cpu=cpu)
@@ -436,7 +436,7 @@ def lockstep_speed_factor(cpu: int | None, scenario: str = "seed") -> float:
 
 
 def inprocess_speed_factor(name: str = "seed") -> float:
-    from sitl_plant.runner import run_inprocess
+    from sitl.runner import run_inprocess
     from sitl_plant.scenario import load_scenario
     scenario = load_scenario(name)
     result = run_inprocess(scenario)
@@ -448,7 +448,7 @@ def inprocess_speed_factor(name: str = "seed") -> float:
 def realtime_run(duration_s: float, keep_dir: Path | None = None) -> dict:
     """A seed pair at --speed 1 with ``gcs lissajous`` streaming (as ``sitl demo`` wires it,
     without --hold-for-target), both processes stamping every step."""
-    from sitl_plant.supervisor import Child, Pair, pick_cpu, python_module
+    from sitl.supervisor import Child, Pair, pick_cpu, python_module
 
     with tempfile.TemporaryDirectory(prefix="bench-rt-") as tmp:
         plant_npz, ap_npz = Path(tmp) / "plant.npz", Path(tmp) / "autopilot.npz"
@@ -556,7 +556,7 @@ def instances_run(n: int, duration_s: float, cpus: list[int] | None = None) -> d
     thread each), so their clocks start within the spread of their start-up times rather than
     one start-up after another. ``cpus``: pair i pinned to ``cpus[i % len(cpus)]`` (None: as
     ``sitl --instance i`` pins it)."""
-    from sitl_plant.supervisor import Pair, pick_cpu
+    from sitl.supervisor import Pair, pick_cpu
 
     with tempfile.TemporaryDirectory(prefix="bench-inst-") as tmp:
         paths = [Path(tmp) / f"plant{i}.npz" for i in range(n)]

@@ -51,7 +51,7 @@ kept as the float64 of that float32.
 
 The figures
 -----------
-``log_metrics`` feeds ``sitl_plant.metrics.compute_metrics`` with the telemetry: one sample per
+``log_metrics`` feeds ``gcs_tools.metrics.compute_metrics`` with the telemetry: one sample per
 position message that has a target, the target matched by stamp (the latest at or before it),
 η_e, q_e, u1 and τ the latest at or before it. They are the same figures as ``sitl simulate``'s
 with the same definitions, but at the telemetry's rate: the step figures (``*_step_rms_*``)
@@ -94,7 +94,7 @@ from autopilot.udp import wait_readable
 from gcs_tools.client import (GCS_COMPONENT_ID, GCS_SYSTEM_ID, HEARTBEAT_PERIOD_S,
                               INSTANCE_HELP, MASTER_HELP, MASTER_METAVAR, default_master,
                               open_link)
-from sitl_plant.metrics import claims_table, compute_metrics, format_value
+from gcs_tools.metrics import claims_table, compute_metrics, format_value
 
 POLL_PERIOD_S = 0.2
 PROGRESS_EVERY_MESSAGES = 2000
@@ -703,7 +703,7 @@ def telemetry_samples(log: FlightLog) -> tuple[dict[str, np.ndarray], float]:
 
 
 def log_metrics(log: FlightLog, scenario: str = "") -> dict:
-    """The run's figures (``sitl_plant.metrics.METRIC_KEYS``) from the log's telemetry.
+    """The run's figures (``gcs_tools.metrics.METRIC_KEYS``) from the log's telemetry.
 
     transport is "tlog", wall_time_s the log's wall-clock span; a figure of a series the log
     lacks is None.
@@ -992,7 +992,7 @@ def claims_markdown(log: FlightLog, metrics: dict | None, title: str = "") -> st
              f"Log `{log.path}`, vehicle system id {log.system_id}.", "",
              "Figures from the telemetry at its rate (positions "
              f"{_rate_text(pos_hz)}, SMC internals {_rate_text(smc_hz)}), with "
-             "`sitl_plant.metrics` definitions: the step figures compare consecutive position "
+             "`gcs_tools.metrics` definitions: the step figures compare consecutive position "
              "messages, not consecutive attitude steps, so they are not comparable with "
              "`sitl simulate`'s."]
     if log.has_truth:

@@ -17,7 +17,7 @@ from typing import Protocol
 
 from autopilot.mixer import ROTOR_COUNT, allocation_matrix
 from autopilot.vec import Vec3
-from sitl_plant.vehicle import VehicleParams
+from autopilot.airframe import VehicleParams
 
 Rotors = tuple[float, float, float, float]
 

@@ -41,7 +41,7 @@ from autopilot.quaternion import Quat
 from autopilot.vec import Vec3
 from sitl_plant.actuators import ActuatorModel
 from sitl_plant.disturbances import Disturbance, NoDisturbance
-from sitl_plant.vehicle import VehicleParams
+from autopilot.airframe import VehicleParams
 
 
 TIP_OVER_DEG_DEFAULT = 45.0

@@ -54,7 +54,7 @@ from autopilot import timing
 from autopilot.codec import Codec
 from autopilot.udp import UdpEndpoint, wait_readable
 from pymavlink.dialects.v20 import common as mavlink2
-from sitl_plant.runner import make_plant
+from sitl_plant.plant import make_plant
 from sitl_plant.scenario import load_scenario
 from sitl_plant.sensors import SensorSuite
 

@@ -1,26 +1,15 @@
-"""Scenarios: one TOML file carries every number of a run.
+"""Scenarios: one TOML file carries every number of a run; the plant reads its world from it.
 
-Built-in scenarios live in ``sitl_plant/scenarios/`` and are named by their stem (``seed``);
-any other path to a ``.toml`` file works too. A file may start from another with
-``base = "NAME"`` (a built-in name or a path relative to the file) and override any table or
-key; tables merge key by key. The tables:
+The file is the autopilot's description too (``autopilot.airframe``: where the built-in files
+live, how ``base`` chains merge, and the tables the autopilot reads: the vehicle model, the
+controller, the envelope, the trajectory, the start, the estimator). A ``Scenario`` is that
+``Airframe`` plus what the simulated world adds:
 
 - ``duration_s``, ``description``
-- ``[plant]``: ``vehicle`` (a file in ``sitl_plant/vehicles``), ``actuator`` (ideal | quad_x),
-  ``physics_hz``, ``ground_z_m`` (NED z of the ground plane; the seed's is out of reach),
-  ``tip_over_deg`` (the tilt beyond which a vehicle on the ground topples, default 45;
+- ``[plant]``: ``vehicle`` (the vehicle file, ``autopilot/vehicles``), ``actuator`` (ideal |
+  quad_x), ``physics_hz``, ``ground_z_m`` (NED z of the ground plane; the seed's is out of
+  reach), ``tip_over_deg`` (the tilt beyond which a vehicle on the ground topples, default 45;
   ``sitl_plant.dynamics``)
-- ``[controller]``: the gains (k1, k2, rho1, eps1, lambda_1_s, k_omega_Nms, rho2_Nm,
-  eps2_rad_s, k_q_Nm), ``attitude_law`` (consistent | printed), ``rate_feedforward``, ``rate_ff_cutoff_hz``
-  (the feed-forward's low-pass, 0 = none: ``autopilot.control.attitude_reference``),
-  ``rate_ff_source`` (demand | reference: ``autopilot.control.cascade.ControllerConfig``),
-  ``kind`` (the controller: ``smc``, the default, or another of ``CONTROLLER_KINDS``) with its
-  gains in ``[controller.gains]``,
-  ``position_hz``, ``attitude_hz``, ``envelope`` (true, the default: PX4's flight envelope and
-  the rotor-range allocation, ``autopilot.control.envelope``; false: the seed's idealized
-  world), ``motor_lead_s`` (motor-lag compensation, default the vehicle's motor time
-  constant); ``[controller.model]`` may override the mass and inertia the controller assumes
-  (a model mismatch), which default to the vehicle's
 - ``[vehicle]``: the plant's vehicle where it differs from its file: any of ``VehicleParams``'
   fields (``mass_kg``, ``gravity_m_s2``, ``inertia_kg_m2``, ``arm_length_m``,
   ``yaw_moment_coeff_m``, ``thrust_min_N``, ``thrust_max_N``, ``motor_time_constant_s``; flat,
@@ -28,19 +17,12 @@ key; tables merge key by key. The tables:
   rotor geometry and limits, motor lead): a ``[vehicle]`` change is a model mismatch, the
   vehicle built differs from the one the autopilot was tuned for (``[controller.model]`` is the
   other way round: the controller's assumption changes, the plant stays the file's)
-- ``[envelope]``: the envelope's limits, ``EnvelopeLimits``' field names (PX4's defaults
-  where absent; the autopilot's MPC_* parameters start from these)
-- ``[trajectory]``: see ``autopilot.trajectory.from_config``
 - ``[disturbance]``: see ``sitl_plant.disturbances.from_config``
-- ``[initial]``: ``position_m``, ``velocity_m_s``, ``attitude_rpy_deg`` (roll, pitch, yaw),
-  ``body_rate_rad_s``
+- ``[initial]``: the true state at start (``position_m``, ``velocity_m_s``,
+  ``attitude_rpy_deg``, ``body_rate_rad_s``)
 - ``[sensors]``: the plant's sensors (``sitl_plant.sensors``): ``seed`` and one table per
   sensor fitted (``imu``, ``mag``, ``baro``, ``gps``, ``mocap``) with its noise figures; absent,
   the vehicle has none (the truth world)
-- ``[estimator]``: ``kind`` (``truth``, the default: the controller flies on the plant's true
-  state, the seed's idealisation; ``eskf``: on the onboard error-state Kalman filter's estimate
-  from the sensors, ``autopilot.estimation``), ``seed`` (the in-air start's draw, default the
-  sensors' seed) and the filter's settings (``EstimatorConfig``' field names)
 
 The rates are checked when the scenario is loaded: physics_hz must be a whole multiple of
 attitude_hz and of position_hz, and attitude_hz of position_hz.
@@ -48,68 +30,50 @@ attitude_hz and of position_hz, and attitude_hz of position_hz.
 
 from __future__ import annotations
 
-import copy
-import dataclasses
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from autopilot import quaternion as quat
 from autopilot import trajectory as trajectories
-from autopilot.control.cascade import CONTROLLER_KINDS, ControllerConfig, check_rate_ratio
-from autopilot.control.envelope import EnvelopeLimits
-from autopilot.control.types import AttitudeLaw
-from autopilot.px4_modes import parse_mode_name
-from autopilot.quaternion import Quat
-from autopilot.vec import Vec3, as_vec3
+from autopilot.airframe import (Airframe, VehicleParams, airframe_from_data,
+                                builtin_scenarios, load_scenario_data, merge_tables,
+                                parse_override, require, scenario_name, vehicle_with_overrides)
+from autopilot.control.cascade import check_rate_ratio
 from sitl_plant import disturbances
-from sitl_plant.vehicle import VehicleParams, load_vehicle
 
-SCENARIO_DIR = Path(__file__).parent / "scenarios"
-MAX_BASE_DEPTH = 8
-
-
-@dataclass(frozen=True)
-class InitialState:
-    position_m: Vec3
-    velocity_m_s: Vec3
-    attitude: Quat
-    body_rate_rad_s: Vec3
-    attitude_rpy_deg: Vec3
-    armed: bool = True
-    """The autopilot starts armed (a flight that starts in the air, as the seed's does)."""
-    mode: str = "OFFBOARD"
-    """The autopilot's flight mode at start (PX4 name; see autopilot.px4_modes)."""
+__all__ = ["Scenario", "load_scenario", "builtin_scenarios", "merge_tables", "parse_override",
+           "load_scenario_data"]
 
 
 @dataclass(frozen=True)
 class Scenario:
-    name: str
-    path: Path
-    description: str
+    """A run: the autopilot's ``airframe`` and the plant's world (module doc)."""
+
+    airframe: Airframe
     duration_s: float
     vehicle: VehicleParams
+    """The vehicle the plant builds: the file's, with the ``[vehicle]`` changes."""
     actuator: str
     physics_hz: int
     ground_z_m: float
-    controller: ControllerConfig
-    initial: InitialState
-    trajectory_config: dict = field(repr=False)
     disturbance_config: dict = field(repr=False)
-    data: dict = field(repr=False)
     tip_over_deg: float = 45.0  # plant.tip_over_deg (sitl_plant.dynamics.TIP_OVER_DEG_DEFAULT)
-    sensors_config: dict = field(default_factory=dict, repr=False)
-    """The ``[sensors]`` table (empty: no sensors)."""
-    estimator_config: dict = field(default_factory=dict, repr=False)
-    """The ``[estimator]`` table less ``kind`` and ``seed``: the filter's settings."""
-    estimator: str = "truth"
-    """``truth`` (the plant's true state) or ``eskf`` (the onboard estimate)."""
-    estimator_seed: int = 0
-    """Seeds the in-air start's draw of the estimator's initial error (``Estimator.start_known``)."""
+
+    # the airframe's, under the names every runner uses
+    name = property(lambda self: self.airframe.name)
+    path = property(lambda self: self.airframe.path)
+    description = property(lambda self: self.airframe.description)
+    data = property(lambda self: self.airframe.data)
+    controller = property(lambda self: self.airframe.controller)
+    initial = property(lambda self: self.airframe.initial)
+    trajectory_config = property(lambda self: self.airframe.trajectory_config)
+    sensors_config = property(lambda self: self.airframe.sensors_config)
+    estimator_config = property(lambda self: self.airframe.estimator_config)
+    estimator = property(lambda self: self.airframe.estimator)
+    estimator_seed = property(lambda self: self.airframe.estimator_seed)
 
     def trajectory(self) -> trajectories.Trajectory:
-        return trajectories.from_config(self.trajectory_config)
+        return self.airframe.trajectory()
 
     def disturbance(self) -> disturbances.Disturbance:
         return disturbances.from_config(self.disturbance_config)
@@ -119,233 +83,41 @@ class Scenario:
         return self.physics_hz // self.controller.attitude_hz
 
 
-def builtin_scenarios() -> list[str]:
-    return sorted(p.stem for p in SCENARIO_DIR.glob("*.toml"))
-
-
-def resolve_scenario_path(name_or_path: str | Path, relative_to: Path | None = None) -> Path:
-    text = str(name_or_path)
-    if not text.endswith(".toml"):
-        builtin = SCENARIO_DIR / f"{text}.toml"
-        if builtin.is_file():
-            return builtin
-    path = Path(text)
-    if not path.is_absolute() and relative_to is not None:
-        path = relative_to / path
-    if not path.is_file():
-        raise FileNotFoundError(f"no scenario {text!r}: not a file, and not one of the "
-                                f"built-in scenarios ({', '.join(builtin_scenarios())})")
-    return path
-
-
-def merge_tables(base: dict, override: dict) -> dict:
-    out = copy.deepcopy(base)
-    for key, value in override.items():
-        if isinstance(value, dict) and isinstance(out.get(key), dict):
-            out[key] = merge_tables(out[key], value)
-        else:
-            out[key] = copy.deepcopy(value)
-    return out
-
-
-def load_scenario_data(name_or_path: str | Path) -> tuple[Path, dict]:
-    """The scenario's merged tables (with its ``base`` chain applied) and its path."""
-    path = resolve_scenario_path(name_or_path)
-    chain = []
-    current = path
-    for _ in range(MAX_BASE_DEPTH):
-        with current.open("rb") as f:
-            try:
-                data = tomllib.load(f)
-            except tomllib.TOMLDecodeError as exc:
-                raise ValueError(f"scenario {current}: {exc}") from None
-        chain.append(data)
-        base = data.pop("base", None)
-        if base is None:
-            break
-        current = resolve_scenario_path(base, current.parent)
-    else:
-        raise ValueError(f"scenario {path}: more than {MAX_BASE_DEPTH} levels of 'base'")
-    merged: dict = {}
-    for data in reversed(chain):
-        merged = merge_tables(merged, data)
-    return path, merged
-
-
-def _choice(name: str, table: dict, key: str, choices: tuple[str, ...]) -> str:
-    """``table[key]`` (default the first choice), one of ``choices``, else ValueError."""
-    value = str(table.get(key, choices[0]))
-    if value not in choices:
-        raise ValueError(f"scenario {name}: {key} must be one of {list(choices)}, got {value!r}")
-    return value
-
-
-def _require(table: dict, key: str, where: str):
-    if key not in table:
-        raise ValueError(f"scenario: [{where}] is missing {key!r}")
-    return table[key]
-
-
 def scenario_from_data(name: str, path: Path, data: dict) -> Scenario:
     """Build and validate a Scenario from merged tables (see the module doc)."""
+    airframe = airframe_from_data(name, path, data)
     plant = data.get("plant", {})
-    ctrl = data.get("controller", {})
-    model = ctrl.get("model", {})
-    initial = data.get("initial", {})
-    model_vehicle = load_vehicle(str(_require(plant, "vehicle", "plant")), path.parent)
-    vehicle = vehicle_with_overrides(name, model_vehicle, data.get("vehicle", {}))
-    physics_hz = _require(plant, "physics_hz", "plant")
-    position_hz = _require(ctrl, "position_hz", "controller")
-    attitude_hz = _require(ctrl, "attitude_hz", "controller")
-    check_rate_ratio("physics_hz", physics_hz, "attitude_hz", attitude_hz)
-    check_rate_ratio("physics_hz", physics_hz, "position_hz", position_hz)
-    check_rate_ratio("attitude_hz", attitude_hz, "position_hz", position_hz)
-    try:
-        law = AttitudeLaw(ctrl.get("attitude_law", "consistent"))
-    except ValueError:
-        raise ValueError(f"scenario {name}: attitude_law must be one of "
-                         f"{[m.value for m in AttitudeLaw]}") from None
-    envelope = None
-    if bool(ctrl.get("envelope", True)):
-        limits = data.get("envelope", {})
-        known = {f.name for f in dataclasses.fields(EnvelopeLimits)}
-        unknown = sorted(set(limits) - known)
-        if unknown:
-            raise ValueError(f"scenario {name}: [envelope] has unknown keys {unknown} "
-                             f"(expected some of {sorted(known)})")
-        envelope = EnvelopeLimits(**{k: float(v) for k, v in limits.items()})
-    controller = ControllerConfig(
-        mass_kg=float(model.get("mass_kg", model_vehicle.mass_kg)),
-        gravity_m_s2=float(model.get("gravity_m_s2", model_vehicle.gravity_m_s2)),
-        inertia_kg_m2=as_vec3(model.get("inertia_kg_m2", model_vehicle.inertia_kg_m2), "inertia"),
-        arm_length_m=model_vehicle.arm_length_m,
-        yaw_moment_coeff_m=model_vehicle.yaw_moment_coeff_m,
-        k1=float(_require(ctrl, "k1", "controller")),
-        k2=float(_require(ctrl, "k2", "controller")),
-        rho1=float(_require(ctrl, "rho1", "controller")),
-        eps1=float(_require(ctrl, "eps1", "controller")),
-        lambda_1_s=as_vec3(_require(ctrl, "lambda_1_s", "controller"), "lambda_1_s"),
-        k_omega_Nms=as_vec3(_require(ctrl, "k_omega_Nms", "controller"), "k_omega_Nms"),
-        rho2_Nm=float(_require(ctrl, "rho2_Nm", "controller")),
-        eps2_rad_s=float(_require(ctrl, "eps2_rad_s", "controller")),
-        k_q_Nm=float(_require(ctrl, "k_q_Nm", "controller")),
-        attitude_law=law,
-        rate_feedforward=bool(ctrl.get("rate_feedforward", True)),
-        rate_ff_cutoff_hz=float(ctrl.get("rate_ff_cutoff_hz", 0.0)),
-        rate_ff_source=_choice(name, ctrl, "rate_ff_source", ("demand", "reference")),
-        kind=_choice(name, ctrl, "kind", tuple(CONTROLLER_KINDS)),
-        gains={str(k): float(v) for k, v in dict(ctrl.get("gains", {})).items()},
-        position_hz=position_hz,
-        attitude_hz=attitude_hz,
-        envelope=envelope,
-        rotor_thrust_max_N=model_vehicle.thrust_max_N,
-        motor_lead_s=float(ctrl.get("motor_lead_s", model_vehicle.motor_time_constant_s)),
-    )
-    rpy = as_vec3(initial.get("attitude_rpy_deg", (0.0, 0.0, 0.0)), "attitude_rpy_deg")
-    init = InitialState(
-        position_m=as_vec3(initial.get("position_m", (0.0, 0.0, 0.0)), "position_m"),
-        velocity_m_s=as_vec3(initial.get("velocity_m_s", (0.0, 0.0, 0.0)), "velocity_m_s"),
-        attitude=quat.from_euler_zyx(*(math.radians(a) for a in rpy)),
-        body_rate_rad_s=as_vec3(initial.get("body_rate_rad_s", (0.0, 0.0, 0.0)), "body_rate"),
-        attitude_rpy_deg=rpy,
-        armed=bool(initial.get("armed", True)),
-        mode=str(initial.get("mode", "OFFBOARD" if initial.get("armed", True) else "POSCTL")),
-    )
-    try:
-        parse_mode_name(init.mode)
-    except ValueError as exc:
-        raise ValueError(f"scenario {name}: initial.mode: {exc}") from None
-    estimator_kind, estimator_seed, estimator_table, sensors = _estimator_tables(name, data)
-    duration = float(_require(data, "duration_s", "top level"))
+    ctrl = airframe.controller
+    physics_hz = require(plant, "physics_hz", "plant")
+    check_rate_ratio("physics_hz", physics_hz, "attitude_hz", ctrl.attitude_hz)
+    check_rate_ratio("physics_hz", physics_hz, "position_hz", ctrl.position_hz)
+    duration = float(require(data, "duration_s", "top level"))
     if not duration > 0.0:
         raise ValueError(f"scenario {name}: duration_s must be > 0")
     scenario = Scenario(
-        name=name, path=path, description=str(data.get("description", "")),
-        duration_s=duration, vehicle=vehicle, actuator=str(plant.get("actuator", "ideal")),
-        physics_hz=physics_hz, ground_z_m=float(plant.get("ground_z_m", math.inf)),
-        controller=controller, initial=init,
-        trajectory_config=dict(data.get("trajectory", {})),
-        disturbance_config=dict(data.get("disturbance", {})), data=data,
+        airframe=airframe, duration_s=duration,
+        vehicle=vehicle_with_overrides(name, airframe.model_vehicle, data.get("vehicle", {})),
+        actuator=str(plant.get("actuator", "ideal")), physics_hz=physics_hz,
+        ground_z_m=float(plant.get("ground_z_m", math.inf)),
+        disturbance_config=dict(data.get("disturbance", {})),
         tip_over_deg=float(plant.get("tip_over_deg", 45.0)),
-        sensors_config=sensors, estimator_config=estimator_table, estimator=estimator_kind,
-        estimator_seed=estimator_seed,
     )
     if not 0.0 < scenario.tip_over_deg <= 90.0:
         raise ValueError(f"scenario {name}: plant.tip_over_deg must be in (0, 90], got "
                          f"{scenario.tip_over_deg:g}")
-    scenario.trajectory()  # validate now, with a clear error, rather than mid-run
-    scenario.disturbance()
+    scenario.disturbance()  # validate now, with a clear error, rather than mid-run
     _check_sensors(scenario)
     return scenario
 
 
-VEHICLE_KEYS = tuple(f.name for f in dataclasses.fields(VehicleParams) if f.name != "name")
-
-
-def vehicle_with_overrides(name: str, vehicle: VehicleParams, table: dict) -> VehicleParams:
-    """``vehicle`` with the scenario's ``[vehicle]`` keys replaced, checked as a vehicle file's."""
-    if not isinstance(table, dict):
-        raise ValueError(f"scenario {name}: [vehicle] must be a table")
-    unknown = sorted(set(table) - set(VEHICLE_KEYS))
-    if unknown:
-        raise ValueError(f"scenario {name}: [vehicle] has unknown keys {unknown} "
-                         f"(expected some of {list(VEHICLE_KEYS)})")
-    if not table:
-        return vehicle
-    changes = {}
-    for key, value in table.items():
-        try:
-            changes[key] = (as_vec3(value, key) if key == "inertia_kg_m2" else float(value))
-        except (TypeError, ValueError) as exc:
-            raise ValueError(f"scenario {name}: vehicle.{key}: {exc}") from None
-    try:
-        return dataclasses.replace(vehicle, **changes)
-    except ValueError as exc:
-        raise ValueError(f"scenario {name}: [vehicle]: {exc}") from None
-
-
-ESTIMATORS = ("truth", "eskf")
-
-
-def _estimator_tables(name: str, data: dict) -> tuple[str, int, dict, dict]:
-    """(kind, seed, settings, sensors) from the scenario's [estimator] and [sensors] tables."""
-    sensors = dict(data.get("sensors", {}))
-    table = dict(data.get("estimator", {}))
-    kind = str(table.pop("kind", "truth"))
-    if kind not in ESTIMATORS:
-        raise ValueError(f"scenario {name}: estimator.kind must be one of {list(ESTIMATORS)}, "
-                         f"got {kind!r}")
-    seed = table.pop("seed", sensors.get("seed", 0))
-    if not isinstance(seed, int) or isinstance(seed, bool):
-        raise ValueError(f"scenario {name}: estimator.seed must be a whole number")
-    return kind, seed, table, sensors
-
-
-def fitted_sensors(sensors: dict) -> set[str]:
-    """The sensors a ``[sensors]`` table fits: its sub-tables not marked ``enabled = false``."""
-    return {k for k, v in sensors.items() if isinstance(v, dict) and v.get("enabled", True)}
-
-
 def _check_sensors(scenario: Scenario) -> None:
-    """The sensors and the estimator's settings parse, and an ``eskf`` has what it needs: an
-    IMU and a position source (GPS or motion capture)."""
-    from autopilot.estimation.estimator import EstimatorConfig
+    """The sensors parse."""
     from sitl_plant.sensors import SensorSuite
-    name = scenario.name
-    sensors = scenario.sensors_config
     try:
-        SensorSuite.from_config(sensors, scenario.controller.attitude_hz,
-                                        gravity_m_s2=scenario.vehicle.gravity_m_s2)
-        if scenario.estimator == "eskf":
-            EstimatorConfig.from_tables(sensors, scenario.estimator_config)
+        SensorSuite.from_config(scenario.sensors_config, scenario.controller.attitude_hz,
+                                gravity_m_s2=scenario.vehicle.gravity_m_s2)
     except ValueError as exc:
-        raise ValueError(f"scenario {name}: {exc}") from None
-    if scenario.estimator == "eskf":
-        fitted = fitted_sensors(sensors)
-        if "imu" not in fitted or not fitted & {"gps", "mocap"}:
-            raise ValueError(f"scenario {name}: estimator.kind = 'eskf' needs [sensors.imu] and "
-                             f"a position source ([sensors.gps] or [sensors.mocap]); fitted: "
-                             f"{sorted(fitted) or 'none'}")
+        raise ValueError(f"scenario {scenario.name}: {exc}") from None
 
 
 def load_scenario(name_or_path: str | Path, overrides: dict | None = None) -> Scenario:
@@ -354,23 +126,4 @@ def load_scenario(name_or_path: str | Path, overrides: dict | None = None) -> Sc
     path, data = load_scenario_data(name_or_path)
     if overrides:
         data = merge_tables(data, overrides)
-    name = path.stem if path.parent == SCENARIO_DIR else str(path)
-    return scenario_from_data(name, path, data)
-
-
-def parse_override(text: str) -> dict:
-    """``"controller.eps2_rad_s=0.7"`` -> {"controller": {"eps2_rad_s": 0.7}} (TOML value)."""
-    key, sep, value = text.partition("=")
-    if not sep or not key.strip():
-        raise ValueError(f"override {text!r} must look like table.key=value")
-    try:
-        parsed = tomllib.loads(f"v = {value.strip()}")["v"]
-    except tomllib.TOMLDecodeError:
-        parsed = value.strip()  # a bare word: take it as a string
-    out: dict = {}
-    node = out
-    parts = key.strip().split(".")
-    for part in parts[:-1]:
-        node = node.setdefault(part, {})
-    node[parts[-1]] = parsed
-    return out
+    return scenario_from_data(scenario_name(path), path, data)

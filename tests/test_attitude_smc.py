@@ -11,7 +11,7 @@ from autopilot import vec
 from autopilot.control.types import AttitudeLaw
 from sitl_plant.actuators import IdealActuators
 from sitl_plant.dynamics import Plant
-from sitl_plant.vehicle import load_vehicle
+from autopilot.airframe import load_vehicle
 from tests.helpers import seed_attitude_smc
 
 RNG = np.random.default_rng(7)
@@ -196,7 +196,7 @@ def _fly_seed(seconds: float, antipodal: bool):
     starts at −Q(0), the same attitude, while the cascade is started from +Q(0), so every
     step's Q_d⁻¹ ⊗ Q has a negative scalar part. Returns (positions, attitudes, raw q_e)."""
     from autopilot.control.cascade import Cascade
-    from sitl_plant.runner import make_plant
+    from sitl_plant.plant import make_plant
     from sitl_plant.scenario import load_scenario
     scenario = load_scenario("seed")
     plant = make_plant(scenario)

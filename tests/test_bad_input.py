@@ -37,8 +37,9 @@ from autopilot.gcs_server import REJECT_TEXT_INTERVAL_S, GroundStationServer, Li
 from autopilot.params import Parameters, build_table
 from autopilot.px4_modes import FlightMode
 from autopilot.udp import UdpEndpoint, wait_readable
+from autopilot.airframe import load_airframe
 from sitl_plant.scenario import load_scenario
-from sitl_plant.supervisor import Pair
+from sitl.supervisor import Pair
 
 NAN, INF = float("nan"), float("inf")
 ME_SYS, ME_COMP = 255, 190
@@ -804,7 +805,7 @@ def test_the_ground_station_link_is_read_at_most_64_datagrams_per_wake_up(tmp_pa
     from autopilot.process import AutopilotProcess
     assert process_mod.GCS_DATAGRAMS_PER_WAKE == 64   # docs/RELIABILITY.md
     plant = UdpEndpoint()
-    proc = AutopilotProcess(load_scenario("seed"), 0, plant.address, ("127.0.0.1", 0), None,
+    proc = AutopilotProcess(load_airframe("seed"), 0, plant.address, ("127.0.0.1", 0), None,
                             ("127.0.0.1", 0), None, 50, True, False, tmp_path, None)
     sender = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:

@@ -16,7 +16,7 @@ from autopilot.control.geometric import GeometricAttitude, GeometricPosition
 from autopilot.control.px4_cascade import (PX4_GAINS, PX4AttitudeRateControl,
                                            PX4PositionControl)
 from autopilot.control.types import PositionSetpoint, VehicleState
-from sitl_plant.runner import run_inprocess
+from sitl.runner import run_inprocess
 from sitl_plant.scenario import load_scenario
 
 RNG = np.random.default_rng(13)
@@ -297,7 +297,7 @@ def fly_attitude(kind, start, target, flip_rng, duration_s):
     from autopilot.mixer import Mixer
     from sitl_plant.actuators import IdealActuators
     from sitl_plant.dynamics import Plant
-    from sitl_plant.vehicle import load_vehicle
+    from autopilot.airframe import load_vehicle
     vehicle = load_vehicle("seed_quad")
     attitude = make_stages(load_scenario(f"quad_x_{kind}").controller)[1]
     plant = Plant(vehicle, IdealActuators(vehicle), 1000)

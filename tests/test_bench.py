@@ -14,9 +14,9 @@ import pytest
 
 from autopilot import timing
 from autopilot.codec import Codec
-from sitl_plant.runner import make_plant
+from sitl_plant.plant import make_plant
 from sitl_plant.scenario import load_scenario
-from sitl_plant.supervisor import Pair
+from sitl.supervisor import Pair
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -105,7 +105,7 @@ def test_timing_stamps_of_a_pair(bench, tmp_path):
 def test_bare_pairs_fly_the_in_process_flight_bit_for_bit(bench):
     """The bare pair (the physics and the cascade over bare sockets, the bench's measure of
     what the machine gives two such processes side by side) computes the in-process flight."""
-    from sitl_plant.runner import run_inprocess
+    from sitl.runner import run_inprocess
     scenario = load_scenario("seed")
     cpu = sorted(os.sched_getaffinity(0))[0]
     out = bench.bare_pairs(2, 0.2, [cpu])

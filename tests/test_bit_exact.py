@@ -47,7 +47,7 @@ def test_udp_demo_flight_is_bit_identical_to_the_golden(tmp_path):
 def test_signed_udp_demo_flight_is_the_same_flight(tmp_path):
     """`sitl demo --signing-passphrase-file`: the autopilot and `gcs lissajous` sign and check
     every ground-station message; the flight does not change by a bit."""
-    from sitl_plant.demo import run_demo
+    from sitl.demo import run_demo
 
     class Lines(list):
         def __bool__(self):  # an echo, even while empty

@@ -16,10 +16,10 @@ from pathlib import Path
 
 import pytest
 
-from sitl_plant import campaign
-from sitl_plant.campaign import (VOLATILE_KEYS, check_spec, claim_fractions, fly_one,
+from sitl import campaign
+from sitl.campaign import (VOLATILE_KEYS, check_spec, claim_fractions, fly_one,
                                  flight_overrides, run_campaign, summarize, worst_flights)
-from sitl_plant.cli import main
+from sitl.cli import main
 from sitl_plant.scenario import load_scenario
 from tests.helpers import missing_dependency
 
@@ -150,7 +150,7 @@ def test_dask_local_cluster_gives_the_pools_rows(pool_run, spec_file, tmp_path):
 def test_sigkilled_campaign_resumes_to_the_uninterrupted_table(pool_run, spec_file, tmp_path):
     out = tmp_path / "killed"
     env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]))
-    proc = subprocess.Popen([sys.executable, "-m", "sitl_plant.cli", "campaign", str(spec_file),
+    proc = subprocess.Popen([sys.executable, "-m", "sitl.cli", "campaign", str(spec_file),
                              "--out", str(out), "--workers", "1", "--quiet"],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env,
                             start_new_session=True)  # its own group: the pool dies with it

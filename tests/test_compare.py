@@ -9,9 +9,9 @@ import sys
 import pytest
 
 from autopilot.control.cascade import CONTROLLER_KINDS
-from sitl_plant.compare import compare
-from sitl_plant.metrics import compute_metrics
-from sitl_plant.runner import run_inprocess
+from sitl.compare import compare
+from gcs_tools.metrics import compute_metrics
+from sitl.runner import run_inprocess
 from sitl_plant.scenario import load_scenario
 
 SHORT = "short.toml"
@@ -41,7 +41,7 @@ def test_each_column_is_the_flight_of_its_kind(short_seed, tmp_path, capsys):
 def test_an_unknown_kind_is_refused_before_any_flight(short_seed):
     with pytest.raises(ValueError, match="unknown controller kinds"):
         compare([short_seed], ["smc", "nope"])
-    out = subprocess.run([sys.executable, "-m", "sitl_plant.cli", "compare", short_seed,
+    out = subprocess.run([sys.executable, "-m", "sitl.cli", "compare", short_seed,
                           "--controllers", "nope"], capture_output=True, text=True, timeout=60)
     assert out.returncode == 2 and "unknown controller kinds" in out.stderr
 

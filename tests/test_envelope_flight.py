@@ -10,8 +10,9 @@ import pytest
 
 from autopilot.control.cascade import Cascade
 from autopilot.control.types import PositionSetpoint
-from sitl_plant.metrics import claims_passed, compute_metrics
-from sitl_plant.runner import make_plant, run_inprocess
+from gcs_tools.metrics import claims_passed, compute_metrics
+from sitl.runner import run_inprocess
+from sitl_plant.plant import make_plant
 from sitl_plant.scenario import load_scenario
 
 HOVER = [0.0, 0.0, -2.5]

@@ -16,9 +16,9 @@ from scipy import stats
 
 from autopilot.estimation import estimator as est
 from gcs_tools.report import estimate_errors, load_tlog
-from sitl_plant.demo import run_demo
-from sitl_plant.metrics import compute_metrics
-from sitl_plant.runner import run_inprocess
+from sitl.demo import run_demo
+from gcs_tools.metrics import compute_metrics
+from sitl.runner import run_inprocess
 from sitl_plant.scenario import load_scenario
 
 

@@ -8,7 +8,7 @@ import re
 
 import pytest
 
-from sitl_plant.supervisor import Pair
+from sitl.supervisor import Pair
 from tests.test_gcs_tools import explain, gcs_at
 
 
@@ -46,11 +46,11 @@ def autopilot_in(tmp_path, scenario: str, saved: dict | None = None):
     import json
 
     from autopilot.process import AutopilotProcess
-    from sitl_plant.scenario import load_scenario
+    from autopilot.airframe import load_airframe
     tmp_path.mkdir(parents=True, exist_ok=True)
     if saved:
         (tmp_path / "params.json").write_text(json.dumps(saved))
-    proc = AutopilotProcess(load_scenario(scenario), 0, ("127.0.0.1", 9), ("127.0.0.1", 0), None,
+    proc = AutopilotProcess(load_airframe(scenario), 0, ("127.0.0.1", 9), ("127.0.0.1", 0), None,
                             ("127.0.0.1", 0), None, 50, False, False, tmp_path, None)
     for endpoint in [proc.sim] + [link.endpoint for link in proc.links]:
         endpoint.close()

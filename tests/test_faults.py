@@ -2,7 +2,7 @@
 failsafe), loss of the plant link, an autopilot restarted under a running plant, and the flight
 log after a SIGKILL. Real processes over loopback UDP, each test well under 30 s of wall time.
 
-The lossy relay (``sitl_plant.relay``) sits between two processes: the autopilot's ``--sim``
+The lossy relay (``sitl.relay``) sits between two processes: the autopilot's ``--sim``
 or a ground station's ``udpout:`` points at it, and it forwards to the real port.
 """
 
@@ -29,11 +29,11 @@ from autopilot.px4_modes import FlightMode
 from autopilot.trajectory import Lissajous
 from autopilot.udp import UdpEndpoint, wait_readable
 from gcs_tools.commands import END_CLOCK_WAIT_S
-from sitl_plant.demo import merge_samples
-from sitl_plant.metrics import compute_metrics
-from sitl_plant.relay import Faults, LossyRelay
+from sitl.demo import merge_samples
+from gcs_tools.metrics import compute_metrics
+from sitl.relay import Faults, LossyRelay
 from sitl_plant.scenario import load_scenario
-from sitl_plant.supervisor import Child, Pair, python_module
+from sitl.supervisor import Child, Pair, python_module
 
 WAIT_S = 30.0
 LOOP_WAIT_S = 0.2  # the autopilot's loop waits at most this long for a datagram
@@ -100,7 +100,7 @@ def test_relay_delay_and_jitter_per_direction():
 
 
 def test_relay_cli_prints_its_port_and_counters():
-    relay = Child("relay", python_module("sitl_plant.relay", "--listen", "0", "--to",
+    relay = Child("relay", python_module("sitl.relay", "--listen", "0", "--to",
                                          "127.0.0.1:9", "--loss", "0.3", "--seed", "1"),
                   echo=False)
     try:
@@ -116,7 +116,7 @@ def test_relay_cli_prints_its_port_and_counters():
 # --- the plant link through the relay --------------------------------------------------------
 
 def _start_relay(to, *args: str) -> tuple[Child, str]:
-    relay = Child("relay", python_module("sitl_plant.relay", "--to", f"{to[0]}:{to[1]}",
+    relay = Child("relay", python_module("sitl.relay", "--to", f"{to[0]}:{to[1]}",
                                          *args), echo=False)
     m = relay.wait_for_line(r"listening on udp (\S+):(\d+)")
     return relay, f"{m.group(1)}:{m.group(2)}"
@@ -574,7 +574,7 @@ def test_non_finite_actuator_commands_stop_their_rotor_and_are_counted(tmp_path)
 
     from autopilot.codec import Codec
     from autopilot.udp import UdpEndpoint, wait_readable
-    from sitl_plant.supervisor import ENDPOINT, Child, python_module
+    from sitl.supervisor import ENDPOINT, Child, python_module
 
     summary, samples = tmp_path / "plant.json", tmp_path / "plant.npz"
     plant = Child("sitl-plant", python_module(

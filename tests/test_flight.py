@@ -11,9 +11,9 @@ import pytest
 from autopilot.control.cascade import Cascade
 from autopilot.control.position_smc import PositionSMC
 from autopilot.control.types import PositionSetpoint, VehicleState
-from sitl_plant.metrics import (METRIC_KEYS, ROTOR_METRIC_KEYS, SEED_CLAIMS, below_from,
+from gcs_tools.metrics import (METRIC_KEYS, ROTOR_METRIC_KEYS, SEED_CLAIMS, below_from,
                                 compute_metrics)
-from sitl_plant.runner import run_inprocess
+from sitl.runner import run_inprocess
 from sitl_plant.scenario import builtin_scenarios, load_scenario
 
 
@@ -140,7 +140,7 @@ def test_cascade_runs_the_position_stage_on_its_divider():
 
 def test_cli_simulate_writes_the_json_and_prints_the_claims(tmp_path):
     out = tmp_path / "seed.json"
-    proc = subprocess.run([sys.executable, "-m", "sitl_plant.cli", "simulate", "--scenario",
+    proc = subprocess.run([sys.executable, "-m", "sitl.cli", "simulate", "--scenario",
                            "calm", "--set", "duration_s=4.0", "--json", str(out)],
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
@@ -151,7 +151,7 @@ def test_cli_simulate_writes_the_json_and_prints_the_claims(tmp_path):
 
 
 def test_cli_refuses_a_bad_scenario_clearly(tmp_path):
-    proc = subprocess.run([sys.executable, "-m", "sitl_plant.cli", "simulate", "--scenario",
+    proc = subprocess.run([sys.executable, "-m", "sitl.cli", "simulate", "--scenario",
                            "no_such_scenario"], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2
     assert "no scenario 'no_such_scenario'" in proc.stderr

@@ -1,7 +1,7 @@
 """Acceptance over UDP (issue 11, item 3): a forced flip is terminated by PX4's failure detector,
 and a vehicle pushed into the ground in OFFBOARD is never left armed with its motors pushing.
 
-Real processes on ephemeral ports (``sitl_plant.supervisor.Pair``), a pymavlink-based ground
+Real processes on ephemeral ports (``sitl.supervisor.Pair``), a pymavlink-based ground
 station (``gcs_tools.client.Vehicle``) that arms, takes off and streams targets, and the plant's
 JSON summary (``--summary``: its ground contacts and ``rotors_last_on_s``, the last step any rotor
 was commanded). Every wait is bounded, nothing sleeps a fixed time, the pair is stopped in a
@@ -35,7 +35,7 @@ from autopilot.control.types import PositionSetpoint
 from autopilot.px4_modes import FlightMode
 from gcs_tools.client import Vehicle
 from sitl_plant.scenario import load_scenario
-from sitl_plant.supervisor import Pair
+from sitl.supervisor import Pair
 
 SPEED = 2.0                 # simulated seconds per wall second (lockstep, paced)
 WAIT_S = 60.0               # wall-clock bound on each wait

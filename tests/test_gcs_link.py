@@ -23,7 +23,7 @@ from autopilot.codec import Codec
 from autopilot.gcs_server import REJECT_TEXT_INTERVAL_S
 from autopilot.px4_modes import FlightMode
 from autopilot.udp import UdpEndpoint, wait_readable
-from sitl_plant.supervisor import Pair
+from sitl.supervisor import Pair
 
 ME_SYS, ME_COMP = 255, 190
 VEHICLE_SYS = 1
@@ -625,7 +625,7 @@ def test_motor_outputs_are_the_rotor_commands_sent_to_the_plant(tmp_path):
     from autopilot import quaternion as quat
     from autopilot.control.types import VehicleState
     from sitl_plant.scenario import load_scenario
-    from sitl_plant.supervisor import ENDPOINT, Child, python_module
+    from sitl.supervisor import ENDPOINT, Child, python_module
 
     scenario = load_scenario("seed")
     c = scenario.controller

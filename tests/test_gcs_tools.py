@@ -26,7 +26,7 @@ from autopilot.udp import GCS_LOCAL_PORT_BASE, GCS_REMOTE_PORT_BASE, UdpEndpoint
 from gcs_tools.cli import build_parser
 from gcs_tools.client import (Vehicle, decode_param_value, default_master, encode_param_value,
                               enum_name, format_param, open_link)
-from sitl_plant.supervisor import Child, Pair, python_module
+from sitl.supervisor import Child, Pair, python_module
 from tests.helpers import free_instance
 
 SCENARIO = "ground_truth"

@@ -13,7 +13,7 @@ from sitl_plant import disturbances
 from sitl_plant.actuators import make_actuators
 from sitl_plant.dynamics import TIP_OVER_DEG_DEFAULT, Contact, Plant
 from sitl_plant.scenario import load_scenario
-from sitl_plant.vehicle import load_vehicle
+from autopilot.airframe import load_vehicle
 
 VEHICLE = load_vehicle("seed_quad")
 MIXER = Mixer(VEHICLE.arm_length_m, VEHICLE.yaw_moment_coeff_m)
@@ -141,7 +141,7 @@ def test_tip_over_deg_is_a_scenario_key(tmp_path):
 
 
 def test_the_plant_of_a_scenario_uses_its_tip_over_angle(tmp_path):
-    from sitl_plant.runner import make_plant
+    from sitl_plant.plant import make_plant
     f = tmp_path / "s.toml"
     f.write_text('base = "ground"\n[plant]\ntip_over_deg = 30.0\n'
                  '[initial]\nattitude_rpy_deg = [40.0, 0.0, 0.0]\n')

@@ -15,7 +15,7 @@ import sys
 import threading
 import time
 
-from sitl_plant.supervisor import Pair, die_with_parent
+from sitl.supervisor import Pair, die_with_parent
 from tests.helpers import missing_dependency
 
 WAIT_S = 30.0

@@ -29,9 +29,9 @@ except ImportError as exc:  # not installed, or the old gRPC wrapper (mavsdk < 4
     missing_dependency(f"needs the native MAVSDK binding (pip install 'mavsdk>=4.1,<5'): {exc}",
                        allow_module_level=True)
 
-from sitl_plant.cli import build_parser
+from sitl.cli import build_parser
 from sitl_plant.scenario import load_scenario
-from sitl_plant.supervisor import Pair
+from sitl.supervisor import Pair
 
 TAKEOFF_ALT_M = 2.0
 ALT_TOL_M = 0.2            # the brief: down within 0.2 m of -2 after takeoff

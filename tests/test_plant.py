@@ -11,7 +11,7 @@ from autopilot.mixer import Mixer
 from sitl_plant import disturbances
 from sitl_plant.actuators import ACTUATOR_MODELS, IdealActuators, QuadXActuators, make_actuators
 from sitl_plant.dynamics import Plant
-from sitl_plant.vehicle import load_vehicle
+from autopilot.airframe import load_vehicle
 
 VEHICLE = load_vehicle("seed_quad")
 MIXER = Mixer(VEHICLE.arm_length_m, VEHICLE.yaw_moment_coeff_m)

@@ -17,7 +17,7 @@ from autopilot.process import HEARTBEAT_PERIOD_S, HOLD_MAX_S
 from autopilot.udp import UdpEndpoint, wait_readable
 from sitl_plant.process import (PEER_SILENT_S, RESEND_FIRST_S, RESEND_QUICK, RESEND_S,
                                 resend_wait_s)
-from sitl_plant.supervisor import Child, Pair, python_module
+from sitl.supervisor import Child, Pair, python_module
 
 WAIT_S = 30.0
 

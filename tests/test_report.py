@@ -29,8 +29,8 @@ from autopilot.px4_modes import FlightMode
 from autopilot.tlog import TlogWriter, split_frames
 from gcs_tools import report
 from gcs_tools.report import BOUND_LINE, load_tlog, log_metrics, register, write_report
-from sitl_plant.metrics import format_value
-from sitl_plant.supervisor import die_with_parent
+from gcs_tools.metrics import format_value
+from sitl.supervisor import die_with_parent
 
 REPO = Path(__file__).resolve().parents[1]
 WALL0_S = 1.7e9

@@ -17,7 +17,7 @@ from sitl_plant.dynamics import Plant, PlantState
 from sitl_plant.sensors import (ISA_GAS_CONSTANT_J_KG_K, ISA_LAPSE_RATE_K_M,
                                 ISA_SEA_LEVEL_TEMPERATURE_K, SensorKind, SensorSuite,
                                 pressure_altitude_m, pressure_hPa)
-from sitl_plant.vehicle import load_vehicle
+from autopilot.airframe import load_vehicle
 
 HZ = 500  # the seed scenario's attitude rate
 G = 9.81

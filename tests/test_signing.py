@@ -21,7 +21,7 @@ from autopilot.codec import Codec
 from autopilot.px4_modes import FlightMode
 from autopilot.udp import UdpEndpoint, wait_readable
 from gcs_tools.client import Vehicle
-from sitl_plant.supervisor import Pair
+from sitl.supervisor import Pair
 
 PASSPHRASE = "correct horse battery staple"
 KEY = hashlib.sha256(PASSPHRASE.encode()).digest()
@@ -221,8 +221,8 @@ def test_signed_encoding_verifies_and_unsigned_is_unchanged():
 
 def test_the_server_counts_refusals_by_reason_and_acts_on_none(tmp_path):
     from autopilot.process import AutopilotProcess
-    from sitl_plant.scenario import load_scenario
-    proc = AutopilotProcess(load_scenario("ground_truth"), 0, ("127.0.0.1", 9), ("127.0.0.1", 0),
+    from autopilot.airframe import load_airframe
+    proc = AutopilotProcess(load_airframe("ground_truth"), 0, ("127.0.0.1", 9), ("127.0.0.1", 0),
                             None, ("127.0.0.1", 0), None, 50, False, False, tmp_path, None,
                             signing_key=KEY)
     server, link = proc.server, proc.links[0]

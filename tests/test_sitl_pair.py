@@ -13,9 +13,9 @@ import pytest
 from autopilot.codec import Codec
 from autopilot.udp import UdpEndpoint, wait_readable
 from pymavlink.dialects.v20 import common as mavlink2
-from sitl_plant.demo import run_demo
-from sitl_plant.metrics import SEED_CLAIMS
-from sitl_plant.supervisor import Child, Pair, pid_alive, python_module
+from sitl.demo import run_demo
+from gcs_tools.metrics import SEED_CLAIMS
+from sitl.supervisor import Child, Pair, pid_alive, python_module
 
 WAIT_S = 30.0
 DEMO_LOST_MAX = 5
@@ -59,7 +59,7 @@ def test_ground_station_streamed_runs_agree_within_a_micrometre(two_demos):
 def test_sitl_demo_writes_the_log_and_the_report(tmp_path):
     """`sitl demo` as a user runs it: the figures, the telemetry log and the seed's pictures."""
     out = tmp_path / "demo"
-    run = subprocess.run([sys.executable, "-m", "sitl_plant.cli", "demo", "--quiet", "--out",
+    run = subprocess.run([sys.executable, "-m", "sitl.cli", "demo", "--quiet", "--out",
                           str(out)], capture_output=True, text=True, timeout=300)
     assert run.returncode == 0, run.stderr
     assert "seed claims: all pass" in run.stdout
@@ -104,7 +104,7 @@ def test_onboard_lockstep_runs_repeat_bit_for_bit_at_any_speed(tmp_path):
 
 
 def start_sitl(*extra):
-    return Child("sitl", python_module("sitl_plant.cli", "run", "--scenario", "seed",
+    return Child("sitl", python_module("sitl.cli", "run", "--scenario", "seed",
                                        "--speed", "1", *extra), echo=False)
 
 
@@ -296,7 +296,7 @@ def test_gcs_lissajous_help_and_bad_master():
 
 def test_cpu_pinning_of_the_pair():
     """`--cpu auto` pins both processes to one CPU (instance % CPUs); a bad CPU is an error."""
-    from sitl_plant.supervisor import pick_cpu
+    from sitl.supervisor import pick_cpu
     allowed = sorted(os.sched_getaffinity(0))
     assert pick_cpu("auto", 0) == allowed[0]
     assert pick_cpu("auto", len(allowed) + 1) == allowed[1 % len(allowed)]

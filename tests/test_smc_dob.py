@@ -12,8 +12,9 @@ from autopilot.control.cascade import Cascade
 from autopilot.control.position_smc import PositionSMC
 from autopilot.control.smc_dob import GAIN_DEFAULTS, AttitudeDOB, PositionDOB
 from autopilot.control.types import PositionSetpoint, VehicleState
-from sitl_plant.metrics import compute_metrics
-from sitl_plant.runner import make_plant, run_inprocess
+from gcs_tools.metrics import compute_metrics
+from sitl.runner import run_inprocess
+from sitl_plant.plant import make_plant
 from sitl_plant.scenario import load_scenario
 from tests.test_attitude_smc import advance
 

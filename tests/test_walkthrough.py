@@ -50,7 +50,7 @@ import pytest
 
 from autopilot.gcs_server import PEER_TIMEOUT_S
 from autopilot.udp import GCS_REMOTE_PORT_BASE
-from sitl_plant.supervisor import Child
+from sitl.supervisor import Child
 from tests.helpers import free_instance
 
 README = Path(__file__).resolve().parents[1] / "README.md"

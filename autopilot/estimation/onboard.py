@@ -1,11 +1,12 @@
-"""The estimator as a scenario fits it, and the figures that judge it against the truth.
+"""The estimator an airframe (``autopilot.airframe``) fits, and the figures that judge it
+against the truth.
 
-``make_estimator(scenario)`` is the one place that turns a scenario's ``[sensors]`` and
+``make_estimator(airframe)`` is the one place that turns a description's ``[sensors]`` and
 ``[estimator]`` tables into the onboard ``Estimator`` (None for ``kind = "truth"``): the in-process
 runner and the autopilot process both call it, so both fly the same filter.
 
 A flight that starts on the ground aligns there from its sensors (``Estimator``); a flight that
-starts in the air (the seed's) cannot, so the filter starts from the scenario's launch pose
+starts in the air (the seed's) cannot, so the filter starts from the file's launch pose
 (``[initial]``, which the autopilot reads from the same file as the plant) with an error drawn
 from its initial covariance (``Estimator.start_known``, seeded by ``estimator.seed``): the state a
 completed ground alignment before launch would leave. The truth on the link is never read.
@@ -20,33 +21,33 @@ from autopilot.control.types import VehicleState
 from autopilot.estimation.estimator import Estimator, EstimatorConfig
 
 
-def starts_on_ground(scenario) -> bool:
-    """The scenario's vehicle starts resting on its ground plane (NED z at or below it)."""
-    return scenario.initial.position_m[2] >= scenario.ground_z_m
+def starts_on_ground(airframe) -> bool:
+    """The airframe's vehicle starts resting on its ground plane (NED z at or below it)."""
+    return airframe.initial.position_m[2] >= airframe.ground_z_m
 
 
-def estimator_config(scenario) -> EstimatorConfig:
-    """The filter's settings a scenario gives (its ``[sensors]`` and ``[estimator]`` tables)."""
-    return EstimatorConfig.from_tables(scenario.sensors_config, scenario.estimator_config)
+def estimator_config(airframe) -> EstimatorConfig:
+    """The filter's settings an airframe gives (its ``[sensors]`` and ``[estimator]`` tables)."""
+    return EstimatorConfig.from_tables(airframe.sensors_config, airframe.estimator_config)
 
 
-def make_estimator(scenario, params=None) -> Estimator | None:
-    """The scenario's onboard estimator, started (None when it flies on the true state).
+def make_estimator(airframe, params=None) -> Estimator | None:
+    """The airframe's onboard estimator, started (None when it flies on the true state).
 
     params : the autopilot's live ``Parameters``: EKF2_EN chooses the kind, and the EKF2_* and
-    IMU_GYRO_CUTOFF values override the scenario's settings; None: the scenario's own.
+    IMU_GYRO_CUTOFF values override the file's settings; None: the file's own.
     """
-    kind = scenario.estimator if params is None else params.estimator_kind()
+    kind = airframe.estimator if params is None else params.estimator_kind()
     if kind != "eskf":
         return None
-    config = estimator_config(scenario)
+    config = estimator_config(airframe)
     if params is not None:
         config = params.estimator_config(config)
-    estimator = Estimator(config, scenario.controller.attitude_hz)
-    if not starts_on_ground(scenario):
-        init = scenario.initial
+    estimator = Estimator(config, airframe.controller.attitude_hz)
+    if not starts_on_ground(airframe):
+        init = airframe.initial
         estimator.start_known(0, VehicleState(init.position_m, init.velocity_m_s, init.attitude,
-                                              init.body_rate_rad_s), scenario.estimator_seed)
+                                              init.body_rate_rad_s), airframe.estimator_seed)
     return estimator
 
 

@@ -57,14 +57,14 @@ DEMO_STRIDE = 5
 
 
 def inprocess_arrays(name: str) -> dict[str, np.ndarray]:
-    from sitl_plant.runner import run_inprocess
+    from sitl.runner import run_inprocess
     from sitl_plant.scenario import load_scenario
     samples = run_inprocess(load_scenario(name)).samples
     return {f"{name}/{k}": v[::STRIDE[name]] for k, v in samples.items() if k in GOLDEN_FIELDS}
 
 
 def demo_arrays(workdir: Path) -> dict[str, np.ndarray]:
-    from sitl_plant.demo import run_demo
+    from sitl.demo import run_demo
     _, samples = run_demo("seed", echo=False, workdir=workdir)
     return {f"demo/{k}": v[::DEMO_STRIDE] for k, v in samples.items()}
 

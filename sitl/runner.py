@@ -24,8 +24,8 @@ from autopilot.codec import wire_roundtrip_frame
 from autopilot.control.cascade import Cascade, CascadeOutput
 from autopilot.estimation.onboard import estimation_error, make_estimator
 from autopilot.trajectory import Trajectory
-from sitl_plant.actuators import make_actuators
-from sitl_plant.dynamics import Plant, PlantState
+from sitl_plant.dynamics import PlantState
+from sitl_plant.plant import make_plant
 from sitl_plant.scenario import Scenario
 from sitl_plant.sensors import SensorSuite
 
@@ -86,15 +86,6 @@ class RunResult:
     transport: str = "inprocess"
 
 
-def make_plant(scenario: Scenario) -> Plant:
-    plant = Plant(scenario.vehicle, make_actuators(scenario.actuator, scenario.vehicle),
-                  scenario.physics_hz, scenario.disturbance(), scenario.ground_z_m,
-                  scenario.tip_over_deg)
-    init = scenario.initial
-    plant.reset(init.position_m, init.velocity_m_s, init.attitude, init.body_rate_rad_s)
-    return plant
-
-
 def run_inprocess(scenario: Scenario, trajectory: Trajectory | None = None,
                   progress: Callable[[float], None] | None = None) -> RunResult:
     """Fly ``scenario`` (with its own trajectory unless one is given) and return the samples.
@@ -115,7 +106,7 @@ def run_inprocess(scenario: Scenario, trajectory: Trajectory | None = None,
                                       gravity_m_s2=scenario.vehicle.gravity_m_s2)
     if sensors is not None:
         sensors.reset(plant.state)
-    estimator = make_estimator(scenario)
+    estimator = make_estimator(scenario.airframe)
     flying = estimator is None
     # the GPS receiver's own error at each fix it measures (gps_err_rms_after_5s_m)
     gps = None if sensors is None else sensors.sensors.get("gps")

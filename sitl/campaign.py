@@ -1,6 +1,6 @@
 """Campaigns: many in-process flights of one base scenario, with what varies drawn or gridded.
 
-A campaign spec is a TOML file (built-ins in ``sitl_plant/campaigns/``, named by their stem)::
+A campaign spec is a TOML file (built-ins in ``sitl/campaigns/``, named by their stem)::
 
     description = "..."
     base = "quad_x"            # the scenario every flight starts from (a name or a path)
@@ -266,8 +266,8 @@ def fly_one(spec: dict, index: int) -> dict:
     Pure: the row depends on (spec, index) alone, but for wall_time_s. Never raises for a bad
     flight: the row carries the error."""
     from autopilot.control.cascade import Cascade
-    from sitl_plant.metrics import SEED_CLAIMS, compute_metrics
-    from sitl_plant.runner import run_inprocess
+    from gcs_tools.metrics import SEED_CLAIMS, compute_metrics
+    from sitl.runner import run_inprocess
     from sitl_plant.scenario import load_scenario, merge_tables, parse_override
     row: dict = {"index": index, "status": "ok", "error": ""}
     try:
@@ -585,7 +585,7 @@ def run_campaign(spec: dict, out: str | Path, *, resume: bool = False, scheduler
 def claim_fractions(rows: list[dict]) -> dict[str, float]:
     """Per seed claim, the fraction of all flights (failed ones count as not meeting) that
     meet it; ``all`` for every claim at once."""
-    from sitl_plant.metrics import SEED_CLAIMS
+    from gcs_tools.metrics import SEED_CLAIMS
     n = len(rows)
     out = {c.key: sum(1 for r in rows if r["status"] == "ok" and c.passed(r)) / n if n else 0.0
            for c in SEED_CLAIMS}
@@ -615,7 +615,7 @@ def _numeric_columns(rows: list[dict], spec: dict) -> list[str]:
 
 def summarize(spec: dict, rows: list[dict], out: Path) -> dict:
     """Write ``summary.md`` (and the pictures, with matplotlib); the figures as a dict."""
-    from sitl_plant.metrics import SEED_CLAIMS, format_value
+    from gcs_tools.metrics import SEED_CLAIMS, format_value
     fractions = claim_fractions(rows)
     failed = [r for r in rows if r["status"] != "ok"]
     lines = [f"# Campaign {spec.get('name', '')}: {spec.get('description', '')}".rstrip(": "), "",

@@ -4,10 +4,10 @@ For every scenario named and every controller kind (``autopilot.control.cascade.
 each with its own default gains unless the scenario gives ``[controller.gains]``), one in-process
 flight (``sitl simulate``'s: the same plant, trajectory, disturbances and metrics); the flights run
 on a local process pool. Prints per scenario the seed's claims row by row with one column per
-controller (``sitl_plant.metrics.comparison_table``), and with matplotlib draws each scenario's
+controller (``gcs_tools.metrics.comparison_table``), and with matplotlib draws each scenario's
 tracking errors together (``compare_SCENARIO.png``: ‖p − p_d‖ against time, log scale).
 
-A name that is a campaign (a built-in of ``sitl_plant.campaigns`` or a campaign spec) is flown
+A name that is a campaign (a built-in of ``sitl.campaigns`` or a campaign spec) is flown
 as that campaign once per controller kind (``controller.kind`` set for every flight, each kind on
 the base's other settings and its own default gains; ``campaign_flights`` flights each, in
 ``OUT/campaign-NAME-KIND/``), and its table gives per kind the fraction of flights meeting each
@@ -23,8 +23,8 @@ from pathlib import Path
 import numpy as np
 
 from autopilot.control.cascade import CONTROLLER_KINDS
-from sitl_plant.metrics import comparison_table, compute_metrics
-from sitl_plant.runner import run_inprocess
+from gcs_tools.metrics import comparison_table, compute_metrics
+from sitl.runner import run_inprocess
 from sitl_plant.scenario import load_scenario
 
 
@@ -47,7 +47,7 @@ def compare(scenarios: list[str], kinds: list[str] | None = None, out_dir: Path 
     unknown = [k for k in kinds if k not in CONTROLLER_KINDS]
     if unknown:
         raise ValueError(f"unknown controller kinds {unknown}: known {list(CONTROLLER_KINDS)}")
-    from sitl_plant.campaign import builtin_campaigns, load_spec
+    from sitl.campaign import builtin_campaigns, load_spec
     campaigns = [n for n in scenarios if n in builtin_campaigns()
                  or (n.endswith(".toml") and _is_campaign(Path(n)))]
     scenarios = [n for n in scenarios if n not in campaigns]
@@ -88,8 +88,8 @@ def compare_campaign(spec: dict, kinds: list[str], out_dir: Path, flights: int,
                      workers: int | None) -> dict[str, dict]:
     """The campaign once per controller kind; prints and returns {kind: {claim fraction or
     median figure}}."""
-    from sitl_plant.campaign import claim_fractions, run_campaign
-    from sitl_plant.metrics import SEED_CLAIMS, format_value
+    from sitl.campaign import claim_fractions, run_campaign
+    from gcs_tools.metrics import SEED_CLAIMS, format_value
     by_kind: dict[str, dict] = {}
     for kind in kinds:
         flown = dict(spec, flights=flights, set={**spec["set"], "controller.kind": kind})

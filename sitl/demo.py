@@ -20,10 +20,10 @@ import numpy as np
 
 from autopilot.trajectory import Lissajous
 from gcs_tools.progress import PROGRESS_LINE, Progress
-from sitl_plant.metrics import compute_metrics
-from sitl_plant.runner import ESTIMATE_FIELDS
+from gcs_tools.metrics import compute_metrics
+from sitl.runner import ESTIMATE_FIELDS
 from sitl_plant.scenario import load_scenario
-from sitl_plant.supervisor import Child, Pair, python_module
+from sitl.supervisor import Child, Pair, python_module
 
 DEMO_TIMEOUT_S = 600.0
 

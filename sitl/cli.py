@@ -16,9 +16,9 @@ import sys
 from pathlib import Path
 
 from autopilot.udp import API_REMOTE_PORT_BASE, GCS_REMOTE_PORT_BASE
-from sitl_plant.metrics import (claims_passed, claims_table, comparison_table, compute_metrics,
+from gcs_tools.metrics import (claims_passed, claims_table, comparison_table, compute_metrics,
                                 format_value)
-from sitl_plant.runner import run_inprocess
+from sitl.runner import run_inprocess
 from sitl_plant.scenario import builtin_scenarios, load_scenario, merge_tables, parse_override
 
 
@@ -77,10 +77,10 @@ def cmd_simulate(args) -> int:
 def cmd_run(args) -> int:
     import threading
 
-    from sitl_plant.supervisor import Pair, install_stop_handlers
+    from sitl.supervisor import Pair, install_stop_handlers
     stop = threading.Event()
     install_stop_handlers(stop)
-    from sitl_plant.supervisor import pick_cpu
+    from sitl.supervisor import pick_cpu
     cpu = pick_cpu(args.cpu, args.instance)
     extra = ["--gcs-bind", args.bind] if args.bind else []
     scratch = None
@@ -124,11 +124,11 @@ def cmd_run(args) -> int:
 
 
 def cmd_demo(args) -> int:
-    from sitl_plant.demo import run_demo
+    from sitl.demo import run_demo
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     log_path = out / "flight.tlog"
-    from sitl_plant.supervisor import pick_cpu
+    from sitl.supervisor import pick_cpu
     metrics, _ = run_demo(args.scenario, gcs_rate_hz=args.rate,
                           echo=False if args.quiet else sys.stdout, log_path=log_path,
                           cpu=pick_cpu(args.cpu),
@@ -150,14 +150,14 @@ def cmd_demo(args) -> int:
 
 
 def cmd_compare(args) -> int:
-    from sitl_plant.compare import compare
+    from sitl.compare import compare
     kinds = [k for k in (args.controllers or "").split(",") if k] or None
     compare(args.scenarios, kinds, Path(args.out), campaign_flights=args.flights)
     return 0
 
 
 def cmd_campaign(args) -> int:
-    from sitl_plant.campaign import load_spec, run_campaign
+    from sitl.campaign import load_spec, run_campaign
     spec = load_spec(args.spec)
     if args.flights is not None:
         spec["flights"] = args.flights
@@ -256,9 +256,9 @@ def build_parser() -> argparse.ArgumentParser:
     camp = sub.add_parser("campaign", help="fly many in-process flights of a scenario with "
                                            "values drawn or gridded (a campaign spec), on a "
                                            "process pool or a Dask cluster")
-    from sitl_plant.campaign import builtin_campaigns
+    from sitl.campaign import builtin_campaigns
     camp.add_argument("spec", help=f"a built-in campaign ({', '.join(builtin_campaigns())}) or a "
-                                   ".toml spec (sitl_plant/campaign.py says the format)")
+                                   ".toml spec (sitl/campaign.py says the format)")
     camp.add_argument("--flights", type=int, help="override the spec's number of flights")
     camp.add_argument("--seed", type=int, help="override the spec's master seed")
     camp.add_argument("--duration", type=float, metavar="S",

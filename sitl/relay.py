@@ -17,7 +17,7 @@ the seed, the direction and n (four draws per datagram, whatever is configured),
 traffic meets the same faults. The counters (``received``, ``forwarded``, ``dropped``,
 ``duplicated``, ``reordered``, ``delayed``) say what it did, per direction.
 
-``python -m sitl_plant.relay --listen 0 --to 127.0.0.1:4560 --loss 0.3 --seed 1`` prints
+``python -m sitl.relay --listen 0 --to 127.0.0.1:4560 --loss 0.3 --seed 1`` prints
 ``relay: listening on udp HOST:PORT -> ...`` once bound, runs until SIGTERM or SIGINT, and then
 prints ``relay: stopped: {json counters}`` (also to ``--summary PATH.json``).
 """
@@ -198,7 +198,7 @@ def _faults(args, name: str) -> Faults:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m sitl_plant.relay", description=__doc__,
+    p = argparse.ArgumentParser(prog="python -m sitl.relay", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--listen", type=int, default=0, metavar="PORT",
                    help="UDP port to bind (default 0: a free one, printed)")
