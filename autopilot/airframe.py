@@ -37,6 +37,12 @@ The tables the autopilot reads:
   simulator sends, the seed's idealisation; ``eskf``: on the onboard error-state Kalman
   filter's estimate from the sensors, ``autopilot.estimation``), ``seed`` (the in-air start's
   draw, default the sensors' seed) and the filter's settings (``EstimatorConfig``' field names)
+- ``[simulator]``: what a simulator speaking PX4's simulator API sends and how to read it
+  (``autopilot --simulator``; ``SimulatorConfig``): ``sends`` (the messages, informative),
+  ``external_position`` (``hil_state_quaternion``: fuse its pose as the external position
+  source, the ``[sensors.mocap]`` figures; ``none``), ``origin`` (``px4_home``: PX4 SITL's
+  home; ``first``: the first message's position), ``earth_radius_m`` (its projection's);
+  ``[controller] thrust_model_factor`` is THR_MDL_FAC's default (PX4's thrust model)
 - ``[vehicle]``: read for one figure only, ``thrust_max_N``: the link carries each rotor's
   command as a fraction of the flown vehicle's rotor maximum, so a command means the same
   thrust over the wire as in process (``link_thrust_scale_N``)
@@ -167,6 +173,48 @@ class InitialState:
     """The autopilot's flight mode at start (PX4 name; see autopilot.px4_modes)."""
 
 
+SIMULATOR_KEYS = ("sends", "external_position", "origin", "earth_radius_m")
+EXTERNAL_POSITION = ("none", "hil_state_quaternion")
+SIMULATOR_ORIGINS = ("px4_home", "first")
+
+
+@dataclass(frozen=True)
+class SimulatorConfig:
+    """A PX4-API simulator as the description file declares it (``[simulator]``).
+
+    sends : the messages it sends (informative: HIL_SENSOR, HIL_GPS, HIL_STATE_QUATERNION)
+    external_position : ``hil_state_quaternion``: its pose is the external position source
+        (fused as motion capture, with ``[sensors.mocap]``'s noise); ``none``: not fused
+    origin : the local frame's origin: ``px4_home`` (PX4 SITL's home, ``PX4_SITL_HOME``) or
+        ``first`` (the first HIL_STATE_QUATERNION's or HIL_GPS's position)
+    earth_radius_m : the radius of its lat/lon projection (PX4's 6371000 m by default)
+    """
+
+    sends: tuple[str, ...] = ("HIL_SENSOR", "HIL_GPS", "HIL_STATE_QUATERNION")
+    external_position: str = "none"
+    origin: str = "px4_home"
+    earth_radius_m: float = 6371000.0
+
+
+def simulator_config(name: str, table: dict) -> SimulatorConfig:
+    """``[simulator]`` -> SimulatorConfig, checked (unknown keys and values are errors)."""
+    if not isinstance(table, dict):
+        raise ValueError(f"scenario {name}: [simulator] must be a table")
+    unknown = sorted(set(table) - set(SIMULATOR_KEYS))
+    if unknown:
+        raise ValueError(f"scenario {name}: [simulator] has unknown keys {unknown} "
+                         f"(expected some of {list(SIMULATOR_KEYS)})")
+    sends = tuple(str(m).upper() for m in table.get("sends", SimulatorConfig.sends))
+    config = SimulatorConfig(
+        sends=sends,
+        external_position=_choice(name, table, "external_position", EXTERNAL_POSITION),
+        origin=_choice(name, table, "origin", SIMULATOR_ORIGINS),
+        earth_radius_m=float(table.get("earth_radius_m", SimulatorConfig.earth_radius_m)))
+    if not config.earth_radius_m > 0.0:
+        raise ValueError(f"scenario {name}: simulator.earth_radius_m must be > 0")
+    return config
+
+
 @dataclass(frozen=True)
 class Airframe:
     """What the autopilot flies: its vehicle model, controller, start and estimator."""
@@ -191,6 +239,11 @@ class Airframe:
     """``truth`` (the simulator's true state) or ``eskf`` (the onboard estimate)."""
     estimator_seed: int = 0
     """Seeds the in-air start's draw of the estimator's initial error (``Estimator.start_known``)."""
+    thrust_model_factor: float = 0.0
+    """THR_MDL_FAC's default (``[controller] thrust_model_factor``): PX4's thrust model of the
+    rotor commands sent over PX4's simulator API (``autopilot.px4_simulator``)."""
+    simulator: SimulatorConfig = field(default_factory=SimulatorConfig)
+    """What a PX4-API simulator sends (``[simulator]``)."""
 
     def trajectory(self) -> trajectories.Trajectory:
         return trajectories.from_config(self.trajectory_config)
@@ -339,7 +392,11 @@ def airframe_from_data(name: str, path: Path, data: dict) -> Airframe:
         trajectory_config=dict(data.get("trajectory", {})), data=data,
         sensors_config=sensors, estimator_config=estimator_table, estimator=estimator_kind,
         estimator_seed=estimator_seed,
+        thrust_model_factor=float(ctrl.get("thrust_model_factor", 0.0)),
+        simulator=simulator_config(name, data.get("simulator", {})),
     )
+    if not 0.0 <= airframe.thrust_model_factor <= 1.0:
+        raise ValueError(f"scenario {name}: controller.thrust_model_factor must be in [0, 1]")
     airframe.trajectory()  # validate now, with a clear error, rather than mid-run
     _check_estimator(airframe)
     return airframe

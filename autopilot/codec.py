@@ -1422,3 +1422,127 @@ def pwm_us_rotor_fraction(pwm_us):
 
 def _clamp_i16(x: float) -> int:
     return max(-32768, min(32767, int(round(x))))
+
+
+# =================================================================================================
+# --- PX4's simulator API (issue 14; the client is autopilot.px4_simulator) -----------------------
+# What a simulator speaking PX4's simulator_mavlink protocol sends, decoded to the estimator's
+# samples: HIL_SENSOR -> ImuSample (+ MagSample, BaroSample by fields_updated), HIL_GPS ->
+# GpsSample, HIL_STATE_QUATERNION -> the ground truth and, where the simulator sends no GPS, an
+# external position source (a MocapSample, as PX4 fuses external vision). The answer,
+# HIL_ACTUATOR_CONTROLS, is ``Codec.encode_actuators`` (lockstep flag, armed bit).
+# =================================================================================================
+
+HIL_SENSOR_RESET = 1 << 31
+"""HIL_SENSOR fields_updated bit 31: the simulation was reset (PX4 re-initialises its sensors)."""
+DEG_E7 = 1e-7
+"""HIL_GPS / HIL_STATE_QUATERNION lat and lon unit (deg)."""
+
+
+@dataclass(frozen=True, slots=True)
+class SimulatorOrigin:
+    """The local NED frame's origin on a simulator's sphere: lat, lon (deg), alt (m AMSL) and
+    the radius (m) of its equirectangular projection. PX4's map_projection uses 6371000 m (its
+    CONSTANTS_RADIUS_OF_EARTH, ``GeoPoint``'s); rotorpy 3.0.0's enu_to_geodetic uses the WGS-84
+    semi-major axis, 6378137 m (px4_multirotor.py), which read with PX4's radius scales every
+    position by 6378137 / 6371000 = 1.0011 (2.8 mm at 2.5 m). Same formulas as ``GeoPoint``."""
+
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+    earth_radius_m: float = GeoPoint.EARTH_RADIUS_M
+
+    def to_local(self, lat_deg: float, lon_deg: float, alt_m: float
+                 ) -> tuple[float, float, float]:
+        r = self.earth_radius_m
+        north = math.radians(float(lat_deg) - self.lat_deg) * r
+        east = math.radians(float(lon_deg) - self.lon_deg) * (
+            r * math.cos(math.radians(self.lat_deg)))
+        return north, east, self.alt_m - float(alt_m)
+
+    def quantum_m(self) -> Vec3:
+        """The position step of one degE7 north and east and of one mm down (m, NED)."""
+        r = self.earth_radius_m
+        north = math.radians(DEG_E7) * r
+        return (north, north * math.cos(math.radians(self.lat_deg)), 1e-3)
+
+    def quantisation_sigma_m(self) -> float:
+        """The 1σ of a position rounded to that grid, its largest axis (a uniform error over one
+        step: step / √12; ~3.2 mm north)."""
+        return max(self.quantum_m()) / math.sqrt(12.0)
+
+
+def simulator_origin_of(msg, earth_radius_m: float = GeoPoint.EARTH_RADIUS_M
+                        ) -> SimulatorOrigin:
+    """The origin at a HIL_STATE_QUATERNION's or HIL_GPS's position (lat, lon degE7; alt mm):
+    the local frame "about the first message", as PX4 sets its local origin at its first fix."""
+    return SimulatorOrigin(msg.lat * DEG_E7, msg.lon * DEG_E7, msg.alt / 1e3, earth_radius_m)
+
+
+def decode_px4_hil_sensor(msg, imu_dt_s: float
+                          ) -> tuple[int, ImuSample | None, MagSample | None, BaroSample | None,
+                                     bool]:
+    """HIL_SENSOR from a PX4-API simulator -> (time_usec, ImuSample | None, MagSample | None,
+    BaroSample | None, reset): the parts whose fields_updated bits are all set (PX4's
+    groups: ``Codec.decode_hil_sensor_frame``), the IMU sample covering ``imu_dt_s`` (the
+    time since the previous stamp: HIL_SENSOR does not carry it), reset = bit 31. Accel
+    m/s² specific force FRD, gyro rad/s FRD, mag gauss FRD, pressure hPa, pressure
+    altitude m, temperature °C, as sent (float32)."""
+    imu, mag, baro = Codec.decode_hil_sensor_frame(msg, imu_dt_s)
+    return (int(msg.time_usec), imu, mag, baro,
+            bool(msg.fields_updated & HIL_SENSOR_RESET))
+
+
+def decode_px4_hil_gps(msg, origin) -> GpsSample:
+    """HIL_GPS -> GpsSample around ``origin`` (a ``SimulatorOrigin`` or ``GeoPoint``): the
+    decoding of ``Codec.decode_hil_gps``."""
+    return _hil_gps(msg.time_usec, msg.lat, msg.lon, msg.alt, msg.eph, msg.epv, msg.vn, msg.ve,
+                    msg.vd, msg.fix_type, msg.satellites_visible, origin)
+
+
+def decode_px4_state(msg, origin) -> tuple[int, VehicleState]:
+    """HIL_STATE_QUATERNION -> (time_usec, the ground truth VehicleState): position NED around
+    ``origin`` from lat/lon degE7 and alt mm (quantised: ``SimulatorOrigin.quantum_m``),
+    velocity NED from cm/s, attitude (x, y, z, w) body FRD -> NED from attitude_quaternion
+    (w, x, y, z) renormalised (either sign), body rate = (rollspeed, pitchspeed, yawspeed) as
+    sent. PX4 takes those rates as FRD; rotorpy 3.0.0 sends its FLU rates there (pitchspeed
+    and yawspeed of the wrong sign), so the controller never flies on them: its rates come
+    from the HIL_SENSOR gyro. Raises ValueError for an invalid quaternion."""
+    attitude = quat.normalize(wxyz_to_xyzw(msg.attitude_quaternion))
+    state = VehicleState(
+        position_m=origin.to_local(msg.lat * DEG_E7, msg.lon * DEG_E7, msg.alt / 1e3),
+        velocity_m_s=(msg.vx / 100.0, msg.vy / 100.0, msg.vz / 100.0),
+        attitude=attitude,
+        body_rate_rad_s=(float(msg.rollspeed), float(msg.pitchspeed), float(msg.yawspeed)))
+    return int(msg.time_usec), state
+
+
+def external_pose(time_usec: int, state: VehicleState, position_sigma_m: float,
+                  attitude_sigma_rad: float) -> MocapSample:
+    """HIL_STATE_QUATERNION's pose as an external position source (``decode_px4_state``'s
+    state): fused as a motion-capture pose, with the stated 1σ (the position's at least the
+    wire's quantisation, ``SimulatorOrigin.quantisation_sigma_m``)."""
+    return MocapSample(int(time_usec), state.position_m, state.attitude, float(position_sigma_m),
+                       float(attitude_sigma_rad))
+
+
+class StreamParser:
+    """MAVLink frames out of a byte stream (PX4's simulator API runs over TCP: a frame may split
+    across ``recv`` calls, several may come in one). One persistent pymavlink parser keeps the
+    partial frame between calls; MAVLink 1 and 2 frames are both taken (rotorpy sends MAVLink 1
+    until it has heard a MAVLink 2 frame). ``errors`` counts bad data (CRC, unknown id)."""
+
+    def __init__(self) -> None:
+        self._mav = mavlink2.MAVLink(None)
+        self._mav.robust_parsing = True
+        self.errors = 0
+
+    def feed(self, data: bytes) -> list[mavlink2.MAVLink_message]:
+        msgs = self._mav.parse_buffer(data) or []
+        out = []
+        for msg in msgs:
+            if msg.get_type() == "BAD_DATA":
+                self.errors += 1
+            else:
+                out.append(msg)
+        return out

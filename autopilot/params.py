@@ -169,11 +169,13 @@ def _int(name: str, default: int, lo: int, hi: int, text: str,
 
 
 def build_table(controller: ControllerConfig, system_id: int, estimator: str = "truth",
-                estimator_config: EstimatorConfig | None = None) -> tuple[ParamSpec, ...]:
+                estimator_config: EstimatorConfig | None = None,
+                thrust_model_factor: float = 0.0) -> tuple[ParamSpec, ...]:
     """The autopilot's parameter table: SMC gains defaulting to ``controller``'s, then PX4's
     flight/commander parameters with PX4's defaults, the onboard estimator's (EKF2_EN from
     ``estimator``, "truth" or "eskf"; the others from ``estimator_config``, default
-    ``EstimatorConfig()``), then the identity parameters.
+    ``EstimatorConfig()``), then the identity parameters. THR_MDL_FAC defaults to
+    ``thrust_model_factor`` (the description file's).
 
     Raises ValueError when a gain of ``controller`` is outside its parameter's range (a scenario
     the table cannot represent) or ``system_id`` is not 1..255.
@@ -269,6 +271,9 @@ def build_table(controller: ControllerConfig, system_id: int, estimator: str = "
         _int("MC_AIRMODE", int(bool(c.airmode)), 0, 1,
              "Airmode: raise the collective thrust to keep roll/pitch authority",
              choices={0: "Disabled", 1: "Roll/Pitch"}),
+        _float("THR_MDL_FAC", thrust_model_factor, 0.0, 1.0, "norm",
+               "Thrust model of the rotor commands on PX4's simulator API: thrust = (1 - f) u + "
+               "f u^2 of command u (0 linear, 1 quadratic: command = rotor speed)"),
         # --- Takeoff, landing, commander (PX4 names and defaults)
         _float("MIS_TAKEOFF_ALT", 2.5, 0.0, 100.0, "m",
                "Takeoff altitude above the takeoff point"),

@@ -9,6 +9,14 @@ Links (UDP, MAVLink 2, each through the codec):
   stamp (zeros while disarmed). A repeated stamp (the plant resending after a loss) is answered
   from a cache, so a lost datagram never steps the controller twice. The controller has no
   clock of its own.
+- or, with ``--simulator tcp:HOST:PORT``, PX4's simulator API (``autopilot.px4_simulator``):
+  the autopilot connects to the simulator over TCP as PX4's simulator_mavlink does, takes
+  its clock from HIL_SENSOR.time_usec, runs the cascade at attitude_hz on that clock, feeds
+  the estimator HIL_SENSOR (IMU integrated per attitude tick, mag and baro by their
+  fields_updated bits), HIL_GPS and, when the description file says so
+  (``[simulator] external_position``), HIL_STATE_QUATERNION's pose as an external position
+  source, and answers every HIL_SENSOR with one HIL_ACTUATOR_CONTROLS (lockstep flag, armed
+  bit, the rotor commands through the thrust model THR_MDL_FAC).
 - the ground-station links (``autopilot.gcs_server``): ``gcs`` bound to ``--gcs-bind``:
   ``--gcs-port`` (default 127.0.0.1:18570 + instance) sending to ``--gcs-remote`` (default
   127.0.0.1:14550 + instance: QGroundControl, MAVProxy), and ``api`` bound to ``--api-port``
@@ -47,10 +55,15 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from autopilot import timing
-from autopilot.codec import PX4_SITL_HOME, Codec
+from autopilot import px4_simulator
+from autopilot.codec import (PX4_SITL_HOME, Codec, SimulatorOrigin, StreamParser,
+                             decode_px4_hil_gps, decode_px4_hil_sensor, decode_px4_state,
+                             external_pose, simulator_origin_of)
 from autopilot.commander import Commander
 from autopilot.control.cascade import Cascade
+from autopilot.control.types import VehicleState
 from autopilot.estimation.onboard import estimation_error, estimator_config, make_estimator
+from autopilot.estimation.samples import SensorFrame
 from autopilot.gcs_server import GroundStationServer, Link
 from autopilot.params import Parameters, build_table
 from autopilot.px4_modes import parse_mode_name
@@ -68,6 +81,10 @@ PLANT_LINK_TIMEOUT_S = 1.0
 HOLD_MAX_S = 2.0
 GCS_DATAGRAMS_PER_WAKE = 64
 MSG_ODOMETRY = mavlink2.MAVLINK_MSG_ID_ODOMETRY
+MSG_HIL_SENSOR = mavlink2.MAVLINK_MSG_ID_HIL_SENSOR
+MSG_HIL_GPS = mavlink2.MAVLINK_MSG_ID_HIL_GPS
+MSG_HIL_STATE_QUATERNION = mavlink2.MAVLINK_MSG_ID_HIL_STATE_QUATERNION
+EXTERNAL_POSITION_TEXT = "using HIL_STATE_QUATERNION as external position"
 PREVIEW = (mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
            mavlink2.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
            mavlink2.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED)
@@ -85,7 +102,9 @@ class AutopilotProcess:
     def __init__(self, airframe, instance: int, sim_address, gcs_bind, gcs_remote, api_bind,
                  api_remote, telemetry_hz: int, onboard_trajectory: bool, hold_for_target: bool,
                  data_dir: Path, log_path: Path | None, timing_enabled: bool = False,
-                 keep_samples: bool = False, signing_key: bytes | None = None) -> None:
+                 keep_samples: bool = False, signing_key: bytes | None = None,
+                 simulator: tuple[str, int] | None = None,
+                 simulator_timeout_s: float | None = None) -> None:
         self.airframe = airframe
         self.system_id = instance + 1
         self.codec = Codec(self.system_id, COMPONENT_ID)
@@ -165,6 +184,9 @@ class AutopilotProcess:
             self._t_tick = self.timing.append("tick")
             self._t_received = self.timing.append("state_received_ns")
             self._t_sent = self.timing.append("actuator_sent_ns")
+        self.px4 = None  # PX4's simulator API (--simulator): the TCP link, else None
+        if simulator is not None:
+            self.px4_setup(simulator, simulator_timeout_s)
 
     def plant_link_ok(self) -> bool:
         return self.last_state_wall is not None and not self.plant_link_lost
@@ -262,11 +284,27 @@ class AutopilotProcess:
         if rem:
             raise ValueError(f"state stamp {stamp} us is not on the attitude grid of "
                              f"{self.attitude_hz} Hz: plant and controller scenarios disagree")
-        time_s = tick / self.attitude_hz
         if self.estimator is not None:
             self.estimate(stamp, frame)
             self.server.truth = truth  # ground truth for HIL_STATE_QUATERNION only
         state = self.flown_state(truth)
+        controls, out, telemetry_setpoint = self.control(tick, stamp, state, truth)
+        cmd = self.commander
+        reply = self.codec.encode_actuators(stamp, controls, cmd.armed, lockstep=True)
+        if self.timing is not None:  # --timing
+            self._t_sent(timing.now_ns())
+            self._t_received(self._rx_ns)
+            self._t_tick(tick)
+        self.sim.send(reply, self.sim_address)
+        self.last_stamp_usec = stamp
+        self.last_reply = reply
+        self.after_step(tick, stamp, state, telemetry_setpoint, out, controls)
+
+    def control(self, tick: int, stamp: int, state, truth):
+        """The commander and the cascade at attitude tick ``tick`` on the flown ``state``:
+        (the four rotor commands as fractions of thrust_max_N, PX4's order; the cascade's
+        output or None when idle; the setpoint telemetry shows)."""
+        time_s = tick / self.attitude_hz
         if self.params.version != self.applied_params:
             self.applied_params = self.params.version
             self.cascade.configure(self.params.controller_config(self.base_config))
@@ -297,14 +335,12 @@ class AutopilotProcess:
                     row += (*state.position_m, *state.attitude, *dp, *dtheta, nees_p, nees_a)
                 self.samples.append(row)
         self.was_flying = setpoint is not None
-        reply = self.codec.encode_actuators(stamp, controls, cmd.armed, lockstep=True)
-        if self.timing is not None:  # --timing
-            self._t_sent(timing.now_ns())
-            self._t_received(self._rx_ns)
-            self._t_tick(tick)
-        self.sim.send(reply, self.sim_address)
-        self.last_stamp_usec = stamp
-        self.last_reply = reply
+        return controls, out, telemetry_setpoint
+
+    def after_step(self, tick: int, stamp: int, state, telemetry_setpoint, out,
+                   controls) -> None:
+        """Telemetry and the commander's news after a step's reply has gone out."""
+        cmd = self.commander
         self.server.on_step(tick, stamp, state, telemetry_setpoint, out, rotors=controls,
                             armed=cmd.armed)
         if cmd.events:
@@ -317,8 +353,193 @@ class AutopilotProcess:
         for _severity, text in events:
             print(f"autopilot: t = {self.now_s:.3f} s: {text}", flush=True)
 
+
+    # --- PX4's simulator API (--simulator tcp:HOST:PORT) ------------------------------------
+    def px4_setup(self, simulator: tuple[str, int], timeout_s: float | None) -> None:
+        if self.hold_for_target:
+            raise ValueError("--hold-for-target works on this project's own simulator link only")
+        config = self.airframe.simulator
+        self.px4 = px4_simulator.SimulatorConnection(*simulator)
+        self.px4_timeout_s = timeout_s
+        self.px4_parser = StreamParser()
+        self.px4_clock = px4_simulator.TickClock(self.attitude_hz)
+        self.px4_imu = px4_simulator.ImuIntegrator(1.0 / self.attitude_hz)
+        self.px4_origin = (None if config.origin == "first" else
+                           SimulatorOrigin(PX4_SITL_HOME.lat_deg, PX4_SITL_HOME.lon_deg,
+                                           PX4_SITL_HOME.alt_m, config.earth_radius_m))
+        self.px4_external = config.external_position == "hil_state_quaternion"
+        self.px4_truth = None            # the latest HIL_STATE_QUATERNION
+        self.px4_pending: dict[str, object] = {}  # samples for the next attitude tick
+        self.px4_gyro = (0.0, 0.0, 0.0)  # the latest HIL_SENSOR gyro (rad/s FRD)
+        self.px4_controls = (0.0, 0.0, 0.0, 0.0)  # the commands answering every HIL_SENSOR
+        self.px4_sensors = 0             # HIL_SENSOR received
+        self.px4_ticks = 0               # attitude ticks run
+        self.px4_told_external = False
+        if self.px4_external and self.estimator is not None and \
+                not self.estimator.config.has_mocap:
+            raise ValueError("[simulator] external_position = 'hil_state_quaternion' needs a "
+                             "[sensors.mocap] table (the noise it is fused with)")
+
+    def px4_external_sigma_m(self) -> float:
+        """The 1σ the external position is fused with: the file's, at least the wire's
+        quantisation (degE7, mm)."""
+        sigma = self.estimator.config.mocap_position_sigma_m if self.estimator else 0.0
+        return max(sigma, self.px4_origin.quantisation_sigma_m())
+
+    def px4_connect(self) -> bool:
+        result = self.px4.connect(self.px4_timeout_s, stop=lambda: self.stop_requested)
+        if not result.connected:
+            if result.reason != "stopped":
+                print(f"autopilot: error: simulator: {result.reason}", file=sys.stderr,
+                      flush=True)
+            return False
+        self.px4.send(self.codec.encode_heartbeat())  # rotorpy waits for it before stepping
+        return True
+
+    def drain_px4(self) -> bool:
+        """Everything waiting on the simulator's stream; False when the simulator closed it."""
+        data = self.px4.recv()
+        if data is None:
+            return False
+        if self.timing is not None:
+            self._rx_ns = timing.now_ns()
+        for msg in self.px4_parser.feed(data):
+            msg_id = msg.get_msgId()
+            if msg_id == MSG_HIL_SENSOR:
+                self.px4_on_sensor(msg)
+            elif msg_id == MSG_HIL_STATE_QUATERNION:
+                self.px4_on_state(msg)
+            elif msg_id == MSG_HIL_GPS:
+                self.px4_set_origin(msg)
+                self.px4_pending["gps"] = decode_px4_hil_gps(msg, self.px4_origin)
+        return True
+
+    def px4_set_origin(self, msg) -> None:
+        if self.px4_origin is None:
+            self.px4_origin = simulator_origin_of(msg, self.airframe.simulator.earth_radius_m)
+            o = self.px4_origin
+            print(f"autopilot: simulator origin (local NED 0) at lat {o.lat_deg:.7f} lon "
+                  f"{o.lon_deg:.7f} alt {o.alt_m:.3f} m", flush=True)
+
+    def px4_on_state(self, msg) -> None:
+        """HIL_STATE_QUATERNION: the ground truth, and the external position source."""
+        self.px4_set_origin(msg)
+        try:
+            stamp, truth = decode_px4_state(msg, self.px4_origin)
+        except ValueError:
+            self.bad_states += 1
+            return
+        self.px4_truth = truth
+        if self.px4_external and self.estimator is not None:
+            self.px4_pending["mocap"] = external_pose(
+                stamp, truth, self.px4_external_sigma_m(),
+                self.estimator.config.mocap_attitude_sigma_rad)
+            if not self.px4_told_external:
+                self.px4_told_external = True
+                print(f"autopilot: {EXTERNAL_POSITION_TEXT} (quantised to "
+                      f"{self.px4_origin.quantum_m()[0] * 100:.2f} cm north; fused with sigma "
+                      f"{self.px4_external_sigma_m() * 1000:.1f} mm)", flush=True)
+                self.server.statustext(mavlink2.MAV_SEVERITY_INFO, EXTERNAL_POSITION_TEXT)
+
+    def px4_on_sensor(self, msg) -> None:
+        """HIL_SENSOR: the clock. Feed the IMU integration; at an attitude tick run the
+        estimator and the cascade; answer with exactly one HIL_ACTUATOR_CONTROLS."""
+        stamp, imu, mag, baro, _reset = decode_px4_hil_sensor(msg, 1.0 / self.attitude_hz)
+        self.last_state_wall = time.monotonic()
+        self.started = True
+        self.px4_sensors += 1
+        if stamp / 1e6 > self.now_s:
+            self.now_s = stamp / 1e6
+        if imu is not None:
+            self.px4_imu.add(stamp, imu.specific_force_m_s2, imu.body_rate_rad_s)
+            self.px4_gyro = imu.body_rate_rad_s
+        if mag is not None:
+            self.px4_pending["mag"] = mag
+        if baro is not None:
+            self.px4_pending["baro"] = baro
+        tick = self.px4_clock.due(stamp)
+        stepped = None if tick is None else self.px4_tick(tick, stamp)
+        cmd = self.commander
+        reply = self.codec.encode_actuators(stamp, self.px4_controls, cmd.armed, lockstep=True)
+        self.px4.send(reply)
+        if self.timing is not None and tick is not None:
+            self._t_sent(timing.now_ns())
+            self._t_received(self._rx_ns)
+            self._t_tick(tick)
+        if stepped is not None:
+            self.after_step(*stepped)
+
+    def px4_tick(self, tick: int, stamp: int):
+        """One attitude tick at HIL_SENSOR time ``stamp``: the estimator on what came since the
+        last tick, then the commander and the cascade; sets px4_controls. Returns the
+        ``after_step`` arguments."""
+        self.px4_ticks += 1
+        pending, self.px4_pending = self.px4_pending, {}
+        truth = self.px4_truth
+        if self.estimator is not None:
+            frame = SensorFrame(self.px4_imu.take(stamp), pending.get("mag"), pending.get("baro"),
+                                pending.get("gps"), pending.get("mocap"))
+            self.estimate(stamp, frame)
+            self.server.truth = truth
+            state = self.estimator.vehicle_state()
+        elif truth is not None:  # on the simulator's truth, the rates from the gyro (as PX4)
+            state = VehicleState(truth.position_m, truth.velocity_m_s, truth.attitude,
+                                 self.px4_gyro)
+        else:
+            state = VehicleState(body_rate_rad_s=self.px4_gyro)
+        controls, out, telemetry_setpoint = self.control(tick, stamp, state,
+                                                         truth if truth is not None else state)
+        factor = float(self.params.get("THR_MDL_FAC"))
+        self.px4_controls = px4_simulator.rotor_commands(controls, factor)
+        return tick, stamp, state, telemetry_setpoint, out, controls
+
+    def run_px4(self) -> int:
+        """The main loop on PX4's simulator API: connect, then wait on the simulator's stream
+        and the ground-station links together."""
+        gcs, api = (link.endpoint.address for link in self.links)
+        print(f"autopilot: system {self.system_id}; simulator tcp {self.px4.host}:"
+              f"{self.px4.port} (PX4 simulator API); offboard-API link udp {api[0]}:{api[1]}; "
+              f"ground-station link udp {gcs[0]}:{gcs[1]}", flush=True)
+        print(f"autopilot: parameters {self.params.path} ({len(self.params)}); log "
+              f"{self.log_path or 'off'}", flush=True)
+        for warning in self.param_warnings:
+            print(f"autopilot: parameters: {warning}", file=sys.stderr, flush=True)
+        status = 0
+        try:
+            if not self.px4_connect():
+                return 0 if self.stop_requested else 1
+            next_heartbeat = 0.0
+            endpoints = [self.px4] + [link.endpoint for link in self.links]
+            while not self.stop_requested:
+                now = time.monotonic()
+                if now >= next_heartbeat:
+                    self.server.heartbeat(self.plant_link_ok())
+                    self.px4.send(self.codec.encode_heartbeat())
+                    if self.plant_link_lost:
+                        self.send_sys_status()
+                    next_heartbeat = now + HEARTBEAT_PERIOD_S
+                self.check_plant_link(now)
+                ready = wait_readable(endpoints, min(next_heartbeat - now, 0.2))
+                if self.px4 in ready and not self.drain_px4():
+                    print(f"autopilot: the simulator closed the connection at t = "
+                          f"{self.now_s:.3f} s", flush=True)
+                    break
+                for link in self.links:
+                    if link.endpoint in ready:
+                        self.drain_link(link)
+        finally:
+            self.px4.close()
+            if self.log is not None:
+                self.log.close()
+            print(f"autopilot: simulator: {self.px4_sensors} HIL_SENSOR answered, "
+                  f"{self.px4_ticks} attitude ticks, {self.px4_parser.errors} bad frames",
+                  flush=True)
+        return status
+
     # --- main loop --------------------------------------------------------------------------
     def run(self) -> int:
+        if self.px4 is not None:
+            return self.run_px4()
         gcs, api = (link.endpoint.address for link in self.links)
         sends = ", ".join(f"{link.name} -> {link.peers[0][0]}:{link.peers[0][1]}"
                           for link in self.links if link.peers)
@@ -483,6 +704,14 @@ def build_parser() -> argparse.ArgumentParser:
                    help="shifts every port by this number; system id = instance + 1")
     p.add_argument("--sim", metavar="HOST:PORT", default=None,
                    help=f"the plant (default 127.0.0.1:{SIM_PORT_BASE} + instance)")
+    p.add_argument("--simulator", metavar="tcp:HOST:PORT", default=None,
+                   help="fly a simulator speaking PX4's simulator API (Gazebo, jMAVSim, "
+                        "rotorpy's PX4Multirotor, sitl-plant --px4-api): connect to it over "
+                        "TCP as PX4 does, e.g. tcp:127.0.0.1:4560 (default: this project's own "
+                        "UDP link, --sim)")
+    p.add_argument("--simulator-timeout", metavar="S", type=float, default=None,
+                   help="with --simulator: give up (exit 1) when no simulator has accepted the "
+                        "connection after S wall seconds (default: retry forever, as PX4)")
     p.add_argument("--gcs-bind", default="127.0.0.1",
                    help="bind address of both ground-station links (default loopback)")
     p.add_argument("--gcs-port", type=int, default=None,
@@ -531,7 +760,7 @@ def build_parser() -> argparse.ArgumentParser:
 def param_table(airframe, system_id: int):
     """The parameter table of ``airframe``'s autopilot (its gains, estimator and settings)."""
     return build_table(airframe.controller, system_id, airframe.estimator,
-                       estimator_config(airframe))
+                       estimator_config(airframe), airframe.thrust_model_factor)
 
 
 def params_markdown(table) -> str:
@@ -566,13 +795,17 @@ def main(argv: list[str] | None = None) -> int:
         if not args.no_log:
             stamp = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d_%H-%M-%S")
             log_path = Path(args.log) if args.log else data_dir / "logs" / f"{stamp}.tlog"
+        simulator = (px4_simulator.parse_simulator_address(args.simulator)
+                     if args.simulator else None)
         proc = AutopilotProcess(airframe, i, sim, (args.gcs_bind, gcs_port),
                                 _remote(args.gcs_remote, GCS_REMOTE_PORT_BASE, i),
                                 (args.gcs_bind, api_port),
                                 _remote(args.api_remote, API_REMOTE_PORT_BASE, i),
                                 args.telemetry_hz, args.onboard_trajectory, args.hold_for_target,
                                 data_dir, log_path, timing_enabled=bool(args.timing),
-                                keep_samples=bool(args.samples), signing_key=signing_key)
+                                keep_samples=bool(args.samples), signing_key=signing_key,
+                                simulator=simulator,
+                                simulator_timeout_s=args.simulator_timeout)
     except (ValueError, FileNotFoundError, OSError) as exc:
         print(f"autopilot: error: {exc}", file=sys.stderr)
         return 2

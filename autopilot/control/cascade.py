@@ -11,7 +11,9 @@ idealized world) none of this runs and the stages are exactly the seed's.
 current position setpoint, and returns the four rotor commands. It has no clock of its own:
 the tick count it is given (attitude periods since start) is its time, so the multi-rate timing
 is exact whatever drives it (the in-process runner, or the autopilot process on the plant's
-clock). The position stage runs on every ``attitude_hz // position_hz``-th tick.
+clock). The position stage runs on every ``attitude_hz // position_hz``-th tick: once in each
+block of that many ticks, at its first tick stepped (a driver that skips ticks, a simulator
+stepping slower than attitude_hz, still gets one position step per position period).
 """
 
 from __future__ import annotations
@@ -202,6 +204,7 @@ class Cascade:
         self._reference: AttitudeReference | None = None
         self._position_out: PositionSMCOutput | None = None
         self._setpoint: PositionSetpoint | None = None
+        self._position_block: int | None = None  # tick // position_divider of the last run
 
     def configure(self, config: ControllerConfig) -> None:
         """Take new gains (a PARAM_SET) from the next step on, keeping the references and the
@@ -245,6 +248,7 @@ class Cascade:
             self.allocator.reset()
         self._reference = None
         self._position_out = None
+        self._position_block = None
 
     def _reference_feedforward(self, time_s: float, setpoint: PositionSetpoint, q_d,
                                thrust_N: float) -> AttitudeReference:
@@ -263,7 +267,10 @@ class Cascade:
         """Run the stages due at attitude tick ``tick`` (time = tick / attitude_hz)."""
         time_s = tick * self.attitude_period_s
         updated = False
-        if self._reference is None or tick % self.position_divider == 0:
+        # consecutive ticks: exactly when tick % position_divider == 0 (after the first step)
+        block = tick // self.position_divider
+        if self._reference is None or block != self._position_block:
+            self._position_block = block
             envelope = self.config.envelope
             if envelope is None:
                 self._position_out = self.position.update(state, setpoint)
