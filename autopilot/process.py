@@ -372,6 +372,7 @@ class AutopilotProcess:
         self.px4_pending: dict[str, object] = {}  # samples for the next attitude tick
         self.px4_gyro = (0.0, 0.0, 0.0)  # the latest HIL_SENSOR gyro (rad/s FRD)
         self.px4_controls = (0.0, 0.0, 0.0, 0.0)  # the commands answering every HIL_SENSOR
+        self.px4_fractions = (0.0, 0.0, 0.0, 0.0)  # their thrust fractions (of thrust_max_N)
         self.px4_sensors = 0             # HIL_SENSOR received
         self.px4_ticks = 0               # attitude ticks run
         self.px4_told_external = False
@@ -482,6 +483,11 @@ class AutopilotProcess:
             self.estimate(stamp, frame)
             self.server.truth = truth
             state = self.estimator.vehicle_state()
+            if os.environ.get("PX4_DEBUG_EST") and truth is not None and tick % 125 == 0:
+                f = self.estimator.filter
+                print("DBG", tick, dict(f.counters), [round(a - b, 4) for a, b in
+                      zip(state.position_m, truth.position_m)], self.estimator.ratios,
+                      flush=True)
         elif truth is not None:  # on the simulator's truth, the rates from the gyro (as PX4)
             state = VehicleState(truth.position_m, truth.velocity_m_s, truth.attitude,
                                  self.px4_gyro)
@@ -490,6 +496,7 @@ class AutopilotProcess:
         controls, out, telemetry_setpoint = self.control(tick, stamp, state,
                                                          truth if truth is not None else state)
         factor = float(self.params.get("THR_MDL_FAC"))
+        self.px4_fractions = controls
         self.px4_controls = px4_simulator.rotor_commands(controls, factor)
         return tick, stamp, state, telemetry_setpoint, out, controls
 
