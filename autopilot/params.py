@@ -332,8 +332,9 @@ def build_table(controller: ControllerConfig, system_id: int, estimator: str = "
                "Gate size for barometric height fusion"),
         _float("EKF2_MAG_GATE", est.mag_gate, 1.0, 10.0, "SD",
                "Gate size for magnetometer fusion"),
-        _float("EKF2_EV_GATE", est.mocap_gate, 1.0, 10.0, "SD",
-               "Gate size for external vision (motion capture) fusion"),
+        _float("EKF2_EV_GATE", est.mocap_gate, 1.0, 1000.0, "SD",
+               "Gate size for external vision (motion capture) fusion; large: ungated (a "
+               "simulator's own truth as the external pose)"),
         _int("EKF2_NOAID_TOUT", round(est.no_aid_timeout_s * 1e6), 500000, 10000000,
              "Maximum inertial dead-reckoning time: without position aiding this long, the "
              "position estimate is invalid (the vehicle lands)", unit="us"),

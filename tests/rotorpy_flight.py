@@ -102,6 +102,8 @@ class Figures:
     lissajous_rms_m: float
     lissajous_max_m: float
     motor_off_steps: int
+    landed: bool
+    """Landing detected, then disarmed (no failsafe, no flight termination)."""
     sim_time_s: float
     wall_time_s: float
     integrator: str
@@ -146,6 +148,9 @@ def fly(log_dir: Path, method: str = "RK45", scenario: str = "rotorpy_px4") -> F
             ap.stop()
         sim.stop()
     wall = time.monotonic() - wall0
+    text = "\n".join(ap.lines)
+    landed = ("Landing detected" in text and "Disarmed by" in text
+              and "terminate" not in text and "Failsafe" not in text)
     log = np.load(log_dir / "rotorpy.npz")
     t, p = log["time_s"], log["position_ned_m"]
     home = np.array([0.0, 0.0, -ALTITUDE_M])
@@ -157,7 +162,7 @@ def fly(log_dir: Path, method: str = "RK45", scenario: str = "rotorpy_px4") -> F
     e_l = np.linalg.norm(p[lis] - ref, axis=1)
     return Figures(float(e_h.max()), float(np.sqrt(np.mean(e_h ** 2))),
                    float(np.sqrt(np.mean(e_l ** 2))), float(e_l.max()),
-                   int(log["motor_off_steps"]), float(t[-1]), wall, method)
+                   int(log["motor_off_steps"]), landed, float(t[-1]), wall, method)
 
 
 def main(argv: list[str] | None = None) -> int:
