@@ -483,11 +483,6 @@ class AutopilotProcess:
             self.estimate(stamp, frame)
             self.server.truth = truth
             state = self.estimator.vehicle_state()
-            if os.environ.get("PX4_DEBUG_EST") and truth is not None and tick % 125 == 0:
-                f = self.estimator.filter
-                print("DBG", tick, dict(f.counters), [round(a - b, 4) for a, b in
-                      zip(state.position_m, truth.position_m)], self.estimator.ratios,
-                      flush=True)
         elif truth is not None:  # on the simulator's truth, the rates from the gyro (as PX4)
             state = VehicleState(truth.position_m, truth.velocity_m_s, truth.attitude,
                                  self.px4_gyro)

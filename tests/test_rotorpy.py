@@ -1,7 +1,9 @@
 """The test nothing here wrote: rotorpy 3.0.0's PX4Multirotor (its own integrator, IMU, drag and
 ground, unmodified) flown by the autopilot over PX4's simulator API. Needs the interop extra
 (``pip install -e '.[interop]'``): skipped without it, failed under CI=true. Marker
-``interop``; rerun by hand with ``python -m tests.rotorpy_flight`` (prints the figures).
+``interop``, deselected by default (pyproject's addopts): ``pytest -m interop
+tests/test_rotorpy.py``; rerun by hand with ``python -m tests.rotorpy_flight`` (prints the
+figures).
 
 - ``test_rotorpy_body_rates_are_flu``: the departure from PX4's protocol the autopilot works
   around, shown on rotorpy's own bytes: HIL_STATE_QUATERNION's pitchspeed and yawspeed have the
@@ -26,9 +28,15 @@ pytestmark = pytest.mark.interop
 
 try:
     import rotorpy.vehicles.px4_multirotor  # noqa: F401
-except ImportError as exc:
-    missing_dependency(f"rotorpy[px4]==3.0.0 (the interop extra) is not installed: {exc}",
-                       allow_module_level=True)
+    MISSING = None
+except ImportError as exc:  # checked in each test: a deselected module must not fail CI
+    MISSING = f"rotorpy[px4]==3.0.0 (the interop extra) is not installed: {exc}"
+
+
+@pytest.fixture(autouse=True)
+def rotorpy_installed():
+    if MISSING is not None:
+        missing_dependency(MISSING)
 
 HOVER_MAX_M = 0.05
 LISSAJOUS_RMS_M = 0.02
