@@ -382,9 +382,6 @@ class Estimator:
             m = E.rot(q_tilt) @ (self._a_m / self._a_mn)     # the field in the level frame
             yaw = math.radians(c.declination_deg) - math.atan2(m[1], m[0])
             yaw_sigma = c.align_yaw_sigma_rad
-        elif mocap is not None:  # no mag: the external pose's heading (PX4's EV yaw fusion)
-            yaw = qt.to_euler_zyx(mocap.attitude)[2]
-            yaw_sigma = max(c.mocap_attitude_sigma_rad, 1e-3)
         else:
             yaw, yaw_sigma = 0.0, c.no_mag_yaw_sigma_rad
         q = qt.from_euler_zyx(roll, pitch, yaw)
