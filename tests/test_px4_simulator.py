@@ -227,3 +227,48 @@ def test_one_answer_per_hil_sensor_and_the_cascade_rates(tmp_path, sim_hz):
         thread.join(WAIT_S)
         sim.close()
     assert not thread.is_alive()
+
+
+# --- the codec's PX4-API section ---------------------------------------------------------------
+
+def test_stream_parser_joins_split_frames():
+    from autopilot.codec import Codec, StreamParser
+    codec = Codec(1, 1)
+    data = codec.encode_heartbeat() + codec.encode_actuators(1234, (0.1, 0.2), True, True)
+    parser = StreamParser()
+    got = []
+    for i in range(len(data)):  # one byte per recv
+        got += parser.feed(data[i:i + 1])
+    assert [m.get_type() for m in got] == ["HEARTBEAT", "HIL_ACTUATOR_CONTROLS"]
+    assert got[1].time_usec == 1234 and parser.errors == 0
+
+
+def test_hil_state_quaternion_and_gps_around_an_origin():
+    from autopilot.codec import (Codec, SimulatorOrigin, StreamParser, decode_px4_hil_gps,
+                                 decode_px4_state, external_pose, simulator_origin_of)
+    from autopilot.control.types import VehicleState
+    from autopilot.estimation.samples import GpsSample
+    codec, parser = Codec(1, 1), StreamParser()
+    # heading east with w < 0, as rotorpy sends its identity attitude
+    truth = VehicleState((1.234, -2.345, -2.5), (0.5, -0.25, 0.1),
+                         (0.0, 0.0, 0.7071068, -0.7071068), (0.1, 0.2, 0.3))
+    msg, = parser.feed(codec.encode_hil_state_quaternion(4000, truth))
+    origin = SimulatorOrigin(PX4_SITL_HOME.lat_deg, PX4_SITL_HOME.lon_deg, PX4_SITL_HOME.alt_m)
+    stamp, state = decode_px4_state(msg, origin)
+    assert stamp == 4000
+    quantum = origin.quantum_m()
+    for got, want, q in zip(state.position_m, truth.position_m, quantum):
+        assert abs(got - want) <= q / 2 + 1e-9
+    assert state.velocity_m_s == pytest.approx(truth.velocity_m_s, abs=0.005)
+    assert state.body_rate_rad_s == pytest.approx(truth.body_rate_rad_s, abs=1e-6)
+    assert origin.quantisation_sigma_m() == pytest.approx(quantum[0] / math.sqrt(12))
+    first = simulator_origin_of(msg)  # "about the first message": it is at local 0
+    assert first.to_local(msg.lat * 1e-7, msg.lon * 1e-7, msg.alt / 1e3) == (0.0, 0.0, 0.0)
+    pose = external_pose(stamp, state, 0.005, 0.01)
+    assert pose.position_m == state.position_m and pose.attitude == state.attitude
+    gps = GpsSample(8000, (3.0, 4.0, -10.0), (1.0, 2.0, -0.5), 0.5, 0.8)
+    msg, = parser.feed(codec.encode_hil_gps(gps))
+    back = decode_px4_hil_gps(msg, origin)
+    assert back.time_usec == 8000 and back.fix_type == 3
+    assert back.position_m == pytest.approx(gps.position_m, abs=0.006)
+    assert back.velocity_m_s == pytest.approx(gps.velocity_m_s, abs=0.005)
