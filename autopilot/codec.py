@@ -1422,3 +1422,65 @@ def pwm_us_rotor_fraction(pwm_us):
 
 def _clamp_i16(x: float) -> int:
     return max(-32768, min(32767, int(round(x))))
+
+
+# === PX4's simulator API, the simulator's side (sitl-plant --px4-api; issue 14, part 2) =========
+# Over TCP the MAVLink 2 frames come as a byte stream: a frame may split across recv() calls, so
+# the stream keeps one persistent parser (PX4's simulator_mavlink does the same with its
+# mavlink_parse_char loop). The plant's per-step messages reuse the encoders above
+# (encode_sensor_frame, encode_hil_state_quaternion); what is added here is the stream parser and
+# HIL_ACTUATOR_CONTROLS with its lockstep flag.
+
+class MavlinkStream:
+    """The MAVLink 2 messages of a byte stream (a TCP connection), in order.
+
+    ``feed(data)`` takes the bytes of one recv() and returns the messages completed by them; a
+    frame left incomplete at the end is kept for the next ``feed``. Bad bytes (garbage, a bad
+    CRC) and MAVLink 1 frames are dropped and counted in ``rx_errors``; the parser then resyncs
+    on the next frame start (pymavlink's robust parsing). Never raises. When nothing is pending
+    and the bytes are whole, unsigned frames of known messages (the usual recv() on loopback)
+    they take ``parse_fast``; the result is the same either way."""
+
+    def __init__(self) -> None:
+        self._parser = mavlink2.MAVLink(None)
+        self._parser.robust_parsing = True
+        self.rx_errors = 0
+
+    def feed(self, data: bytes) -> list[mavlink2.MAVLink_message]:
+        data = bytes(data)
+        if not data:
+            return []
+        p = self._parser
+        if p.buf_len() == 0:
+            try:
+                fast = parse_fast(data)
+            except Exception:  # noqa: BLE001 - the odd case goes to pymavlink
+                fast = None
+            if fast is not None:
+                return fast
+        out: list[mavlink2.MAVLink_message] = []
+        try:
+            for msg in p.parse_buffer(data) or ():
+                if msg.get_type() == "BAD_DATA":
+                    self.rx_errors += 1
+                elif msg.get_msgbuf()[0] != mavlink2.PROTOCOL_MARKER_V2:
+                    self.rx_errors += 1
+                else:
+                    out.append(msg)
+        except Exception:  # noqa: BLE001 - network input must never take the process down
+            self.rx_errors += 1
+            p.buf = bytearray()
+            p.buf_index = 0
+            p.expected_length = mavlink2.HEADER_LEN_V1 + 2
+        return out
+
+
+def decode_px4_actuators(msg) -> tuple[int, tuple[float, ...], bool, bool]:
+    """HIL_ACTUATOR_CONTROLS (#93) as PX4's simulator_mavlink sends it -> (time_usec, the 16
+    controls, armed, lockstep): time_usec the HIL_SENSOR stamp it answers (µs of simulation
+    time); controls as sent (controls[0:4] the rotors in PX4's quad-X order, each a command in
+    [0, 1]); armed = MAV_MODE_FLAG_SAFETY_ARMED in ``mode``; lockstep =
+    HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP (bit 0) in ``flags``."""
+    armed = bool(msg.mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
+    lockstep = bool(msg.flags & mavlink2.HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP)
+    return msg.time_usec, tuple(map(float, msg.controls)), armed, lockstep

@@ -93,14 +93,17 @@ def cmd_run(args) -> int:
         pair = Pair(args.scenario, instance=args.instance, speed=args.speed, plant_port=0,
                     gcs_port=0, gcs_remote="none", api_port=0, api_remote="none",
                     data_dir=args.data_dir, autopilot_extra=extra, cpu=cpu,
-                    signing_passphrase_file=signed)
+                    signing_passphrase_file=signed, px4_api=args.px4_api)
     else:
         pair = Pair(args.scenario, instance=args.instance, speed=args.speed,
                     data_dir=args.data_dir, autopilot_extra=extra, cpu=cpu,
-                    signing_passphrase_file=signed)
+                    signing_passphrase_file=signed, px4_api=args.px4_api)
     i = args.instance
     print(f"sitl: sitl-plant pid {pair.plant.proc.pid}, autopilot pid "
           f"{pair.autopilot.proc.pid}", flush=True)
+    if args.px4_api:
+        print(f"sitl: the pair talks PX4's simulator API over tcp "
+              f"{pair.sim_address[0]}:{pair.sim_address[1]}", flush=True)
     if args.free_ports:
         print(f"sitl: pair running (system id {i + 1}); ground-station link udp "
               f"{pair.gcs_address[0]}:{pair.gcs_address[1]}, offboard-API link udp "
@@ -132,10 +135,12 @@ def cmd_demo(args) -> int:
     metrics, _ = run_demo(args.scenario, gcs_rate_hz=args.rate,
                           echo=False if args.quiet else sys.stdout, log_path=log_path,
                           cpu=pick_cpu(args.cpu),
-                          signing_passphrase_file=args.signing_passphrase_file)
-    report(metrics, f"scenario {metrics['scenario']} over UDP (lockstep, full speed, "
-                    f"gcs lissajous at {args.rate:g} Hz)", metrics["speed_factor"], "over UDP",
-           args.json, ("lost_datagrams", "speed_factor"))
+                          signing_passphrase_file=args.signing_passphrase_file,
+                          px4_api=args.px4_api)
+    link = "PX4's simulator API (TCP)" if args.px4_api else "UDP"
+    report(metrics, f"scenario {metrics['scenario']} over {link} (lockstep, full speed, "
+                    f"gcs lissajous at {args.rate:g} Hz)", metrics["speed_factor"],
+           f"over {link}", args.json, ("lost_datagrams", "speed_factor"))
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     print(f"telemetry log {log_path}")
     from gcs_tools.report import load_tlog, write_report
@@ -232,6 +237,12 @@ def build_parser() -> argparse.ArgumentParser:
                      help="N x real time (default 1); 0 runs as fast as possible")
     run.add_argument("--instance", type=int, default=0,
                      help="shifts every port by I; MAVLink system id I + 1")
+    run.add_argument("--px4-api", action="store_true",
+                     help="the pair over PX4's simulator API (sitl-plant --px4-api, autopilot "
+                          "--simulator tcp:HOST:PORT: TCP, HIL_SENSOR/HIL_GPS/"
+                          "HIL_STATE_QUATERNION, rotor commands in [0, 1]) instead of this "
+                          "project's UDP link; needs a scenario with sensors and rotors "
+                          "(seed_gps, ground)")
     run.add_argument("--free-ports", action="store_true",
                      help="bind free ports instead of the instance's (for tests), send nothing "
                           "unasked")
@@ -249,6 +260,12 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--signing-passphrase-file", metavar="PATH", default=None,
                       help="MAVLink 2 signing between the autopilot and the demo's gcs "
                            "lissajous, the key SHA-256 of the passphrase in PATH (as sitl run)")
+    demo.add_argument("--px4-api", action="store_true",
+                      help="the pair over PX4's simulator API (sitl-plant --px4-api, autopilot "
+                           "--simulator tcp:HOST:PORT: TCP, HIL_SENSOR/HIL_GPS/"
+                           "HIL_STATE_QUATERNION, rotor commands in [0, 1]) instead of this "
+                           "project's UDP link; needs a scenario with sensors and rotors "
+                           "(seed_gps, ground)")
     demo.add_argument("--out", metavar="DIR", default="sitl-demo",
                       help="where the telemetry log (flight.tlog), the report's pictures and "
                            "claims.md, and metrics.json go (default ./sitl-demo)")

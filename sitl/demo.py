@@ -82,13 +82,15 @@ def _show_progress(gcs: Child, plant: Child, duration_s: float) -> None:
 def run_demo(scenario_name: str = "seed", gcs_rate_hz: float = 50.0, echo=None,
              workdir: Path | None = None, log_path: Path | None = None,
              cpu: int | None = None,
-             signing_passphrase_file: str | None = None) -> tuple[dict, dict[str, np.ndarray]]:
+             signing_passphrase_file: str | None = None,
+             px4_api: bool = False) -> tuple[dict, dict[str, np.ndarray]]:
     """Fly the demo; return (figures, merged samples). ``log_path``: the autopilot's telemetry
     log (None: none). The autopilot's parameters start from the scenario's (a fresh data
     directory), so a gain tuned in an earlier session never changes the demo. ``cpu``: run the
     three processes on this one CPU (``sitl demo --cpu``; None: unpinned).
     ``signing_passphrase_file``: MAVLink 2 signing between the autopilot and ``gcs lissajous``
-    (both given the file; the flight is the same, bit for bit)."""
+    (both given the file; the flight is the same, bit for bit). ``px4_api``: the pair over
+    PX4's simulator API (``sitl demo --px4-api``; the figures' ``transport`` is "px4-api")."""
     scenario = load_scenario(scenario_name)
     duration = scenario.duration_s
     tmp = tempfile.TemporaryDirectory(prefix="sitl-demo-") if workdir is None else None
@@ -100,7 +102,7 @@ def run_demo(scenario_name: str = "seed", gcs_rate_hz: float = 50.0, echo=None,
                 plant_extra=["--samples", str(plant_npz), "--summary", str(summary)],
                 autopilot_extra=["--hold-for-target", "--samples", str(ap_npz), *log_args],
                 echo=echo, api_port=0, api_remote="none", data_dir=str(work / "data"), cpu=cpu,
-                signing_passphrase_file=signing_passphrase_file)
+                signing_passphrase_file=signing_passphrase_file, px4_api=px4_api)
     signing = ([] if signing_passphrase_file is None
                else ["--signing-passphrase-file", str(signing_passphrase_file)])
     gcs = None
@@ -125,7 +127,8 @@ def run_demo(scenario_name: str = "seed", gcs_rate_hz: float = 50.0, echo=None,
     trajectory = Lissajous()  # what `gcs lissajous` flies with its defaults: the seed's p_d(t)
     samples = merge_samples(plant_npz, ap_npz, trajectory)
     metrics = compute_metrics(samples, wall_time_s=time.monotonic() - wall_start,
-                              transport="udp", scenario=scenario.name)
+                              transport="px4-api" if px4_api else "udp",
+                              scenario=scenario.name)
     metrics["lost_datagrams"] = counters["lost_datagrams"]
     metrics["speed_factor"] = counters["speed_factor"]
     if tmp is not None:

@@ -129,6 +129,9 @@ class Child:
 
 
 ENDPOINT = r"udp (\d+\.\d+\.\d+\.\d+):(\d+)"
+PX4_API_ENDPOINT = r"\(PX4's simulator API\) on tcp (\d+\.\d+\.\d+\.\d+):(\d+)"
+"""The end of the line ``sitl-plant --px4-api`` announces its TCP port with
+(``sitl_plant.px4_api.TCP_ENDPOINT_LINE``)."""
 
 
 def python_module(module: str, *args: str) -> list[str]:
@@ -141,7 +144,9 @@ class Pair:
     ``data_dir``: the autopilot's parameters and logs (None: its per-instance default; with
     ``gcs_port=0`` a fresh temporary directory, and the offboard-API link on a free port too).
     ``cpu``: pin both processes to this CPU (see ``Child``). ``signing_passphrase_file``: the
-    autopilot's ``--signing-passphrase-file`` (MAVLink 2 signing on its ground-station links)."""
+    autopilot's ``--signing-passphrase-file`` (MAVLink 2 signing on its ground-station links).
+    ``px4_api``: the pair talks PX4's simulator API (TCP; ``sitl-plant --px4-api`` and
+    ``autopilot --simulator tcp:HOST:PORT``) instead of this project's UDP link."""
 
     def __init__(self, scenario: str, instance: int = 0, speed: float = 0.0,
                  plant_port: int | None = None, gcs_port: int | None = None,
@@ -149,8 +154,9 @@ class Pair:
                  plant_extra: list[str] | None = None, autopilot_extra: list[str] | None = None,
                  echo=None, api_port: int | None = None, api_remote: str | None = None,
                  data_dir: str | None = None, cpu: int | None = None,
-                 signing_passphrase_file: str | None = None) -> None:
+                 signing_passphrase_file: str | None = None, px4_api: bool = False) -> None:
         self.cpu = cpu
+        self.px4_api = px4_api
         self._scratch = None
         if gcs_port == 0:  # free ports (tests, demos): nothing fixed, nothing shared
             api_port = 0 if api_port is None else api_port
@@ -163,14 +169,19 @@ class Pair:
             plant_args += ["--port", str(plant_port)]
         if duration_s is not None:
             plant_args += ["--duration", repr(duration_s)]
+        if px4_api:
+            plant_args += ["--px4-api"]
         self.plant = Child("sitl-plant", python_module("sitl_plant", *plant_args,
                                                        *(plant_extra or [])), echo, cpu)
         self.autopilot: Child | None = None
         try:
-            m = self.plant.wait_for_line(r"waiting for the flight controller on " + ENDPOINT)
+            m = self.plant.wait_for_line(r"waiting for the flight controller "
+                                         + (PX4_API_ENDPOINT if px4_api else "on " + ENDPOINT))
             self.sim_address = (m.group(1), int(m.group(2)))
+            host, port = self.sim_address
             ap_args = ["--scenario", scenario, "--instance", str(instance),
-                       "--sim", f"{self.sim_address[0]}:{self.sim_address[1]}"]
+                       *(["--simulator", f"tcp:{host}:{port}"] if px4_api
+                         else ["--sim", f"{host}:{port}"])]
             if gcs_port is not None:
                 ap_args += ["--gcs-port", str(gcs_port)]
             if gcs_remote is not None:

@@ -107,7 +107,7 @@ class PlantProcess:
                                                gravity_m_s2=scenario.vehicle.gravity_m_s2)
         if self.sensors is not None:
             self.sensors.reset(self.plant.state)
-        self.endpoint = UdpEndpoint(host, port)
+        self.endpoint = self.open_endpoint(host, port)
         self.speed = speed
         self.duration_s = duration_s
         self.link_timeout_s = link_timeout_s
@@ -140,6 +140,15 @@ class PlantProcess:
             self._t_sent = self.timing.append("state_sent_ns")
             self._t_received = self.timing.append("actuator_received_ns")
             self._t_due = self.timing.append("due_ns")
+
+    def open_endpoint(self, host: str, port: int):
+        """The simulator link's socket: a UDP port (``--px4-api``: a TCP listener,
+        ``sitl_plant.px4_api``)."""
+        return UdpEndpoint(host, port)
+
+    def send_state(self, datagram: bytes) -> None:
+        """Send one step's messages to the flight controller."""
+        self.endpoint.send(datagram, self.peer)
 
     def time_usec(self, tick: int) -> int:
         return tick * 1_000_000 // self.attitude_hz
@@ -309,7 +318,7 @@ class PlantProcess:
                 self._t_sent(timing.now_ns())
                 self._t_tick(self.tick)
                 self._t_due(round(due * 1e9))
-            self.endpoint.send(datagram, self.peer)
+            self.send_state(datagram)
             if last_tick is not None and self.tick >= last_tick:
                 break
             controls = self.await_actuators(self.time_usec(self.tick), datagram)
@@ -372,7 +381,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--instance", type=int, default=0, help="shifts the port by this number")
     p.add_argument("--bind", default="127.0.0.1", help="address to bind (default loopback)")
     p.add_argument("--port", type=int, default=None,
-                   help=f"UDP port (default {PLANT_PORT_BASE} + instance; 0 picks a free one)")
+                   help=f"UDP port, or TCP with --px4-api (default {PLANT_PORT_BASE} + instance; "
+                        "0 picks a free one)")
+    p.add_argument("--px4-api", action="store_true",
+                   help="serve PX4's simulator API instead of this project's UDP link: listen on "
+                        "TCP, accept one PX4-style flight controller (PX4's simulator_mavlink, "
+                        "autopilot --simulator tcp:HOST:PORT), send HIL_SENSOR, HIL_GPS and "
+                        "HIL_STATE_QUATERNION each step, rotor commands u in [0, 1] with thrust "
+                        "thrust_max_N u^2 (sitl_plant/px4_api.py)")
     p.add_argument("--speed", type=float, default=0.0,
                    help="0: as fast as possible (default); N: N x real time")
     p.add_argument("--duration", type=float, default=None, metavar="S",
@@ -413,10 +429,19 @@ def main(argv: list[str] | None = None) -> int:
     if not args.resend > 0:
         print("sitl-plant: error: --resend must be > 0", file=sys.stderr)
         return 2
-    proc = PlantProcess(scenario, args.bind, port, args.speed, args.duration, args.link_timeout,
-                        resend_s=args.resend, timing_enabled=bool(args.timing),
-                        max_lag_s=args.max_lag,
-                        keep_samples=bool(args.samples))
+    kind = PlantProcess
+    if args.px4_api:
+        from sitl_plant.px4_api import Px4ApiError, Px4ApiPlant, check_scenario
+        try:
+            check_scenario(scenario)
+        except Px4ApiError as exc:
+            print(f"sitl-plant: error: {exc}", file=sys.stderr)
+            return 2
+        kind = Px4ApiPlant
+    proc = kind(scenario, args.bind, port, args.speed, args.duration, args.link_timeout,
+                resend_s=args.resend, timing_enabled=bool(args.timing),
+                max_lag_s=args.max_lag,
+                keep_samples=bool(args.samples))
 
     def stop(_signum, _frame):
         proc.stop_requested = True
