@@ -1484,3 +1484,14 @@ def decode_px4_actuators(msg) -> tuple[int, tuple[float, ...], bool, bool]:
     armed = bool(msg.mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
     lockstep = bool(msg.flags & mavlink2.HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP)
     return msg.time_usec, tuple(map(float, msg.controls)), armed, lockstep
+
+
+def encode_px4_hil_sensor_tick(codec: Codec, time_usec: int, sensor_id: int = 0) -> bytes:
+    """HIL_SENSOR (#107) with no field updated (``fields_updated`` 0, every value 0), stamped
+    ``time_usec`` (µs of simulation time): the clock tick of a step at which no sensor of the
+    HIL_SENSOR delivers (PX4's simulator API needs one HIL_SENSOR every step; PX4 takes a part
+    only when its bits are set)."""
+    fields = (int(time_usec),) + (0.0,) * 13 + (0,)
+    if codec._plain():
+        return codec._pack_payload(_HIL_SENSOR, _HIL_SENSOR.unpacker.pack(*fields, sensor_id))
+    return codec._pack(codec._mav.hil_sensor_encode(*fields, id=sensor_id))

@@ -11,10 +11,13 @@ this order, in one write:
   capture's ODOMETRY (#331, MAV_FRAME_LOCAL_FRD: PX4's external vision) when one is;
 - HIL_STATE_QUATERNION (#115): the true state (``Codec.encode_hil_state_quaternion``; the
   acceleration field the true specific force, body FRD);
-- HIL_SENSOR (#107): the IMU of ``[sensors.imu]`` every step, the magnetometer and the barometer
-  at the ticks they are due, ``fields_updated`` exactly their bits (``Codec.encode_sensor_frame``),
-  stamped with the simulation time: the flight controller's clock. It comes last, so whatever a
-  client has received when it reads a HIL_SENSOR is all of that step.
+- HIL_SENSOR (#107), every step, stamped with the simulation time (the flight controller's
+  clock): the IMU of ``[sensors.imu]``, the magnetometer and the barometer at the ticks they are
+  due, ``fields_updated`` exactly their bits (``Codec.encode_sensor_frame``). The IMU sample of a
+  step covers the attitude period before it, so the first step (t = 0) has none, and neither has
+  a step inside an IMU outage: when no part is due, the HIL_SENSOR goes out all the same with
+  ``fields_updated`` 0 (``encode_px4_hil_sensor_tick``), the clock's tick. It comes last, so
+  whatever a client has received when it reads a HIL_SENSOR is all of that step.
 
 Lockstep (PX4's HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP): the physics advances only when the
 HIL_ACTUATOR_CONTROLS whose ``time_usec`` is this step's stamp has arrived; an answer to an
@@ -31,7 +34,7 @@ u, so the thrust asked of the rotor is T = thrust_max_N u² (u clipped to [0, 1]
 scenario's actuator model (limits, motor lag) applies; with the armed bit clear every rotor is 0;
 a command that is not a number stops its rotor and is counted (``bad_actuators``). The
 ``ideal`` actuator (unbounded, negative thrust) is refused, and so is a scenario without an IMU:
-PX4's commands live in [0, 1] and its clock comes in HIL_SENSOR.
+PX4's commands live in [0, 1] and its simulator API is sensor messages.
 
 ``--samples``, ``--summary``, ``--timing``, ``--speed``, ``--max-lag`` and ``--duration`` work as
 in the UDP mode (``sitl_plant.process``); the summary adds ``px4_api`` (the link's counters).
@@ -47,7 +50,8 @@ import socket
 import sys
 import time
 
-from autopilot.codec import MavlinkStream, decode_px4_actuators
+from autopilot.codec import (MavlinkStream, decode_px4_actuators,
+                             encode_px4_hil_sensor_tick)
 from pymavlink.dialects.v20 import common as mavlink2
 from sitl_plant.process import PlantProcess
 
@@ -65,8 +69,7 @@ class Px4ApiError(ValueError):
 
 def check_scenario(scenario) -> None:
     """Raise Px4ApiError unless ``scenario`` can be served over PX4's simulator API: bounded
-    actuators (not ``ideal``) and an IMU without outages (HIL_SENSOR is PX4's clock, every
-    step)."""
+    actuators (not ``ideal``) and an IMU."""
     if scenario.actuator == "ideal":
         raise Px4ApiError(
             f"scenario {scenario.name}: --px4-api needs a bounded actuator model (plant.actuator "
@@ -78,10 +81,6 @@ def check_scenario(scenario) -> None:
             f"scenario {scenario.name}: --px4-api needs sensors ([sensors.imu] at least): PX4's "
             f"simulator API is sensor messages (HIL_SENSOR carries its clock and IMU); fly a "
             f"scenario with sensors, e.g. seed_gps")
-    if imu.get("outages_s"):
-        raise Px4ApiError(
-            f"scenario {scenario.name}: --px4-api cannot serve IMU outages ([sensors.imu] "
-            f"outages_s): HIL_SENSOR is PX4's clock and must come every step")
 
 
 def rotor_fractions(controls, armed: bool) -> tuple[float, float, float, float]:
@@ -161,10 +160,12 @@ class Px4ApiPlant(PlantProcess):
         t = self.time_usec(self.tick)
         frame = self.sensors.sample(self.tick, st)  # once per tick
         codec = self.codec
-        late = dataclasses.replace(frame, imu=None, mag=None, baro=None)
-        return (codec.encode_sensor_frame(t, late)  # HIL_GPS, mocap ODOMETRY when delivered
+        others = dataclasses.replace(frame, imu=None, mag=None, baro=None)
+        sensor = (codec.encode_sensor_frame(t, dataclasses.replace(frame, gps=None, mocap=None))
+                  or encode_px4_hil_sensor_tick(codec, t))  # nothing due: the clock's tick
+        return (codec.encode_sensor_frame(t, others)  # HIL_GPS, mocap ODOMETRY when delivered
                 + codec.encode_hil_state_quaternion(t, st, accel_m_s2=st.specific_force_m_s2)
-                + codec.encode_sensor_frame(t, dataclasses.replace(frame, gps=None, mocap=None)))
+                + sensor)
 
     def send_state(self, data: bytes) -> None:
         conn = self.endpoint.conn
