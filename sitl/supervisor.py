@@ -155,6 +155,10 @@ class Pair:
                  echo=None, api_port: int | None = None, api_remote: str | None = None,
                  data_dir: str | None = None, cpu: int | None = None,
                  signing_passphrase_file: str | None = None, px4_api: bool = False) -> None:
+        if px4_api:  # the plant would refuse it: say why here, before any process starts
+            from sitl_plant.px4_api import check_scenario
+            from sitl_plant.scenario import load_scenario
+            check_scenario(load_scenario(scenario))
         self.cpu = cpu
         self.px4_api = px4_api
         self._scratch = None

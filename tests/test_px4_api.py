@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import select
 import socket
 import subprocess
@@ -334,9 +335,15 @@ def test_scenarios_the_api_cannot_serve_are_refused(scenario, why):
                           timeout=WAIT_S)
     assert done.returncode == 2
     assert done.stdout == ""
-    import re
     assert re.search(r"sitl-plant: error: scenario " + scenario + ": --px4-api " + why,
                      done.stderr), done.stderr
+
+
+def test_sitl_demo_px4_api_refuses_a_scenario_without_sensors_with_the_reason():
+    done = subprocess.run([sys.executable, "-m", "sitl", "demo", "--px4-api", "--quiet"],
+                          capture_output=True, text=True, timeout=WAIT_S)  # the seed: ideal
+    assert done.returncode == 2
+    assert "sitl: error: scenario seed: --px4-api needs a bounded actuator model" in done.stderr
 
 
 # --- acceptance: the pair over PX4's protocol flies seed_gps as over its own link -------------
@@ -367,3 +374,23 @@ def test_seed_gps_over_px4_protocol_flies_as_over_the_own_link(tmp_path):
     assert metrics["transport"] == "px4-api" and metrics["lost_datagrams"] == 0
     for key, own in OWN_LINK_SEED_GPS.items():
         assert metrics[key] == pytest.approx(own, rel=RELATIVE_TOLERANCE[key]), (key, metrics)
+
+
+def test_sitl_run_px4_api_starts_the_pair_over_tcp():
+    if not _autopilot_has_simulator_client():
+        pytest.skip("autopilot --help has no --simulator: the autopilot's PX4 simulator client "
+                    "(issue 14 part 1, another branch) is not merged yet; this test runs once it "
+                    "is")
+    sitl = Child("sitl", python_module("sitl", "run", "--px4-api", "--free-ports", "--scenario",
+                                       "ground", "--cpu", "none", "--speed", "0"), echo=False)
+    want = [r"flight controller connected from tcp 127\.0\.0\.1:\d+",
+            r"sitl: the pair talks PX4's simulator API over tcp 127\.0\.0\.1:\d+",
+            r"sitl: pair running"]
+    try:
+        deadline = time.monotonic() + WAIT_S  # the three lines, in whichever order they come
+        while not all(any(re.search(w, line) for line in sitl.output) for w in want):
+            assert time.monotonic() < deadline and sitl.alive(), "".join(sitl.output)
+            time.sleep(0.05)
+        assert sitl.alive()
+    finally:
+        assert sitl.stop() == 0
