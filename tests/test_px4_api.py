@@ -339,9 +339,10 @@ def test_scenarios_the_api_cannot_serve_are_refused(scenario, why):
                      done.stderr), done.stderr
 
 
-def test_sitl_demo_px4_api_refuses_a_scenario_without_sensors_with_the_reason():
-    done = subprocess.run([sys.executable, "-m", "sitl", "demo", "--px4-api", "--quiet"],
-                          capture_output=True, text=True, timeout=WAIT_S)  # the seed: ideal
+def test_sitl_demo_px4_api_refuses_the_seed_with_the_reason(tmp_path):
+    done = subprocess.run([sys.executable, "-c", "import sys; from sitl.cli import main; "
+                           "sys.exit(main())", "demo", "--px4-api", "--quiet", "--out",
+                           str(tmp_path)], capture_output=True, text=True, timeout=WAIT_S)
     assert done.returncode == 2
     assert "sitl: error: scenario seed: --px4-api needs a bounded actuator model" in done.stderr
 
