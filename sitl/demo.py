@@ -98,27 +98,33 @@ def run_demo(scenario_name: str = "seed", gcs_rate_hz: float = 50.0, echo=None,
     plant_npz, ap_npz, summary = work / "plant.npz", work / "autopilot.npz", work / "plant.json"
     wall_start = time.monotonic()
     log_args = ["--no-log"] if log_path is None else ["--log", str(log_path)]
+    # over PX4's simulator API the autopilot does not hold the clock for a ground station (PX4's
+    # simulator_mavlink answers every HIL_SENSOR at once): it flies the scenario's trajectory
+    # onboard, the same p_d(t), inside the lockstep
+    source = ["--onboard-trajectory"] if px4_api else ["--hold-for-target"]
     pair = Pair(scenario_name, plant_port=0, gcs_port=0, gcs_remote="none", duration_s=duration,
                 plant_extra=["--samples", str(plant_npz), "--summary", str(summary)],
-                autopilot_extra=["--hold-for-target", "--samples", str(ap_npz), *log_args],
+                autopilot_extra=[*source, "--samples", str(ap_npz), *log_args],
                 echo=echo, api_port=0, api_remote="none", data_dir=str(work / "data"), cpu=cpu,
                 signing_passphrase_file=signing_passphrase_file, px4_api=px4_api)
     signing = ([] if signing_passphrase_file is None
                else ["--signing-passphrase-file", str(signing_passphrase_file)])
     gcs = None
     try:
-        host, port = pair.gcs_address
-        gcs = Child("gcs", python_module(
-            "gcs_tools", "lissajous", "--master", f"udpout:{host}:{port}", "--t0", "0",
-            "--duration", repr(duration), "--rate", repr(gcs_rate_hz), "--progress", *signing),
-            _without_progress(echo), cpu)
-        _show_progress(gcs, pair.plant, duration)
+        if not px4_api:
+            host, port = pair.gcs_address
+            gcs = Child("gcs", python_module(
+                "gcs_tools", "lissajous", "--master", f"udpout:{host}:{port}", "--t0", "0",
+                "--duration", repr(duration), "--rate", repr(gcs_rate_hz), "--progress",
+                *signing), _without_progress(echo), cpu)
+            _show_progress(gcs, pair.plant, duration)
         status = pair.plant.wait(timeout_s=DEMO_TIMEOUT_S)
         if status != 0:
             raise RuntimeError(f"sitl-plant exited with status {status}")
-        gcs_status = gcs.wait(timeout_s=30.0)
-        if gcs_status != 0:
-            raise RuntimeError(f"gcs lissajous exited with status {gcs_status}")
+        if gcs is not None:
+            gcs_status = gcs.wait(timeout_s=30.0)
+            if gcs_status != 0:
+                raise RuntimeError(f"gcs lissajous exited with status {gcs_status}")
     finally:
         if gcs is not None:
             gcs.stop()

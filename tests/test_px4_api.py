@@ -42,6 +42,8 @@ HIL_SENSOR_IMU = 0x3F          # accel 0x7 | gyro 0x38
 HIL_SENSOR_MAG = 0x1C0
 HIL_SENSOR_BARO = 0x200 | 0x800 | 0x1000  # abs_pressure, pressure_alt, temperature
 ATTITUDE_HZ = 500
+SITL_MAIN = "import sys; from sitl.cli import main; sys.exit(main())"
+"""``sitl`` as its console script runs it (the package has no ``__main__``)."""
 
 
 def _plant(*args: str) -> tuple[Child, int]:
@@ -340,9 +342,9 @@ def test_scenarios_the_api_cannot_serve_are_refused(scenario, why):
 
 
 def test_sitl_demo_px4_api_refuses_the_seed_with_the_reason(tmp_path):
-    done = subprocess.run([sys.executable, "-c", "import sys; from sitl.cli import main; "
-                           "sys.exit(main())", "demo", "--px4-api", "--quiet", "--out",
-                           str(tmp_path)], capture_output=True, text=True, timeout=WAIT_S)
+    done = subprocess.run([sys.executable, "-c", SITL_MAIN, "demo", "--px4-api", "--quiet",
+                           "--out", str(tmp_path)], capture_output=True, text=True,
+                          timeout=WAIT_S)
     assert done.returncode == 2
     assert "sitl: error: scenario seed: --px4-api needs a bounded actuator model" in done.stderr
 
@@ -359,10 +361,13 @@ OWN_LINK_SEED_GPS = {"max_pos_err_after_3s_m": 0.07176, "rms_pos_err_after_5s_m"
                      "tau_step_rms_after_3s_Nm": 0.2414}
 """``sitl demo --scenario seed_gps`` over this project's UDP link (measured 2026-12-15; README,
 "Flying on sensors", has the in-process figures 71.5 mm, 48.4 mm, 0.235)."""
-RELATIVE_TOLERANCE = {"max_pos_err_after_3s_m": 0.25, "rms_pos_err_after_5s_m": 0.10,
-                      "tau_step_rms_after_3s_Nm": 0.25}
+RELATIVE_TOLERANCE = {"max_pos_err_after_3s_m": 0.15, "rms_pos_err_after_5s_m": 0.05,
+                      "tau_step_rms_after_3s_Nm": 0.15}
 """Within the noise: the same sensor seed, so the same GPS error dominates both (46.6 mm RMS);
-what differs is the command's float32 square root and square, PX4's rotor order and timing."""
+what differs: over PX4's API the autopilot flies the trajectory onboard (it holds no clock for a
+ground station) where the own link's demo streams it from ``gcs lissajous`` at 50 Hz, and the
+rotor command goes through THR_MDL_FAC = 1 and the plant's u² in float32. Measured with both
+branches together (2026-12-15): 71.4 mm, 48.4 mm, 0.235 N m."""
 
 
 def test_seed_gps_over_px4_protocol_flies_as_over_the_own_link(tmp_path):
@@ -382,8 +387,9 @@ def test_sitl_run_px4_api_starts_the_pair_over_tcp():
         pytest.skip("autopilot --help has no --simulator: the autopilot's PX4 simulator client "
                     "(issue 14 part 1, another branch) is not merged yet; this test runs once it "
                     "is")
-    sitl = Child("sitl", python_module("sitl", "run", "--px4-api", "--free-ports", "--scenario",
-                                       "ground", "--cpu", "none", "--speed", "0"), echo=False)
+    sitl = Child("sitl", [sys.executable, "-u", "-c", SITL_MAIN, "run", "--px4-api",
+                          "--free-ports", "--scenario", "ground", "--cpu", "none", "--speed",
+                          "0"], echo=False)
     want = [r"flight controller connected from tcp 127\.0\.0\.1:\d+",
             r"sitl: the pair talks PX4's simulator API over tcp 127\.0\.0\.1:\d+",
             r"sitl: pair running"]
