@@ -3,6 +3,7 @@
     sitl                                      # the SITL pair, landed at the origin, as PX4 SITL
     sitl --scenario seed --speed 1            # the seed's start: in the air, flying OFFBOARD
     sitl demo --json out.json                 # the seed flown over UDP by `gcs lissajous`
+    sitl demo --px4-api --scenario seed_gps   # the pair over PX4's simulator API (TCP)
     sitl simulate --scenario seed --json out.json   # in one process, no sockets
     sitl simulate --scenario my.toml --set controller.eps2_rad_s=0.7
     sitl campaign robustness --flights 1000   # many flights on all cores: results and summary

@@ -4,6 +4,11 @@ Starts the pair in lockstep at full speed on free ports, holds the clock at t = 
 ground station's stream starts, runs ``gcs lissajous`` as its own process (udpout to the
 autopilot), and afterwards merges the plant's true states with the controller's samples into
 the same figures as ``sitl simulate`` (``transport = "udp"``), plus the link's counters.
+
+``--px4-api``: the pair over PX4's simulator API instead (``sitl-plant --px4-api``, ``autopilot
+--simulator``; ``transport = "px4-api"``). There the autopilot holds no clock for a ground
+station, so it flies the scenario's trajectory onboard (``--onboard-trajectory``, the same p_d(t))
+and no ``gcs lissajous`` runs.
 """
 
 from __future__ import annotations

@@ -36,6 +36,9 @@ process, a ground station hogged the CPU), it does not race to catch up — that
 the lost time into a burst of late steps; it takes up the schedule from the late step on, as
 Gazebo and PX4's lockstep do, and counts the lost wall time in the summary (``resyncs``,
 ``lag_s``). ``--max-lag 0`` catches up instead.
+
+``--px4-api``: the same plant serves PX4's simulator API instead (TCP, HIL_SENSOR / HIL_GPS /
+HIL_STATE_QUATERNION, rotor commands in [0, 1]): ``sitl_plant.px4_api``.
 """
 
 from __future__ import annotations
