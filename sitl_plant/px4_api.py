@@ -1,4 +1,4 @@
-"""``sitl-plant --px4-api``: the plant as a simulator of PX4's simulator API (Gazebo Classic's side).
+"""``sitl-plant --px4-api``: the plant as a simulator on PX4's simulator API (Gazebo's role).
 
 PX4's ``simulator_mavlink`` connects to its simulator over TCP; this module is that simulator.
 It listens on TCP ``--bind``:4560 + instance (``--port 0``: a free port; the bound one is printed
