@@ -139,8 +139,10 @@ def cmd_demo(args) -> int:
                           signing_passphrase_file=args.signing_passphrase_file,
                           px4_api=args.px4_api)
     link = "PX4's simulator API (TCP)" if args.px4_api else "UDP"
+    source = ("the trajectory onboard" if args.px4_api
+              else f"gcs lissajous at {args.rate:g} Hz")
     report(metrics, f"scenario {metrics['scenario']} over {link} (lockstep, full speed, "
-                    f"gcs lissajous at {args.rate:g} Hz)", metrics["speed_factor"],
+                    f"{source})", metrics["speed_factor"],
            f"over {link}", args.json, ("lost_datagrams", "speed_factor"))
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     print(f"telemetry log {log_path}")
