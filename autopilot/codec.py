@@ -1526,23 +1526,79 @@ def external_pose(time_usec: int, state: VehicleState, position_sigma_m: float,
                        float(attitude_sigma_rad))
 
 
-class StreamParser:
-    """MAVLink frames out of a byte stream (PX4's simulator API runs over TCP: a frame may split
-    across ``recv`` calls, several may come in one). One persistent pymavlink parser keeps the
-    partial frame between calls; MAVLink 1 and 2 frames are both taken (rotorpy sends MAVLink 1
-    until it has heard a MAVLink 2 frame). ``errors`` counts bad data (CRC, unknown id)."""
+# === PX4's simulator API, the simulator's side (sitl-plant --px4-api; issue 14, part 2) =========
+# Over TCP the MAVLink 2 frames come as a byte stream: a frame may split across recv() calls, so
+# the stream keeps one persistent parser (PX4's simulator_mavlink does the same with its
+# mavlink_parse_char loop). The plant's per-step messages reuse the encoders above
+# (encode_sensor_frame, encode_hil_state_quaternion); what is added here is the stream parser and
+# HIL_ACTUATOR_CONTROLS with its lockstep flag.
 
-    def __init__(self) -> None:
-        self._mav = mavlink2.MAVLink(None)
-        self._mav.robust_parsing = True
-        self.errors = 0
+class MavlinkStream:
+    """The MAVLink messages of a byte stream (a TCP connection: PX4's simulator API), in order;
+    both ends of the API use it (``sitl_plant.px4_api``, ``autopilot.px4_simulator``).
+
+    ``feed(data)`` takes the bytes of one recv() and returns the messages completed by them; a
+    frame left incomplete at the end is kept for the next ``feed``. Bad bytes (garbage, a bad
+    CRC) are dropped and counted in ``rx_errors``, and so are MAVLink 1 frames unless
+    ``accept_mavlink1`` (a client of a foreign simulator takes them: rotorpy 3.0.0 answers in
+    MAVLink 1 until it has heard a MAVLink 2 frame); the parser then resyncs on the next frame
+    start (pymavlink's robust parsing). Never raises. When nothing is pending
+    and the bytes are whole, unsigned frames of known messages (the usual recv() on loopback)
+    they take ``parse_fast``; the result is the same either way."""
+
+    def __init__(self, accept_mavlink1: bool = False) -> None:
+        self._parser = mavlink2.MAVLink(None)
+        self._parser.robust_parsing = True
+        self.accept_mavlink1 = accept_mavlink1
+        self.rx_errors = 0
 
     def feed(self, data: bytes) -> list[mavlink2.MAVLink_message]:
-        msgs = self._mav.parse_buffer(data) or []
-        out = []
-        for msg in msgs:
-            if msg.get_type() == "BAD_DATA":
-                self.errors += 1
-            else:
-                out.append(msg)
+        data = bytes(data)
+        if not data:
+            return []
+        p = self._parser
+        if p.buf_len() == 0:
+            try:
+                fast = parse_fast(data)
+            except Exception:  # noqa: BLE001 - the odd case goes to pymavlink
+                fast = None
+            if fast is not None:
+                return fast
+        out: list[mavlink2.MAVLink_message] = []
+        try:
+            for msg in p.parse_buffer(data) or ():
+                if msg.get_type() == "BAD_DATA":
+                    self.rx_errors += 1
+                elif (msg.get_msgbuf()[0] != mavlink2.PROTOCOL_MARKER_V2
+                      and not self.accept_mavlink1):
+                    self.rx_errors += 1
+                else:
+                    out.append(msg)
+        except Exception:  # noqa: BLE001 - network input must never take the process down
+            self.rx_errors += 1
+            p.buf = bytearray()
+            p.buf_index = 0
+            p.expected_length = mavlink2.HEADER_LEN_V1 + 2
         return out
+
+
+def decode_px4_actuators(msg) -> tuple[int, tuple[float, ...], bool, bool]:
+    """HIL_ACTUATOR_CONTROLS (#93) as PX4's simulator_mavlink sends it -> (time_usec, the 16
+    controls, armed, lockstep): time_usec the HIL_SENSOR stamp it answers (µs of simulation
+    time); controls as sent (controls[0:4] the rotors in PX4's quad-X order, each a command in
+    [0, 1]); armed = MAV_MODE_FLAG_SAFETY_ARMED in ``mode``; lockstep =
+    HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP (bit 0) in ``flags``."""
+    armed = bool(msg.mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
+    lockstep = bool(msg.flags & mavlink2.HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP)
+    return msg.time_usec, tuple(map(float, msg.controls)), armed, lockstep
+
+
+def encode_px4_hil_sensor_tick(codec: Codec, time_usec: int, sensor_id: int = 0) -> bytes:
+    """HIL_SENSOR (#107) with no field updated (``fields_updated`` 0, every value 0), stamped
+    ``time_usec`` (µs of simulation time): the clock tick of a step at which no sensor of the
+    HIL_SENSOR delivers (PX4's simulator API needs one HIL_SENSOR every step; PX4 takes a part
+    only when its bits are set)."""
+    fields = (int(time_usec),) + (0.0,) * 13 + (0,)
+    if codec._plain():
+        return codec._pack_payload(_HIL_SENSOR, _HIL_SENSOR.unpacker.pack(*fields, sensor_id))
+    return codec._pack(codec._mav.hil_sensor_encode(*fields, id=sensor_id))

@@ -56,7 +56,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from autopilot import timing
 from autopilot import px4_simulator
-from autopilot.codec import (PX4_SITL_HOME, Codec, SimulatorOrigin, StreamParser,
+from autopilot.codec import (PX4_SITL_HOME, Codec, SimulatorOrigin, MavlinkStream,
                              decode_px4_hil_gps, decode_px4_hil_sensor, decode_px4_state,
                              external_pose, simulator_origin_of)
 from autopilot.commander import Commander
@@ -361,7 +361,7 @@ class AutopilotProcess:
         config = self.airframe.simulator
         self.px4 = px4_simulator.SimulatorConnection(*simulator)
         self.px4_timeout_s = timeout_s
-        self.px4_parser = StreamParser()
+        self.px4_parser = MavlinkStream(accept_mavlink1=True)
         self.px4_clock = px4_simulator.TickClock(self.attitude_hz)
         self.px4_imu = px4_simulator.ImuIntegrator(1.0 / self.attitude_hz)
         self.px4_origin = (None if config.origin == "first" else
@@ -534,7 +534,7 @@ class AutopilotProcess:
             if self.log is not None:
                 self.log.close()
             print(f"autopilot: simulator: {self.px4_sensors} HIL_SENSOR answered, "
-                  f"{self.px4_ticks} attitude ticks, {self.px4_parser.errors} bad frames",
+                  f"{self.px4_ticks} attitude ticks, {self.px4_parser.rx_errors} bad frames",
                   flush=True)
         return status
 

@@ -4,6 +4,11 @@ Starts the pair in lockstep at full speed on free ports, holds the clock at t = 
 ground station's stream starts, runs ``gcs lissajous`` as its own process (udpout to the
 autopilot), and afterwards merges the plant's true states with the controller's samples into
 the same figures as ``sitl simulate`` (``transport = "udp"``), plus the link's counters.
+
+``--px4-api``: the pair over PX4's simulator API instead (``sitl-plant --px4-api``, ``autopilot
+--simulator``; ``transport = "px4-api"``). There the autopilot holds no clock for a ground
+station, so it flies the scenario's trajectory onboard (``--onboard-trajectory``, the same p_d(t))
+and no ``gcs lissajous`` runs.
 """
 
 from __future__ import annotations
@@ -82,13 +87,15 @@ def _show_progress(gcs: Child, plant: Child, duration_s: float) -> None:
 def run_demo(scenario_name: str = "seed", gcs_rate_hz: float = 50.0, echo=None,
              workdir: Path | None = None, log_path: Path | None = None,
              cpu: int | None = None,
-             signing_passphrase_file: str | None = None) -> tuple[dict, dict[str, np.ndarray]]:
+             signing_passphrase_file: str | None = None,
+             px4_api: bool = False) -> tuple[dict, dict[str, np.ndarray]]:
     """Fly the demo; return (figures, merged samples). ``log_path``: the autopilot's telemetry
     log (None: none). The autopilot's parameters start from the scenario's (a fresh data
     directory), so a gain tuned in an earlier session never changes the demo. ``cpu``: run the
     three processes on this one CPU (``sitl demo --cpu``; None: unpinned).
     ``signing_passphrase_file``: MAVLink 2 signing between the autopilot and ``gcs lissajous``
-    (both given the file; the flight is the same, bit for bit)."""
+    (both given the file; the flight is the same, bit for bit). ``px4_api``: the pair over
+    PX4's simulator API (``sitl demo --px4-api``; the figures' ``transport`` is "px4-api")."""
     scenario = load_scenario(scenario_name)
     duration = scenario.duration_s
     tmp = tempfile.TemporaryDirectory(prefix="sitl-demo-") if workdir is None else None
@@ -96,27 +103,33 @@ def run_demo(scenario_name: str = "seed", gcs_rate_hz: float = 50.0, echo=None,
     plant_npz, ap_npz, summary = work / "plant.npz", work / "autopilot.npz", work / "plant.json"
     wall_start = time.monotonic()
     log_args = ["--no-log"] if log_path is None else ["--log", str(log_path)]
+    # over PX4's simulator API the autopilot does not hold the clock for a ground station (PX4's
+    # simulator_mavlink answers every HIL_SENSOR at once): it flies the scenario's trajectory
+    # onboard, the same p_d(t), inside the lockstep
+    source = ["--onboard-trajectory"] if px4_api else ["--hold-for-target"]
     pair = Pair(scenario_name, plant_port=0, gcs_port=0, gcs_remote="none", duration_s=duration,
                 plant_extra=["--samples", str(plant_npz), "--summary", str(summary)],
-                autopilot_extra=["--hold-for-target", "--samples", str(ap_npz), *log_args],
+                autopilot_extra=[*source, "--samples", str(ap_npz), *log_args],
                 echo=echo, api_port=0, api_remote="none", data_dir=str(work / "data"), cpu=cpu,
-                signing_passphrase_file=signing_passphrase_file)
+                signing_passphrase_file=signing_passphrase_file, px4_api=px4_api)
     signing = ([] if signing_passphrase_file is None
                else ["--signing-passphrase-file", str(signing_passphrase_file)])
     gcs = None
     try:
-        host, port = pair.gcs_address
-        gcs = Child("gcs", python_module(
-            "gcs_tools", "lissajous", "--master", f"udpout:{host}:{port}", "--t0", "0",
-            "--duration", repr(duration), "--rate", repr(gcs_rate_hz), "--progress", *signing),
-            _without_progress(echo), cpu)
-        _show_progress(gcs, pair.plant, duration)
+        if not px4_api:
+            host, port = pair.gcs_address
+            gcs = Child("gcs", python_module(
+                "gcs_tools", "lissajous", "--master", f"udpout:{host}:{port}", "--t0", "0",
+                "--duration", repr(duration), "--rate", repr(gcs_rate_hz), "--progress",
+                *signing), _without_progress(echo), cpu)
+            _show_progress(gcs, pair.plant, duration)
         status = pair.plant.wait(timeout_s=DEMO_TIMEOUT_S)
         if status != 0:
             raise RuntimeError(f"sitl-plant exited with status {status}")
-        gcs_status = gcs.wait(timeout_s=30.0)
-        if gcs_status != 0:
-            raise RuntimeError(f"gcs lissajous exited with status {gcs_status}")
+        if gcs is not None:
+            gcs_status = gcs.wait(timeout_s=30.0)
+            if gcs_status != 0:
+                raise RuntimeError(f"gcs lissajous exited with status {gcs_status}")
     finally:
         if gcs is not None:
             gcs.stop()
@@ -125,7 +138,8 @@ def run_demo(scenario_name: str = "seed", gcs_rate_hz: float = 50.0, echo=None,
     trajectory = Lissajous()  # what `gcs lissajous` flies with its defaults: the seed's p_d(t)
     samples = merge_samples(plant_npz, ap_npz, trajectory)
     metrics = compute_metrics(samples, wall_time_s=time.monotonic() - wall_start,
-                              transport="udp", scenario=scenario.name)
+                              transport="px4-api" if px4_api else "udp",
+                              scenario=scenario.name)
     metrics["lost_datagrams"] = counters["lost_datagrams"]
     metrics["speed_factor"] = counters["speed_factor"]
     if tmp is not None:

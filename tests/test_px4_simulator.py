@@ -232,23 +232,23 @@ def test_one_answer_per_hil_sensor_and_the_cascade_rates(tmp_path, sim_hz):
 # --- the codec's PX4-API section ---------------------------------------------------------------
 
 def test_stream_parser_joins_split_frames():
-    from autopilot.codec import Codec, StreamParser
+    from autopilot.codec import Codec, MavlinkStream
     codec = Codec(1, 1)
     data = codec.encode_heartbeat() + codec.encode_actuators(1234, (0.1, 0.2), True, True)
-    parser = StreamParser()
+    parser = MavlinkStream(accept_mavlink1=True)
     got = []
     for i in range(len(data)):  # one byte per recv
         got += parser.feed(data[i:i + 1])
     assert [m.get_type() for m in got] == ["HEARTBEAT", "HIL_ACTUATOR_CONTROLS"]
-    assert got[1].time_usec == 1234 and parser.errors == 0
+    assert got[1].time_usec == 1234 and parser.rx_errors == 0
 
 
 def test_hil_state_quaternion_and_gps_around_an_origin():
-    from autopilot.codec import (Codec, SimulatorOrigin, StreamParser, decode_px4_hil_gps,
+    from autopilot.codec import (Codec, MavlinkStream, SimulatorOrigin, decode_px4_hil_gps,
                                  decode_px4_state, external_pose, simulator_origin_of)
     from autopilot.control.types import VehicleState
     from autopilot.estimation.samples import GpsSample
-    codec, parser = Codec(1, 1), StreamParser()
+    codec, parser = Codec(1, 1), MavlinkStream(accept_mavlink1=True)
     # heading east with w < 0, as rotorpy sends its identity attitude
     truth = VehicleState((1.234, -2.345, -2.5), (0.5, -0.25, 0.1),
                          (0.0, 0.0, 0.7071068, -0.7071068), (0.1, 0.2, 0.3))
