@@ -42,7 +42,8 @@ The tables the autopilot reads:
   ``external_position`` (``hil_state_quaternion``: fuse its pose as the external position
   source, the ``[sensors.mocap]`` figures; ``none``), ``origin`` (``px4_home``: PX4 SITL's
   home; ``first``: the first message's position), ``earth_radius_m`` (its projection's);
-  ``[controller] thrust_model_factor`` is THR_MDL_FAC's default (PX4's thrust model)
+  the vehicle file's ``[rotors] thrust_model_factor`` is THR_MDL_FAC's default (PX4's thrust
+  model of the rotor commands)
 - ``[vehicle]``: read for one figure only, ``thrust_max_N``: the link carries each rotor's
   command as a fraction of the flown vehicle's rotor maximum, so a command means the same
   thrust over the wire as in process (``link_thrust_scale_N``)
@@ -87,6 +88,10 @@ class VehicleParams:
     thrust_min_N: float
     thrust_max_N: float
     motor_time_constant_s: float
+    thrust_model_factor: float = 1.0
+    """The rotors' thrust curve in the command u of PX4's simulator API (PX4's THR_MDL_FAC f):
+    thrust / thrust_max_N = (1 − f) u + f u². 1: rotor speed linear in u, as Gazebo's and
+    rotorpy's motor models (and ``sitl-plant --px4-api``); 0: thrust linear in u."""
 
     def __post_init__(self) -> None:
         if not self.mass_kg > 0.0:
@@ -97,6 +102,8 @@ class VehicleParams:
             raise ValueError(f"vehicle {self.name}: rotors.thrust_max_N must exceed thrust_min_N")
         if not self.motor_time_constant_s >= 0.0:
             raise ValueError(f"vehicle {self.name}: rotors.motor_time_constant_s must be >= 0")
+        if not 0.0 <= self.thrust_model_factor <= 1.0:
+            raise ValueError(f"vehicle {self.name}: rotors.thrust_model_factor must be in [0, 1]")
 
 
 def resolve_vehicle_path(name_or_path: str, relative_to: Path | None = None) -> Path:
@@ -130,6 +137,7 @@ def load_vehicle(name_or_path: str, relative_to: Path | None = None) -> VehicleP
             thrust_min_N=float(rotors["thrust_min_N"]),
             thrust_max_N=float(rotors["thrust_max_N"]),
             motor_time_constant_s=float(rotors["motor_time_constant_s"]),
+            thrust_model_factor=float(rotors.get("thrust_model_factor", 1.0)),
         )
     except KeyError as exc:
         raise ValueError(f"vehicle file {path}: missing {exc.args[0]!r}") from None
@@ -239,9 +247,9 @@ class Airframe:
     """``truth`` (the simulator's true state) or ``eskf`` (the onboard estimate)."""
     estimator_seed: int = 0
     """Seeds the in-air start's draw of the estimator's initial error (``Estimator.start_known``)."""
-    thrust_model_factor: float = 0.0
-    """THR_MDL_FAC's default (``[controller] thrust_model_factor``): PX4's thrust model of the
-    rotor commands sent over PX4's simulator API (``autopilot.px4_simulator``)."""
+    thrust_model_factor: float = 1.0
+    """THR_MDL_FAC's default (the vehicle file's ``[rotors] thrust_model_factor``): PX4's thrust
+    model of the rotor commands sent over PX4's simulator API (``autopilot.px4_simulator``)."""
     simulator: SimulatorConfig = field(default_factory=SimulatorConfig)
     """What a PX4-API simulator sends (``[simulator]``)."""
 
@@ -392,11 +400,9 @@ def airframe_from_data(name: str, path: Path, data: dict) -> Airframe:
         trajectory_config=dict(data.get("trajectory", {})), data=data,
         sensors_config=sensors, estimator_config=estimator_table, estimator=estimator_kind,
         estimator_seed=estimator_seed,
-        thrust_model_factor=float(ctrl.get("thrust_model_factor", 0.0)),
+        thrust_model_factor=model_vehicle.thrust_model_factor,
         simulator=simulator_config(name, data.get("simulator", {})),
     )
-    if not 0.0 <= airframe.thrust_model_factor <= 1.0:
-        raise ValueError(f"scenario {name}: controller.thrust_model_factor must be in [0, 1]")
     airframe.trajectory()  # validate now, with a clear error, rather than mid-run
     _check_estimator(airframe)
     return airframe

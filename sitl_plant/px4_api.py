@@ -30,7 +30,8 @@ reports it lost and exits with status 3 (``process.EXIT_LINK_LOST``).
 
 Commands: ``controls[0:4]``, PX4's quad-X order (front right, rear left, front left, rear right,
 as ``autopilot.mixer``), each a rotor command u: as Gazebo's motor model, rotor speed is linear in
-u, so the thrust asked of the rotor is T = thrust_max_N u² (u clipped to [0, 1]), then the
+u, so the thrust asked of the rotor is T = thrust_max_N u² (u clipped to [0, 1]; the vehicle
+file's ``thrust_model_factor`` f gives the general curve (1 − f) u + f u², 1 for ours), then the
 scenario's actuator model (limits, motor lag) applies; with the armed bit clear every rotor is 0;
 a command that is not a number stops its rotor and is counted (``bad_actuators``). The
 ``ideal`` actuator (unbounded, negative thrust) is refused, and so is a scenario without an IMU:
@@ -83,11 +84,13 @@ def check_scenario(scenario) -> None:
             f"scenario with sensors, e.g. seed_gps")
 
 
-def rotor_fractions(controls, armed: bool) -> tuple[float, float, float, float]:
-    """PX4's rotor commands -> each rotor's thrust as a fraction of thrust_max_N: u² with u
-    clipped to [0, 1] (Gazebo's motor model: rotor speed linear in u, thrust in its square);
-    all 0 when not ``armed``; NaN kept for a command that is not finite (the plant then stops
-    that rotor and counts it)."""
+def rotor_fractions(controls, armed: bool, factor: float = 1.0
+                    ) -> tuple[float, float, float, float]:
+    """PX4's rotor commands -> each rotor's thrust as a fraction of thrust_max_N through the
+    vehicle's thrust curve (``VehicleParams.thrust_model_factor`` f, PX4's THR_MDL_FAC):
+    (1 − f) u + f u² with u clipped to [0, 1] (f = 1, Gazebo's motor model: rotor speed linear
+    in u, thrust in its square); all 0 when not ``armed``; NaN kept for a command that is not
+    finite (the plant then stops that rotor and counts it)."""
     if not armed:
         return (0.0, 0.0, 0.0, 0.0)
     out = []
@@ -96,7 +99,7 @@ def rotor_fractions(controls, armed: bool) -> tuple[float, float, float, float]:
             out.append(math.nan)
         else:
             u = min(1.0, max(0.0, u))
-            out.append(u * u)
+            out.append(u * u if factor == 1.0 else (1.0 - factor) * u + factor * u * u)
     return tuple(out)  # type: ignore[return-value]
 
 
@@ -141,6 +144,7 @@ class Px4ApiPlant(PlantProcess):
         check_scenario(scenario)
         super().__init__(scenario, *args, **kwargs)
         self.stream = MavlinkStream()
+        self.thrust_model_factor = scenario.vehicle.thrust_model_factor
         self._pending: collections.deque = collections.deque()
         self.lockstep = True  # until an answer comes without the lockstep flag
         self._latest = (0.0, 0.0, 0.0, 0.0)  # free-running: the last command received
@@ -229,7 +233,7 @@ class Px4ApiPlant(PlantProcess):
                 continue
             self.actuator_messages += 1
             stamp, controls, armed, lockstep = decode_px4_actuators(msg)
-            fractions = rotor_fractions(controls, armed)
+            fractions = rotor_fractions(controls, armed, self.thrust_model_factor)
             if not lockstep:
                 if self.lockstep:
                     print(f"sitl-plant: the flight controller runs free (no lockstep flag) at "
