@@ -1084,23 +1084,40 @@ def test_full_flight_takeoff_offboard_loss_land_disarm(tmp_path):
         g.target(*target)   # one just before the switch, as MAVSDK's Offboard.start sends: a
         g.set_mode(FlightMode.OFFBOARD)   # loaded host may pause this script past the window
         acked = reached = offboard_seen = None
+        asks = 1
+        asked = time.monotonic()
         deadline = time.monotonic() + 15.0
         next_t = time.monotonic()
         while reached is None or offboard_seen is None:  # heartbeats come at 1 Hz wall time
-            assert time.monotonic() < deadline, (acked, reached, offboard_seen)
-            if time.monotonic() >= next_t:
+            assert time.monotonic() < deadline, (acked, reached, offboard_seen, asks)
+            now = time.monotonic()
+            if now >= next_t:
                 g.target(*target)
-                next_t += 0.04
+                next_t = max(next_t + 0.04, now)  # after a pause: on at 25 Hz, no burst
             for m in g.poll(0.01):
-                if m.get_type() == "COMMAND_ACK" and m.command == M.MAV_CMD_DO_SET_MODE:
+                kind = m.get_type()
+                if kind == "COMMAND_ACK" and m.command == M.MAV_CMD_DO_SET_MODE:
                     acked = m.result
                     assert acked == M.MAV_RESULT_ACCEPTED
-                if m.get_type() == "HEARTBEAT" and mode_of(m) is FlightMode.OFFBOARD:
+                if kind == "HEARTBEAT" and mode_of(m) is FlightMode.OFFBOARD:
                     offboard_seen = m
-                if (m.get_type() == "LOCAL_POSITION_NED"
+                elif (kind == "STATUSTEXT" and "offboard" in m.text.lower()
+                        and "lost" in m.text.lower()):
+                    # a loaded host paused this script past COM_OF_LOSS_T (1 s of simulated
+                    # time, 0.25 s of wall time at 4x): the vehicle rightly went to AUTO.LOITER
+                    # (the hold of COM_FAIL_ACT_T). Ask again, as MAVSDK's Offboard.start
+                    # would, and start the wait for OFFBOARD and the target over.
+                    offboard_seen = reached = None
+                    asked = -math.inf
+                if (kind == "LOCAL_POSITION_NED" and offboard_seen is not None
                         and math.dist((m.x, m.y, m.z), target) < 0.1
                         and math.hypot(m.vx, m.vy, m.vz) < 0.1):
                     reached = m
+            if offboard_seen is None and time.monotonic() - asked > 1.5:
+                g.target(*target)   # no OFFBOARD heartbeat 1.5 s (a heartbeat and a half)
+                g.set_mode(FlightMode.OFFBOARD)  # after the ask, or the stream was lost
+                asks += 1
+                asked = time.monotonic()
         assert acked == M.MAV_RESULT_ACCEPTED
 
         # stop the stream: loss (COM_OF_LOSS_T 1 s), hold (COM_FAIL_ACT_T), then land
