@@ -37,7 +37,8 @@ from gcs_tools.client import Vehicle
 from sitl_plant.scenario import load_scenario
 from sitl.supervisor import Pair
 
-SPEED = 2.0                 # simulated seconds per wall second (lockstep, paced)
+SPEED = 4.0                 # simulated seconds per wall second (lockstep, paced): every
+                            # check is in simulation time (the telemetry's clock, the plant's)
 WAIT_S = 60.0               # wall-clock bound on each wait
 ATTITUDE_HZ = 500           # ATTITUDE at every attitude step (SET_MESSAGE_INTERVAL)
 IMPULSE_AT_S = 12.0         # simulation time of the knock: well after the takeoff is done
@@ -228,6 +229,11 @@ def test_a_target_under_the_ground_in_offboard_never_leaves_the_motors_pushing(t
         with Vehicle(f"udpout:{host}:{port}", echo=None) as vehicle:
             rec = Recorder(vehicle)
             take_off(vehicle)
+            # offboard loss is not under test (as in tests/test_envelope_udp.py): a loaded host
+            # may pause this script, and the stream with it, for longer than COM_OF_LOSS_T's
+            # 1 s of simulated time (0.25 s of wall time at 4x)
+            _echo, applied = vehicle.param_set("COM_OF_LOSS_T", 10.0, timeout_s=WAIT_S)
+            assert applied
             hover, under = (PositionSetpoint(position_m=(0.0, 0.0, -2.5),
                                              velocity_m_s=(math.nan,) * 3,
                                              acceleration_m_s2=(math.nan,) * 3),

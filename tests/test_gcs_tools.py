@@ -522,8 +522,9 @@ def worst_error_m(p: Pair, window_s: float, timeout_s: float = 60.0) -> tuple[fl
 
 def test_param_set_of_a_gain_changes_the_flight_and_a_refused_set_does_not(tmp_path):
     """The seed flown onboard (OFFBOARD, seed disturbances): ρ1 = 0 removes the switching
-    term, and the disturbance shows in the error; a refused set leaves the flight alone."""
-    p = Pair("seed", speed=2.0, plant_port=0, gcs_port=0, gcs_remote="none",
+    term, and the disturbance shows in the error; a refused set leaves the flight alone.
+    Every window is of the vehicle's time (its telemetry's clock): the pair runs at SPEED."""
+    p = Pair("seed", speed=SPEED, plant_port=0, gcs_port=0, gcs_remote="none",
              data_dir=str(tmp_path), autopilot_extra=["--no-log", "--onboard-trajectory"],
              echo=False)
     try:
@@ -545,13 +546,14 @@ def test_param_set_of_a_gain_changes_the_flight_and_a_refused_set_does_not(tmp_p
 
 def test_record_then_report_as_a_user_runs_them(tmp_path):
     """`gcs record` a flight (as its own process, udpout to the autopilot), then `gcs report`
-    it: the seed's pictures and claims from the recorded telemetry."""
-    p = Pair("seed", speed=2.0, plant_port=0, gcs_port=0, gcs_remote="none",
+    it: the seed's pictures and claims from the recorded telemetry. `gcs record --duration`
+    is wall time: 2 s at SPEED (4x) is the same 8 s of flight as 4 s at 2x."""
+    p = Pair("seed", speed=SPEED, plant_port=0, gcs_port=0, gcs_remote="none",
              data_dir=str(tmp_path / "data"), autopilot_extra=["--no-log", "--onboard-trajectory"],
              echo=False)
     try:
         log = tmp_path / "flight.tlog"
-        rec = gcs("record", str(log), "--master", master(p), "--duration", "4")
+        rec = gcs("record", str(log), "--master", master(p), "--duration", repr(8.0 / SPEED))
         assert rec.returncode == 0 and "recorded" in rec.stdout, explain(rec)
     finally:
         p.stop()

@@ -38,10 +38,16 @@ ALT_TOL_M = 0.2            # the brief: down within 0.2 m of -2 after takeoff
 OFFBOARD_TARGET_NED = (1.0, 0.0, -TAKEOFF_ALT_M)
 POS_TOL_M = 0.1            # offboard target reached within 0.1 m
 SETTLE_S = 1.0             # a condition must hold this long (wall time) to count as reached
+SPEED = 2.0
+"""The pair runs at 2x real time: nothing here is a wall-clock claim (PX4's timings, the
+takeoff, COM_DISARM_LAND, are simulation time), and every hold of SETTLE_S of wall time is then
+2 s of simulated flight, a stricter hold than at 1x. Not faster: MAVSDK streams its offboard
+setpoints at a rate of wall time, and COM_OF_LOSS_T's 1 s of simulated time is 0.5 s of wall
+time at 2x (0.25 s at 4x, which a loaded host may pause MAVSDK's thread for)."""
 CONNECT_TIMEOUT_S = 30.0
 HEALTH_TIMEOUT_S = 30.0
 MODE_TIMEOUT_S = 10.0
-FLIGHT_TIMEOUT_S = 40.0    # takeoff, reposition, landing: each at 1x real time
+FLIGHT_TIMEOUT_S = 40.0    # takeoff, reposition, landing: each (bounded as at 1x real time)
 DISARM_TIMEOUT_S = 30.0    # PX4 disarms 2 s (COM_DISARM_LAND) after landing is detected
 POLL_S = 0.05
 
@@ -126,7 +132,7 @@ def test_mavsdk_arms_takes_off_flies_offboard_and_lands(tmp_path):
         assert not load_scenario(scenario).initial.armed
         # Free ports everywhere (parallel test runs), a fresh parameter store (defaults, as a
         # fresh PX4 SITL), no telemetry log.
-        pair = Pair(scenario, speed=1, plant_port=0, gcs_port=0, gcs_remote="none",
+        pair = Pair(scenario, speed=SPEED, plant_port=0, gcs_port=0, gcs_remote="none",
                     autopilot_extra=["--api-port", "0", "--api-remote", f"127.0.0.1:{api_port}",
                                      "--data-dir", str(tmp_path / "autopilot"), "--no-log"],
                     echo=False)
