@@ -14,6 +14,7 @@ import os
 import re
 import signal
 import time
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import pytest
@@ -167,17 +168,39 @@ def lossless_flight(tmp_path_factory):
     return fly_plant_link(tmp_path_factory.mktemp("lossless"), "lossless")
 
 
+PLANT_LINK_FAULTS = {
+    # 30 % loss each way; every lost state or actuator message costs one resend (1 ms here, to
+    # keep the test short)
+    "loss30": (["--loss", "0.3", "--seed", "1"], 0.001),
+    # 10 % loss, 10 % duplication, 10 % reordering both ways and 1 ms more on the way back
+    "mixed": (["--loss", "0.1", "--duplicate", "0.1", "--reorder", "0.1", "--delay-ms-back", "1",
+               "--seed", "2"], 0.0015),
+}
+
+
+@pytest.fixture(scope="module")
+def lossy_flights(tmp_path_factory):
+    """The PLANT_LINK_FAULTS flights, flown at the same time, each by its own plant, relay and
+    autopilot: a lossy flight spends most of its wall time waiting (its resend timer, the
+    relay's delay), little of it computing, so two side by side take the time of the longer
+    one. Each flight is lockstep: its samples do not depend on what runs beside it."""
+    with ThreadPoolExecutor(max_workers=len(PLANT_LINK_FAULTS)) as pool:
+        futures = {name: pool.submit(fly_plant_link, tmp_path_factory.mktemp(name), name,
+                                     relay_args, resend_s)
+                   for name, (relay_args, resend_s) in PLANT_LINK_FAULTS.items()}
+        return {name: future.result() for name, future in futures.items()}
+
+
 def _same_flight(a, b) -> bool:
     return set(a.files) == set(b.files) and all(np.array_equal(a[k], b[k]) for k in a.files)
 
 
-def test_thirty_percent_loss_on_the_plant_link_is_invisible_to_the_flight(tmp_path,
-                                                                          lossless_flight):
+def test_thirty_percent_loss_on_the_plant_link_is_invisible_to_the_flight(lossless_flight,
+                                                                          lossy_flights):
     """Every lost state or actuator message costs one resend (1 ms here, to keep the test
     short), answered from the autopilot's cache: the same flight, bit for bit."""
     ref, ref_summary, _ = lossless_flight
-    samples, summary, counters = fly_plant_link(
-        tmp_path, "loss30", ["--loss", "0.3", "--seed", "1"], resend_s=0.001)
+    samples, summary, counters = lossy_flights["loss30"]
     print(f"30 % loss: plant {summary}, relay {counters}")
     assert ref_summary["lost_datagrams"] == 0
     assert summary["sim_time_s"] == pytest.approx(20.0)
@@ -188,12 +211,10 @@ def test_thirty_percent_loss_on_the_plant_link_is_invisible_to_the_flight(tmp_pa
     assert _same_flight(samples, ref)
 
 
-def test_loss_duplication_reordering_and_delay_on_the_plant_link(tmp_path, lossless_flight):
+def test_loss_duplication_reordering_and_delay_on_the_plant_link(lossless_flight, lossy_flights):
     """10 % loss, 10 % duplication, 10 % reordering both ways and 1 ms more on the way back."""
     ref, _, _ = lossless_flight
-    samples, summary, counters = fly_plant_link(
-        tmp_path, "mixed", ["--loss", "0.1", "--duplicate", "0.1", "--reorder", "0.1",
-                            "--delay-ms-back", "1", "--seed", "2"], resend_s=0.0015)
+    samples, summary, counters = lossy_flights["mixed"]
     print(f"mixed faults: plant {summary}, relay {counters}")
     assert summary["sim_time_s"] == pytest.approx(20.0)
     assert summary["lost_datagrams"] > 0 and summary["duplicate_datagrams"] > 0
