@@ -1,0 +1,35 @@
+"""The suite's collection order, for pytest-xdist's ``load`` scheduling (``pytest -n 2``).
+
+xdist hands the workers the tests in collection order, a chunk at a time, the chunks shrinking
+as the run ends. A long test collected last keeps one worker busy while the other has nothing
+left to take (the walkthrough, the last file alphabetically, flies both its cases in a ~40 s
+module fixture). So the files of the longest tests are collected first, each file's tests
+kept together and in their own order (module fixtures are set up once per worker, as before),
+and the run ends on short tests that fill in around them. The order changes no test: each
+starts what it needs and leaves nothing behind.
+"""
+
+from __future__ import annotations
+
+LONG_FIRST = (
+    "test_walkthrough.py",       # both cases flown side by side in one module fixture
+    "test_faults.py",            # the lossy plant-link flights, the real-time faults
+    "test_mavsdk.py",
+    "test_gcs_tools.py",
+    "test_estimation_flight.py",
+    "test_sitl_pair.py",
+    "test_mavproxy.py",
+    "test_signing.py",
+    "test_envelope_udp.py",
+    "test_flip_termination.py",
+    "test_gcs_link.py",
+    "test_campaign.py",
+    "test_eskf.py",
+    "test_bad_input.py",
+)
+"""Test files by the wall time their tests take (``pytest --durations=0``), longest first."""
+
+
+def pytest_collection_modifyitems(session, config, items) -> None:
+    rank = {name: i for i, name in enumerate(LONG_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(LONG_FIRST)))  # stable
