@@ -147,6 +147,26 @@ def test_dask_local_cluster_gives_the_pools_rows(pool_run, spec_file, tmp_path):
     assert read_csv(tmp_path / "dask" / "results.csv") == read_csv(pool_run[0] / "results.csv")
 
 
+def group_members(pgid: int) -> list[int]:
+    """The live (not zombie) processes of process group ``pgid`` (Linux /proc)."""
+    members = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:  # gone meanwhile
+            continue
+        if int(fields[2]) == pgid and fields[0] != "Z":
+            members.append(int(stat.parent.name))
+    return members
+
+
+def wait_group_gone(pgid: int, timeout_s: float) -> None:
+    deadline = time.monotonic() + timeout_s
+    while (members := group_members(pgid)):
+        assert time.monotonic() < deadline, f"processes {members} of group {pgid} still alive"
+        time.sleep(0.02)  # polling /proc, bounded by the deadline
+
+
 def test_sigkilled_campaign_resumes_to_the_uninterrupted_table(pool_run, spec_file, tmp_path):
     out = tmp_path / "killed"
     env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]))
@@ -165,6 +185,9 @@ def test_sigkilled_campaign_resumes_to_the_uninterrupted_table(pool_run, spec_fi
     finally:
         os.killpg(proc.pid, signal.SIGKILL)
         proc.wait(timeout=10)
+        # the pool's workers hold the directory's lock until they are gone too: a loaded host
+        # may not have run their exit yet when the leader has been reaped
+        wait_group_gone(proc.pid, timeout_s=10.0)
     finished = len(campaign.read_journal(out))
     assert 3 <= finished < 12, finished
     with pytest.raises(ValueError, match="--resume"):
