@@ -43,7 +43,6 @@ import signal
 import sys
 import threading
 import time
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -331,30 +330,14 @@ def check_the_sitl_line(text: str, w: Walkthrough) -> None:
     assert re.search(pattern, sitl.text), (readme_line, sitl.text)
 
 
-BESIDE = ("alone", "mavproxy")
-
-
-@dataclass
-class Flown:
-    """One case of the walkthrough, flown: its runs, MAVProxy's output (None: alone), the
-    instance, when it started and the wall time it took, and what went wrong flying it (None:
-    nothing)."""
-
-    walkthrough: Walkthrough
-    mavproxy_output: str | None
-    instance: int
-    started_s: float       # monotonic s
-    wall_s: float
-    error: BaseException | None
-
-
-def fly_case(text: str, tmp_path: Path, beside: str) -> Flown:
+@pytest.mark.parametrize("beside", ["alone", "mavproxy"])
+def test_readme_walkthrough_flies_as_written(tmp_path, beside):
+    text = README.read_text(encoding="utf-8")
     blocks = walkthrough(text)
     home, workdir = tmp_path / "home", tmp_path / "work"
     home.mkdir()
     workdir.mkdir()
     started = time.monotonic()
-    error = None
     with free_instance() as instance:
         w = Walkthrough(instance, home, workdir)
         mavproxy = None
@@ -365,43 +348,16 @@ def fly_case(text: str, tmp_path: Path, beside: str) -> Flown:
                 mavproxy.wait_for_line(r"Waiting for heartbeat|Detected vehicle",
                                        COMMAND_TIMEOUT_S)
             w.fly(blocks)
-        except BaseException as exc:  # re-raised by the case's own test
-            error = exc
         finally:
             if mavproxy is not None:
                 mavproxy.stop()
-    output = "".join(mavproxy.output) if mavproxy is not None else None
-    return Flown(w, output, instance, started, time.monotonic() - started, error)
-
-
-@pytest.fixture(scope="module")
-def flown(tmp_path_factory) -> dict[str, Flown]:
-    """Both cases flown side by side, each on an instance of its own with its own HOME, working
-    directory and processes, as two users on one machine: a walkthrough spends most of its wall
-    time waiting (the pair runs at 4x real time, the user waits for lines), so the two take
-    about the time of one. Each case's checks are its own test's."""
-    text = README.read_text(encoding="utf-8")
-    with ThreadPoolExecutor(max_workers=len(BESIDE)) as pool:
-        futures = {beside: pool.submit(fly_case, text, tmp_path_factory.mktemp(beside), beside)
-                   for beside in BESIDE}
-        return {beside: future.result() for beside, future in futures.items()}
-
-
-@pytest.mark.timeout(240)  # the first case's setup flies both
-@pytest.mark.parametrize("beside", BESIDE)
-def test_readme_walkthrough_flies_as_written(flown, beside):
-    text = README.read_text(encoding="utf-8")
-    case = flown[beside]
-    w, instance = case.walkthrough, case.instance
-    print(f"walkthrough ({beside}) on instance {instance}: {case.wall_s:.1f} s")
+    print(f"walkthrough ({beside}) on instance {instance}: {time.monotonic() - started:.1f} s")
     for run in w.runs:  # the timeline, in wall seconds from the start
-        print(f"  terminal {run.terminal}: {run.started_s - case.started_s:6.2f} to "
-              f"{run.ended_s - case.started_s:6.2f} s  {run.shell_line}")
-    if case.error is not None:
-        raise case.error
+        print(f"  terminal {run.terminal}: {run.started_s - started:6.2f} to "
+              f"{run.ended_s - started:6.2f} s  {run.shell_line}")
     check_the_sitl_line(text, w)
     check_the_flight(w)
-    if case.mavproxy_output is not None:
-        seen = case.mavproxy_output
+    if mavproxy is not None:
+        seen = "".join(mavproxy.output)
         for needle in (f"online system {instance + 1}", "Mode POSCTL", "ARMED", "DISARMED"):
             assert needle in seen, f"MAVProxy never printed {needle!r}:\n{seen[-3000:]}"
