@@ -2,17 +2,16 @@
 
 xdist hands the workers the tests in collection order, a chunk at a time, the chunks shrinking
 as the run ends. A long test collected last keeps one worker busy while the other has nothing
-left to take (the walkthrough, the last file alphabetically, flies both its cases in a ~40 s
-module fixture). So the files of the longest tests are collected first, each file's tests
-kept together and in their own order (module fixtures are set up once per worker, as before),
-and the run ends on short tests that fill in around them. The order changes no test: each
+left to take (the walkthrough, the last file alphabetically, flies two ~30 s cases). So the
+files of the longest tests are collected first, each file's tests kept together and in their own
+order (module fixtures are set up once per worker, as before), and the run ends on short tests that fill in around them. The order changes no test: each
 starts what it needs and leaves nothing behind.
 """
 
 from __future__ import annotations
 
 LONG_FIRST = (
-    "test_walkthrough.py",       # both cases flown side by side in one module fixture
+    "test_walkthrough.py",       # its two cases, ~30 s each
     "test_faults.py",            # the lossy plant-link flights, the real-time faults
     "test_mavsdk.py",
     "test_gcs_tools.py",

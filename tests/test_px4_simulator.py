@@ -229,6 +229,36 @@ def test_one_answer_per_hil_sensor_and_the_cascade_rates(tmp_path, sim_hz):
     assert not thread.is_alive()
 
 
+def test_a_free_running_simulator_is_answered_step_for_step(tmp_path):
+    """A simulator that does not wait (no lockstep: it steps on its own wall clock at 250 Hz,
+    as Gazebo without lockstep) gets one answer per HIL_SENSOR all the same, in order, each
+    with its stamp; the cascade runs on the stamps, not on when they arrive."""
+    sim = Simulator()
+    proc, thread = run_autopilot(tmp_path, sim.port)
+    try:
+        sim.accept()
+        n, period_s = 125, 0.004  # half a second of real time
+        start = time.monotonic()
+        for k in range(n):
+            sim.step(k * 4000)
+            sim._pump()  # take what has come back, without waiting for it
+            delay = start + (k + 1) * period_s - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)  # the simulator's own real-time pacing, not a wait
+        poll(lambda: (sim._pump() or True) and sum(
+            m.get_type() == "HIL_ACTUATOR_CONTROLS" for m in sim.inbox) >= n, WAIT_S,
+            "an answer to every HIL_SENSOR")
+        answers = [m for m in sim.inbox if m.get_type() == "HIL_ACTUATOR_CONTROLS"]
+        assert [m.time_usec for m in answers] == [k * 4000 for k in range(n)]
+        assert proc.px4_sensors == n
+        assert proc.px4_ticks == n  # 250 Hz stamps: every other tick of the 500 Hz loop
+    finally:
+        proc.stop_requested = True
+        thread.join(WAIT_S)
+        sim.close()
+    assert not thread.is_alive()
+
+
 # --- the codec's PX4-API section ---------------------------------------------------------------
 
 def test_stream_parser_joins_split_frames():
