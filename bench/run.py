@@ -7,7 +7,9 @@ the JSON; what each one measures and models is in ``bench/README.md``):
 
 - ``lockstep_speed_factor``: ``sitl demo``'s flight (seed, UDP, lockstep, full speed, the
   ``gcs lissajous`` stream, its three processes on one CPU as ``--cpu auto`` puts them),
-  simulated s per wall s; ``lockstep_unpinned_speed_factor`` the same with ``--cpu none``;
+  simulated s per wall s from the first target on; ``lockstep_held_start_s`` the wall time t = 0
+  was held before it (``gcs lissajous`` starting up); ``lockstep_unpinned_speed_factor`` the
+  same with ``--cpu none``;
 - ``socket_floor_speed_factor``: right after each demo run, a bare UDP ping-pong between
   processes with the pair's datagram sizes and exchange rate (and the ground-station stream),
   on one CPU like the flight; ``floor_fraction`` = lockstep / floor, per run pair; and the
@@ -423,16 +425,22 @@ class _Tail:
         pass
 
 
-def lockstep_speed_factor(cpu: int | None, scenario: str = "seed") -> float:
+def lockstep_run(cpu: int | None, scenario: str = "seed") -> dict:
     """`sitl demo`'s flight of ``scenario``; ``cpu``: its processes pinned there (``sitl demo``'s
-    default ``--cpu auto``), or None (unpinned, ``--cpu none``)."""
+    default ``--cpu auto``), or None (unpinned, ``--cpu none``). Its figures: ``speed_factor``
+    (from the first target on) and ``held_start_s`` (t = 0 held while gcs lissajous starts)."""
     from sitl.demo import run_demo
     tail = _Tail()
     try:
         metrics, _ = run_demo(scenario, echo=tail, cpu=cpu)
     except Exception as exc:
         raise RuntimeError(f"{exc}; last output: " + " | ".join(tail.lines)) from exc
-    return float(metrics["speed_factor"])
+    return metrics
+
+
+def lockstep_speed_factor(cpu: int | None, scenario: str = "seed") -> float:
+    """``lockstep_run``'s speed factor."""
+    return float(lockstep_run(cpu, scenario)["speed_factor"])
 
 
 def inprocess_speed_factor(name: str = "seed") -> float:
@@ -754,7 +762,8 @@ def main(argv: list[str] | None = None) -> int:
         def lockstep():
             for i in range(repeats["lockstep"]):
                 try:
-                    lock = lockstep_speed_factor(cpu0)         # `sitl demo` (--cpu auto)
+                    run = lockstep_run(cpu0)                    # `sitl demo` (--cpu auto)
+                    lock = float(run["speed_factor"])
                     loose = lockstep_speed_factor(None)        # `sitl demo --cpu none`
                 except RuntimeError as exc:  # one failed flight: note it, fly the next
                     errors.append(f"lockstep {i + 1}: {exc}")
@@ -763,6 +772,7 @@ def main(argv: list[str] | None = None) -> int:
                 # the floor with the same placement as the flight: all on one CPU
                 floor = socket_floor(traffic, floor_trips, with_gcs=True, cpus=(cpu0,) * 3)
                 add("lockstep_speed_factor", lock)
+                add("lockstep_held_start_s", float(run["held_start_s"]))
                 add("socket_floor_speed_factor", floor["speed_factor"])
                 add("socket_floor_round_trips_per_s", floor["round_trips_per_s"])
                 add("floor_fraction", lock / floor["speed_factor"])
@@ -782,7 +792,8 @@ def main(argv: list[str] | None = None) -> int:
                                          cpus=(cpu0, cpu1, None))["speed_factor"]
                     add("socket_floor_cross_cpu_pingpong_speed_factor", cross)
                     line = f", plant and autopilot on different CPUs {cross:.1f}x"
-                log(f"lockstep {i + 1}/{repeats['lockstep']}: {lock:.3f}x on one CPU, "
+                log(f"lockstep {i + 1}/{repeats['lockstep']}: {lock:.3f}x on one CPU (t = 0 "
+                    f"held {run['held_start_s']:.3f} s before the first target), "
                     f"{loose:.3f}x unpinned; socket floor {one['speed_factor']:.1f}x on one "
                     f"CPU ({floor['round_trips_per_s']:.0f} round trips/s), "
                     f"{free['speed_factor']:.1f}x unpinned, without the ground station "

@@ -143,7 +143,9 @@ def cmd_demo(args) -> int:
               else f"gcs lissajous at {args.rate:g} Hz")
     report(metrics, f"scenario {metrics['scenario']} over {link} (lockstep, full speed, "
                     f"{source})", metrics["speed_factor"],
-           f"over {link}", args.json, ("lost_datagrams", "speed_factor"))
+           f"over {link}, from the first target; t = 0 held "
+           f"{metrics['held_start_s']:.3f} s before it", args.json,
+           ("lost_datagrams", "speed_factor", "held_start_s"))
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     print(f"telemetry log {log_path}")
     from gcs_tools.report import load_tlog, write_report

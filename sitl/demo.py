@@ -4,6 +4,8 @@ Starts the pair in lockstep at full speed on free ports, holds the clock at t = 
 ground station's stream starts, runs ``gcs lissajous`` as its own process (udpout to the
 autopilot), and afterwards merges the plant's true states with the controller's samples into
 the same figures as ``sitl simulate`` (``transport = "udp"``), plus the link's counters.
+``speed_factor`` is the pair's pace from the first target on; ``held_start_s`` the wall time the
+clock stood at t = 0 before it (the ground station's start-up), reported on its own.
 
 ``--px4-api``: the pair over PX4's simulator API instead (``sitl-plant --px4-api``, ``autopilot
 --simulator``; ``transport = "px4-api"``). There the autopilot holds no clock for a ground
@@ -141,7 +143,8 @@ def run_demo(scenario_name: str = "seed", gcs_rate_hz: float = 50.0, echo=None,
                               transport="px4-api" if px4_api else "udp",
                               scenario=scenario.name)
     metrics["lost_datagrams"] = counters["lost_datagrams"]
-    metrics["speed_factor"] = counters["speed_factor"]
+    metrics["speed_factor"] = counters["speed_factor"]  # from the first target on
+    metrics["held_start_s"] = counters["held_start_s"]  # t = 0 held until then (gcs start-up)
     if tmp is not None:
         tmp.cleanup()
     return metrics, samples

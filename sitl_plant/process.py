@@ -15,6 +15,10 @@ what the vehicle did: ``touchdowns`` (``count``, ``max_speed_m_s`` the fastest d
 speed, ``tipped`` whether it lies toppled, ``events`` the first ones with time, speed, tilt and
 tipped; ``sitl_plant.dynamics``) and ``rotors_last_on_s``, the start of the last step for which
 any rotor was commanded a non-zero thrust (None: never), so a test sees that the motors stopped.
+``wall_time_s`` runs from the controller's first datagram; ``held_start_s`` is the part of it
+before the controller answered the first step (``autopilot --hold-for-target`` holds t = 0 until
+the ground station's first target, which includes that process's start), and ``speed_factor``
+is simulated s per wall s from that answer on: the pair's own pace, without the held start.
 
 A lost or late datagram never deadlocks the pair: after ``RESEND_FIRST_S`` (2 ms) of silence the
 state is sent again, ``RESEND_QUICK`` + 1 times at that pace, then after twice as long each time up
@@ -133,6 +137,7 @@ class PlantProcess:
         # --samples: the true state per step (None when not asked: a long run must not grow)
         self.samples: list[tuple] | None = [] if keep_samples else None
         self.wall_start = 0.0
+        self.speed_start = 0.0  # monotonic s of the first step's answer: the speed clock's origin
         # --timing: wall-clock stamps per step (autopilot.timing); None when off
         self.timing = None
         if timing_enabled:
@@ -328,6 +333,8 @@ class PlantProcess:
             if controls is None:
                 status = 0 if self.stop_requested else EXIT_LINK_LOST
                 break
+            if not self.speed_start:  # the first step answered: the flight is under way
+                self.speed_start = time.monotonic()
             scale = self.thrust_scale_N
             rotors = (controls[0] * scale, controls[1] * scale, controls[2] * scale,
                       controls[3] * scale)
@@ -344,10 +351,17 @@ class PlantProcess:
         return status
 
     def summary(self) -> dict:
-        wall = time.monotonic() - self.wall_start if self.wall_start else 0.0
+        end = time.monotonic()
+        wall = end - self.wall_start if self.wall_start else 0.0
         sim = self.tick / self.attitude_hz
+        # the held start: from the controller's greeting to its answer to the first step (an
+        # autopilot --hold-for-target holds it until the ground station's first target); the
+        # speed clock runs from that answer, over the ticks flown since
+        held = self.speed_start - self.wall_start if self.speed_start else 0.0
+        flown = end - self.speed_start if self.speed_start else 0.0
         return {"sim_time_s": sim, "wall_time_s": wall,
-                "speed_factor": sim / wall if wall > 0 else None,
+                "speed_factor": sim / flown if flown > 0 else None,
+                "held_start_s": held,
                 "lost_datagrams": self.resends - self.needless_resends - self.held_resends,
                 "resends": self.resends, "needless_resends": self.needless_resends,
                 "held_resends": self.held_resends,

@@ -43,6 +43,8 @@ def test_seed_over_udp_meets_the_seed_claims(two_demos):
         assert all(c.passed(metrics) for c in SEED_CLAIMS)
         assert metrics["sim_time_s"] == pytest.approx(20.0)
         assert metrics["speed_factor"] > 1.0
+        # t = 0 is held while gcs lissajous starts (a Python process: not instant), apart
+        assert 0.0 < metrics["held_start_s"] < 60.0
         assert 0 <= metrics["lost_datagrams"] <= DEMO_LOST_MAX, metrics["lost_datagrams"]
 
 
