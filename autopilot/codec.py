@@ -1602,3 +1602,41 @@ def encode_px4_hil_sensor_tick(codec: Codec, time_usec: int, sensor_id: int = 0)
     if codec._plain():
         return codec._pack_payload(_HIL_SENSOR, _HIL_SENSOR.unpacker.pack(*fields, sensor_id))
     return codec._pack(codec._mav.hil_sensor_encode(*fields, id=sensor_id))
+
+
+# === the ground station's selective parse (issue 17: `gcs lissajous`'s cost per datagram) =======
+# A telemetry datagram carries ~10 messages, of which a ground station streaming targets reads
+# two or three; building pymavlink objects for the others is most of its work per datagram.
+
+def parse_fast_selected(data: bytes, wanted) -> list | None:
+    """``parse_fast`` for a reader of the message ids in ``wanted`` (a set) only: one item per
+    frame, in order: its message when its id is wanted (built exactly as ``parse_fast`` builds
+    it), else the frame's (source system, source component), its message not built. None
+    wherever ``parse_fast`` is None for a reason the frames show (``_plain_frames``: every frame
+    is checked, CRC included, skipped or not), and when a wanted frame fails to decode: the
+    caller then takes ``Codec.parse``."""
+    frames = _plain_frames(data)
+    if frames is None:
+        return None
+    out: list = []
+    header = _V2_HEADER.unpack_from
+    for layout, i, payload in frames:
+        msgtype = layout.type
+        if msgtype.id not in wanted:
+            out.append((data[i + 5], data[i + 6]))
+            continue
+        try:
+            msg = msgtype(*layout.fields(payload))
+        except Exception:  # noqa: BLE001 - pymavlink's decode calls this a bad frame
+            return None
+        magic, mlen, incompat, compat, seq, sys_id, comp_id, id_low, id_high = header(data, i)
+        end = i + _V2_HEADER_LEN + mlen + _CRC_LEN
+        msgbuf = bytearray(data[i:end])
+        msg._signed = False
+        msg._msgbuf = msgbuf
+        msg._payload = msgbuf[6:-2]  # sic: what pymavlink's decode stores (as parse_fast)
+        msg._crc = data[end - 2] | data[end - 1] << 8
+        msg._header = mavlink2.MAVLink_header(id_low | id_high << 16, incompat, compat, mlen,
+                                              seq, sys_id, comp_id)
+        out.append(msg)
+    return out

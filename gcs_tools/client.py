@@ -37,7 +37,7 @@ from dataclasses import dataclass
 from pymavlink.dialects.v20 import common as mavlink2
 
 from autopilot import px4_modes
-from autopilot.codec import Codec
+from autopilot.codec import Codec, parse_fast_selected
 from autopilot.px4_modes import FlightMode
 from autopilot.signing import SigningGate
 from autopilot.udp import GCS_LOCAL_PORT_BASE, Address, UdpEndpoint, parse_address, wait_readable
@@ -58,6 +58,11 @@ CLOCK_MESSAGES = {mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
                   mavlink2.MAVLINK_MSG_ID_SYSTEM_TIME}
 """Messages whose ``time_boot_ms`` is the vehicle's clock (PX4's boot time; here simulation
 time): the 50 Hz state, the 10 Hz attitude and position, the 1 Hz SYSTEM_TIME."""
+TRACKED_MESSAGES = frozenset(CLOCK_MESSAGES | {
+    mavlink2.MAVLINK_MSG_ID_HEARTBEAT, mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+    mavlink2.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED, mavlink2.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
+    mavlink2.MAVLINK_MSG_ID_HOME_POSITION, mavlink2.MAVLINK_MSG_ID_STATUSTEXT})
+"""The messages ``Vehicle`` keeps track of (``_track``): the least a ``Vehicle.wanted`` holds."""
 
 # Integer MAV_PARAM_TYPEs that fit the 4-byte union, with their struct format.
 _INT_FORMATS = {mavlink2.MAV_PARAM_TYPE_UINT8: "<B", mavlink2.MAV_PARAM_TYPE_INT8: "<b",
@@ -257,6 +262,11 @@ class Vehicle:
         self._next_heartbeat = 0.0
         self.tick_hooks: list[Callable[[], None]] = []
         self.listeners: list[Callable[[object], None]] = []
+        # the message ids the caller reads from ``pump`` (None: all). With a set (it must hold
+        # TRACKED_MESSAGES), a plain datagram's other frames are checked but not built: they
+        # count as heard, and are neither tracked nor returned; with a listener (a command
+        # waiting on its answer) or signing, every message is built as without it.
+        self.wanted: frozenset[int] | None = None
 
     # --- link --------------------------------------------------------------------------------
     def close(self) -> None:
@@ -295,7 +305,17 @@ class Vehicle:
         got = self.endpoint.recv()
         while got is not None:
             data, addr = got
-            for msg in self.codec.parse(data):
+            items = None
+            if self.wanted is not None and self.signing is None and not self.listeners:
+                items = parse_fast_selected(data, self.wanted)  # None: not the plain case
+            for msg in (self.codec.parse(data) if items is None else items):
+                if type(msg) is tuple:  # a frame not wanted: only who sent it (see wanted)
+                    if msg[1] == VEHICLE_COMPONENT_ID and (self.system_id is None
+                                                           or msg[0] == self.system_id):
+                        self.peer = addr
+                        self.system_id = msg[0]
+                        self.last_heard = time.monotonic()
+                    continue
                 if msg.get_srcComponent() != VEHICLE_COMPONENT_ID:
                     continue
                 if self.signing is not None:

@@ -17,7 +17,7 @@ from autopilot.codec import Codec
 from autopilot.control.types import PositionSetpoint
 from autopilot.px4_modes import FlightMode, parse_mode_name
 from autopilot.trajectory import Lissajous, SmoothStart
-from gcs_tools.client import CommandAck, Vehicle, check_param_name
+from gcs_tools.client import TRACKED_MESSAGES, CommandAck, Vehicle, check_param_name
 from gcs_tools.progress import Progress
 
 LINK_TIMEOUT_S = 5.0
@@ -347,6 +347,9 @@ def cmd_lissajous(args, vehicle: Vehicle) -> int:
         stream = TargetStream(vehicle, trajectory, period_ms, lead_ms, first_ms, t0_s)
         vehicle.tick_hooks.append(stream)
     stream.start_at(t0_s, args.duration)
+    # from here on it reads its clock and LOCAL_POSITION_NED (both tracked): the other
+    # telemetry of each datagram is checked, not built (issue 17)
+    vehicle.wanted = TRACKED_MESSAGES
     print(f"gcs: flying the Lissajous on system {vehicle.system_id} from t = {t0_s:.3f} s for "
           f"{args.duration:g} s, {args.rate:g} Hz targets", flush=True)
     worst_after_3s_m = 0.0
