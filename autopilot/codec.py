@@ -1640,3 +1640,70 @@ def parse_fast_selected(data: bytes, wanted) -> list | None:
                                               seq, sys_id, comp_id)
         out.append(msg)
     return out
+
+
+# === the plant's per-step link (issue 17: the lockstep pair's cost per step) ====================
+# The truth world's state datagram and the actuator answer, byte for byte what the encoders and
+# decoders above give, with the per-step work written out: the constant tail of each payload
+# packed once, no per-field conversions (struct converts the same way), one call per datagram.
+
+_ODOMETRY_HEAD = struct.Struct("<Qfff4fffffff")  # time_usec, x, y, z, q (w, x, y, z), v, rates
+_ODOMETRY_TAIL = struct.Struct("<21f21fBBBBb").pack(
+    *_UNKNOWN_COVARIANCE, *_UNKNOWN_COVARIANCE, mavlink2.MAV_FRAME_LOCAL_NED,
+    mavlink2.MAV_FRAME_LOCAL_NED, 0, mavlink2.MAV_ESTIMATOR_TYPE_NAIVE, 100)
+_HIL_SENSOR_HEAD = struct.Struct("<Qffffff")  # time_usec, accel, gyro
+_HIL_SENSOR_TAIL = struct.Struct("<7fIB").pack(*(0.0,) * 7, HIL_SENSOR_ACCEL_GYRO, 0)
+assert _ODOMETRY_HEAD.size + len(_ODOMETRY_TAIL) == _ODOMETRY.unpacker.size
+assert _HIL_SENSOR_HEAD.size + len(_HIL_SENSOR_TAIL) == _HIL_SENSOR.unpacker.size
+_ODOMETRY_CRC_EXTRA = bytes((_ODOMETRY.crc_extra,))
+_HIL_SENSOR_CRC_EXTRA = bytes((_HIL_SENSOR.crc_extra,))
+_HIL_ACTUATOR_CONTROLS_CRC_EXTRA = bytes((_HIL_ACTUATOR_CONTROLS.crc_extra,))
+_HIL_ACTUATOR_CONTROLS_UNPACK = _HIL_ACTUATOR_CONTROLS.unpacker.unpack
+_HIL_ACTUATOR_CONTROLS_SIZE = _HIL_ACTUATOR_CONTROLS.unpacker.size
+
+
+def encode_state_datagram(codec: Codec, time_usec: int, state) -> bytes:
+    """``codec.encode_odometry(time_usec, state) + codec.encode_hil_sensor(time_usec,
+    state.specific_force_m_s2, state.body_rate_rad_s)``, byte for byte (sequence numbers
+    included): the truth world's state datagram, the plant's send path at every step. Frames
+    as those two say (``state`` a ``PlantState``-like; time_usec µs of simulation time)."""
+    if not codec._plain():
+        return (codec.encode_odometry(time_usec, state)
+                + codec.encode_hil_sensor(time_usec, state.specific_force_m_s2,
+                                          state.body_rate_rad_s))
+    t = int(time_usec)
+    p, v, w, q = state.position_m, state.velocity_m_s, state.body_rate_rad_s, state.attitude
+    a = state.specific_force_m_s2
+    mav = codec._mav
+    seq, src, comp = mav.seq, mav.srcSystem, mav.srcComponent
+    header, crc16, crc_pack = _V2_HEADER.pack, _mcrf4xx, _CRC.pack
+    # ODOMETRY (#331): its last byte (quality 100) is not zero, so nothing is trimmed
+    payload = _ODOMETRY_HEAD.pack(t, p[0], p[1], p[2], q[3], q[0], q[1], q[2], v[0], v[1], v[2],
+                                  w[0], w[1], w[2]) + _ODOMETRY_TAIL
+    plen = len(payload.rstrip(b"\x00")) or 1
+    frame = header(253, plen, 0, 0, seq, src, comp, 331, 0) + payload[:plen]
+    odometry = frame + crc_pack(crc16(_ODOMETRY_CRC_EXTRA, crc16(frame[1:], 0xFFFF)))
+    # HIL_SENSOR (#107): accel and gyro, the rest zero and not flagged (sensor id 0)
+    payload = _HIL_SENSOR_HEAD.pack(t, a[0], a[1], a[2], w[0], w[1], w[2]) + _HIL_SENSOR_TAIL
+    plen = len(payload.rstrip(b"\x00")) or 1
+    frame = header(253, plen, 0, 0, (seq + 1) % 256, src, comp, 107, 0) + payload[:plen]
+    mav.seq = (seq + 2) % 256
+    return odometry + frame + crc_pack(crc16(_HIL_SENSOR_CRC_EXTRA, crc16(frame[1:], 0xFFFF)))
+
+
+def decode_actuators_fast(data: bytes) -> tuple[int, tuple[float, ...], bool] | None:
+    """``Codec.decode_actuators_datagram(data)`` (the same value for every datagram), with the
+    checks of its one case written out: one intact, unsigned HIL_ACTUATOR_CONTROLS frame ->
+    (time_usec, the 16 controls, armed); anything else goes to it."""
+    n = len(data)
+    if (n < 12 or data[0] != 253 or data[2] or n != 12 + data[1] or data[7] != 93 or data[8]
+            or data[9] or data[1] > _HIL_ACTUATOR_CONTROLS_SIZE):
+        return Codec.decode_actuators_datagram(data)
+    crc = data[n - 2] | data[n - 1] << 8
+    if _mcrf4xx(_HIL_ACTUATOR_CONTROLS_CRC_EXTRA, _mcrf4xx(data[1:n - 2], 0xFFFF)) != crc:
+        return None
+    payload = data[10:n - 2]
+    if len(payload) < _HIL_ACTUATOR_CONTROLS_SIZE:  # MAVLink 2 trims trailing zero bytes
+        payload += bytes(_HIL_ACTUATOR_CONTROLS_SIZE - len(payload))
+    f = _HIL_ACTUATOR_CONTROLS_UNPACK(payload)  # time, flags, 16 controls, mode
+    return f[0], f[2:18], bool(f[18] & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)

@@ -58,7 +58,7 @@ import time
 import numpy as np
 
 from autopilot import timing
-from autopilot.codec import Codec
+from autopilot.codec import Codec, decode_actuators_fast, encode_state_datagram
 from autopilot.udp import UdpEndpoint, wait_readable
 from pymavlink.dialects.v20 import common as mavlink2
 from sitl_plant.plant import make_plant
@@ -167,8 +167,8 @@ class PlantProcess:
         if self.sensors is not None:  # once per tick: a resend repeats this datagram
             frame = self.sensors.sample(self.tick, st)
             return self.codec.encode_odometry(t, st) + self.codec.encode_sensor_frame(t, frame)
-        return (self.codec.encode_odometry(t, st)
-                + self.codec.encode_hil_sensor(t, st.specific_force_m_s2, st.body_rate_rad_s))
+        # ODOMETRY + HIL_SENSOR, as encode_odometry and encode_hil_sensor give them
+        return encode_state_datagram(self.codec, t, st)
 
     def wait_for_controller(self) -> bool:
         print(f"sitl-plant: waiting for the flight controller on udp "
@@ -206,7 +206,7 @@ class PlantProcess:
                     data, addr = got
                     if addr == self.peer:
                         self.peer_heard = time.monotonic()
-                        fast = Codec.decode_actuators_datagram(data)
+                        fast = decode_actuators_fast(data)  # decode_actuators_datagram's
                         if fast is not None:  # the plain case, without message objects
                             if fast[0] == expected_usec:
                                 return self._received(fast[1])
