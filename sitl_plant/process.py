@@ -51,6 +51,7 @@ import argparse
 import collections
 import json
 import math
+import select
 import signal
 import sys
 import time
@@ -83,6 +84,7 @@ PEER_SILENT_S = 1.5
 its plant every second (HEARTBEAT), even while it holds the clock for a ground station."""
 LINK_TIMEOUT_S = 5.0
 EXIT_LINK_LOST = 3
+_select = select.select
 TOUCHDOWNS_LISTED = 20
 """The summary lists this many touchdowns (the first ones); it counts them all."""
 
@@ -196,11 +198,17 @@ class PlantProcess:
         resent = 0
         wait_s = resend_wait_s(0, self.resend_s)
         endpoint = self.endpoint
+        readable = (endpoint.sock,)  # select() on the socket itself: wait_readable's, leaner
+        select = _select
         heard = False  # a HEARTBEAT from the controller since the state last went out
         while not self.stop_requested:
             now = time.monotonic()
             wait = min(last_sent + wait_s, last_heard + self.link_timeout_s) - now
-            if wait_readable([endpoint], wait):
+            try:
+                ready = select(readable, (), (), wait if wait > 0.0 else 0.0)[0]
+            except InterruptedError:
+                ready = ()
+            if ready:
                 got = endpoint.recv()
                 while got is not None:
                     data, addr = got
