@@ -353,4 +353,7 @@ def test_a_paused_real_time_run_takes_up_its_schedule_instead_of_racing(tmp_path
     # write the summary; measured 0.0000-0.0002 s, at 0.300 s and at 0.72 s of lag
     assert counters["wall_time_s"] == pytest.approx(counters["sim_time_s"] + counters["lag_s"],
                                                     abs=0.1)
-    assert counters["speed_factor"] < 0.9   # the lost wall time is not made up
+    # the lost wall time is not made up (over the whole run: speed_factor leaves out the held
+    # start, the wait for the first step's answer, which is where a pause right after the
+    # greeting falls)
+    assert counters["sim_time_s"] / counters["wall_time_s"] < 0.9
