@@ -43,6 +43,8 @@ def test_seed_over_udp_meets_the_seed_claims(two_demos):
         assert all(c.passed(metrics) for c in SEED_CLAIMS)
         assert metrics["sim_time_s"] == pytest.approx(20.0)
         assert metrics["speed_factor"] > 1.0
+        # t = 0 is held while gcs lissajous starts (a Python process: not instant), apart
+        assert 0.0 < metrics["held_start_s"] < 60.0
         assert 0 <= metrics["lost_datagrams"] <= DEMO_LOST_MAX, metrics["lost_datagrams"]
 
 
@@ -351,4 +353,7 @@ def test_a_paused_real_time_run_takes_up_its_schedule_instead_of_racing(tmp_path
     # write the summary; measured 0.0000-0.0002 s, at 0.300 s and at 0.72 s of lag
     assert counters["wall_time_s"] == pytest.approx(counters["sim_time_s"] + counters["lag_s"],
                                                     abs=0.1)
-    assert counters["speed_factor"] < 0.9   # the lost wall time is not made up
+    # the lost wall time is not made up (over the whole run: speed_factor leaves out the held
+    # start, the wait for the first step's answer, which is where a pause right after the
+    # greeting falls)
+    assert counters["sim_time_s"] / counters["wall_time_s"] < 0.9
