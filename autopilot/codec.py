@@ -392,6 +392,18 @@ _HIL_SENSOR_UNPACK = _HIL_SENSOR.unpacker.unpack
 _HIL_GPS_UNPACK = _HIL_GPS.unpacker.unpack
 _FRAME_LOCAL_NED = mavlink2.MAV_FRAME_LOCAL_NED
 _FRAME_LOCAL_FRD = mavlink2.MAV_FRAME_LOCAL_FRD
+_FRAME_BODY_FRD = mavlink2.MAV_FRAME_BODY_FRD
+# decode_state_datagram's constants: a MAVLink 2 frame's least length (header + CRC), the
+# message ids as they sit in the header (3 bytes, little-endian), the CRC_EXTRA bytes, sizes
+_FRAME_MIN = _V2_HEADER_LEN + _CRC_LEN
+_MAGIC_V2 = mavlink2.PROTOCOL_MARKER_V2
+_ODOMETRY_ID3 = _ODOMETRY.id.to_bytes(3, "little")
+_HIL_SENSOR_ID3 = _HIL_SENSOR.id.to_bytes(3, "little")
+_ODOMETRY_EXTRA = bytes((_ODOMETRY.crc_extra,))
+_HIL_SENSOR_EXTRA = bytes((_HIL_SENSOR.crc_extra,))
+_ODOMETRY_SIZE = _ODOMETRY.unpacker.size
+_ODOMETRY_HEAD = struct.Struct("<Q13f")  # time_usec, x y z, q (w x y z), vx vy vz, rates
+_HIL_SENSOR_SIZE = _HIL_SENSOR.unpacker.size
 
 
 def _sim_parts(data: bytes) -> tuple | None:
@@ -673,18 +685,52 @@ class Codec:
         motion-capture ODOMETRY, a second frame of any kind) or whose HIL_SENSOR flags more
         than accel and gyro (a magnetometer or barometer sample) is None here; the sensor
         world's datagrams are ``decode_sim_datagram``'s."""
-        frames = _plain_frames(data)
-        if frames is None or frames[0][0].type is not _ODOMETRY or not (
-                len(frames) == 1 or (len(frames) == 2 and frames[1][0].type is _HIL_SENSOR
-                                     and not _HIL_SENSOR_FLAGS.unpack_from(frames[1][2], 60)[0]
-                                     & ~HIL_SENSOR_ACCEL_GYRO)):
+        # One pass over the bytes, no frame list (the checks of ``_plain_frames`` for these
+        # two frames, in line): the ODOMETRY first, intact; then nothing, or an intact
+        # IMU-only HIL_SENSOR ending the datagram. Both CRCs are checked (a damaged part is
+        # the general path's, which counts it in rx_errors: SYS_STATUS errors_comm).
+        n = len(data)
+        if n < _FRAME_MIN or data[0] != _MAGIC_V2 or data[2] or data[7:10] != _ODOMETRY_ID3:
             return None
-        f = frames[0][0].unpacker.unpack(frames[0][2])  # wire order (see encode_odometry)
-        try:
-            return _odometry(f[0], f[56], f[57], f[1], f[2], f[3], f[4:8], f[8], f[9], f[10],
-                             f[11], f[12], f[13])
-        except ValueError:
+        end = _FRAME_MIN + data[1]
+        if end > n or _mcrf4xx(_ODOMETRY_EXTRA, _mcrf4xx(data[1:end - 2], 0xFFFF)) != (
+                data[end - 2] | data[end - 1] << 8):
             return None
+        if end != n:  # a second frame: an IMU-only HIL_SENSOR, the datagram's last
+            if n - end < _FRAME_MIN or data[end] != _MAGIC_V2 or data[end + 2] or \
+                    data[end + 7:end + 10] != _HIL_SENSOR_ID3 or \
+                    _FRAME_MIN + data[end + 1] != n - end or \
+                    _mcrf4xx(_HIL_SENSOR_EXTRA, _mcrf4xx(data[end + 1:n - 2], 0xFFFF)) != (
+                        data[n - 2] | data[n - 1] << 8):
+                return None
+            sensor = data[end + _V2_HEADER_LEN:n - 2]
+            if len(sensor) < _HIL_SENSOR_SIZE:  # trailing zeros trimmed on the wire
+                sensor += bytes(_HIL_SENSOR_SIZE - len(sensor))
+            if _HIL_SENSOR_FLAGS.unpack_from(sensor, 60)[0] & ~HIL_SENSOR_ACCEL_GYRO:
+                return None  # a magnetometer or barometer sample: the sensor world's
+        if end - _FRAME_MIN < _ODOMETRY_SIZE:  # trailing zeros trimmed on the wire
+            payload = data[_V2_HEADER_LEN:end - 2]
+            payload += bytes(_ODOMETRY_SIZE - len(payload))
+            base = 0
+        else:
+            payload, base = data, _V2_HEADER_LEN
+        # only the fields flown (wire order, see encode_odometry), not the covariances
+        if payload[base + 228] != _FRAME_LOCAL_NED:  # frame_id (child_frame_id next)
+            return None
+        f = _ODOMETRY_HEAD.unpack_from(payload, base)
+        # ``_odometry``'s operations, in its order (struct gives floats: float() is identity)
+        qw, qx, qy, qz = f[4], f[5], f[6], f[7]
+        norm = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
+        if not norm > 0.0 or not math.isfinite(norm):
+            return None
+        attitude = (qx / norm, qy / norm, qz / norm, qw / norm)
+        velocity = (f[8], f[9], f[10])
+        child = payload[base + 229]
+        if child == _FRAME_BODY_FRD:
+            velocity = quat.rotate(attitude, velocity)
+        elif child != _FRAME_LOCAL_NED:
+            return None
+        return f[0], VehicleState((f[1], f[2], f[3]), velocity, attitude, (f[11], f[12], f[13]))
 
     # --- HIL_SENSOR: an IMU sample --------------------------------------------------------------
 

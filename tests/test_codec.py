@@ -427,6 +427,51 @@ def test_state_datagram_refuses_what_the_general_path_must_handle(plant):
         Codec.decode_odometry(Codec(1, 1).parse(nan_q)[0])
 
 
+def test_state_datagram_takes_every_odometry_decode_odometry_takes(plant, autopilot):
+    """The one-pass decoder on what the plant never sends but the wire allows: a velocity in
+    BODY_FRD, a payload trimmed of its trailing zeros, one longer than the message; and None
+    for a damaged or flagged HIL_SENSOR behind a good ODOMETRY (the general path's)."""
+    mav = plant._mav
+    att = quat.from_euler_zyx(0.3, -0.2, 0.1)
+    cov = cd._UNKNOWN_COVARIANCE
+    hil = plant.encode_hil_sensor(1, (0.0, 0.0, -9.8), (0.1, 0.2, 0.3))
+    cases = {
+        "body_frd": plant._pack(mav.odometry_encode(
+            7, mavlink2.MAV_FRAME_LOCAL_NED, mavlink2.MAV_FRAME_BODY_FRD, 1.0, 2.0, 3.0,
+            list(cd.xyzw_to_wxyz(att)), 0.5, -0.25, 2.0, 0.1, 0.2, 0.3, cov, cov)),
+        "trimmed": plant._pack(mav.odometry_encode(  # quality 0 ...: zeros cut off the wire
+            8, mavlink2.MAV_FRAME_LOCAL_NED, mavlink2.MAV_FRAME_LOCAL_NED, 1.0, 2.0, 3.0,
+            [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, [0.0] * 21, [0.0] * 21,
+            estimator_type=0, quality=0)),
+    }
+    odo = mavlink2.MAVLink_odometry_message
+    full = odo.unpacker.pack(9, 1.0, 2.0, 3.0, 1.0, 0.0, 0.0, 0.0, 0.1, 0.2, 0.3, 0.0, 0.0,
+                             0.0, *cov, *cov, mavlink2.MAV_FRAME_LOCAL_NED,
+                             mavlink2.MAV_FRAME_LOCAL_NED, 0, 0, 100)
+    cases["too_long"] = _frame(odo.id, full + b"\x05\x06", odo.crc_extra)
+    assert len(cases["trimmed"]) < 12 + odo.unpacker.size < len(cases["too_long"])
+    for name, data in cases.items():
+        for tail in (b"", hil):
+            want = Codec.decode_odometry(autopilot.parse(data + tail)[0])
+            assert Codec.decode_state_datagram(data + tail) == want, name
+    good = plant.encode_odometry(1, STATE)
+    bad_hil = bytearray(hil)
+    bad_hil[14] ^= 0xFF
+    mag = plant._pack(mav.hil_sensor_encode(1, 0.0, 0.0, -9.8, 0.0, 0.0, 0.0, 0.2, 0.0, 0.4,
+                                            0.0, 0.0, 0.0, 0.0, cd.HIL_SENSOR_ACCEL_GYRO
+                                            | mavlink2.HIL_SENSOR_UPDATED_XMAG))
+    for name, data in (("bad_crc_hil", good + bytes(bad_hil)), ("mag", good + mag),
+                       ("three", good + hil + hil), ("short_hil", good + hil[:-1]),
+                       ("hil_then_byte", good + hil + b"\x00"),
+                       ("wrong_frame", plant._pack(mav.odometry_encode(
+                           1, mavlink2.MAV_FRAME_LOCAL_FRD, mavlink2.MAV_FRAME_LOCAL_NED,
+                           0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+                           cov, cov)))):
+        assert Codec.decode_state_datagram(data) is None, name
+    assert Codec.decode_state_datagram(good + hil) == Codec.decode_odometry(
+        autopilot.parse(good)[0])
+
+
 def test_actuators_datagram_decodes_as_parse_and_decode_actuators(plant, autopilot):
     for armed in (True, False):
         data = autopilot.encode_actuators(4000, (0.1, 0.2, 0.3, 0.4), armed, lockstep=True)
