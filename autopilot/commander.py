@@ -173,6 +173,7 @@ class Commander:
         self.failure_detector = FailureDetector()
         self.failure = FailureStatus(False, False)  # the detector's last verdict
         self._failure_limits_of: tuple[int, FailureLimits] | None = None  # params version
+        self._loss_timeouts_of: tuple[int, tuple[float, float]] | None = None  # likewise
         self.terminated = False  # flight termination: stays until the autopilot restarts
         self.terminated_at_s: float | None = None
         self._failure_warned = False
@@ -464,6 +465,17 @@ class Commander:
                 float(get("FD_FAIL_R_TTRI")), float(get("FD_FAIL_P_TTRI"))))
         return cached[1]
 
+    def _loss_timeouts(self) -> tuple[float, float]:
+        """(COM_OF_LOSS_T, COM_DL_LOSS_T) in s, read anew only when a parameter changed (the
+        failsafes look at them at every step)."""
+        cached = self._loss_timeouts_of
+        version = self.params.version
+        if cached is None or cached[0] != version:
+            get = self.params.get
+            cached = self._loss_timeouts_of = (version, (float(get("COM_OF_LOSS_T")),
+                                                         float(get("COM_DL_LOSS_T"))))
+        return cached[1]
+
     def _attitude_failure(self, now_s: float) -> None:
         """The failure detector flags an armed vehicle: PX4's failsafe action for
         fd_critical_failure (lockdown early after arming, else termination or a warning)."""
@@ -507,7 +519,7 @@ class Commander:
             times = self._target_times
             if not times:
                 return  # a scenario that starts in OFFBOARD: no stream yet, so none lost
-            timeout = float(self.params.get("COM_OF_LOSS_T"))
+            timeout = self._loss_timeouts()[0]
             if now_s - times[-1] > timeout and not self._offboard_lost:
                 self._offboard_lost = True
                 delay = float(self.params.get("COM_FAIL_ACT_T"))
@@ -529,8 +541,8 @@ class Commander:
 
     def _data_link_failsafe(self, now_s: float) -> None:
         """NAV_DLL_ACT after COM_DL_LOSS_T without a ground-station message (armed only)."""
-        if self.data_link_lost or now_s - self._gcs_heard_s <= float(  # type: ignore[operator]
-                self.params.get("COM_DL_LOSS_T")):
+        if self.data_link_lost or \
+                now_s - self._gcs_heard_s <= self._loss_timeouts()[1]:  # type: ignore[operator]
             return
         self.data_link_lost = True
         choice = int(self.params.get("NAV_DLL_ACT"))
