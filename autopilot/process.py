@@ -66,12 +66,12 @@ from autopilot.estimation.onboard import estimation_error, estimator_config, mak
 from autopilot.estimation.samples import SensorFrame
 from autopilot.gcs_server import GroundStationServer, Link
 from autopilot.params import Parameters, build_table
-from autopilot.px4_modes import parse_mode_name
+from autopilot.px4_modes import FlightMode, parse_mode_name
 from autopilot.signing import SigningGate, key_from_file
 from autopilot.tlog import TlogWriter
 from autopilot.udp import (API_LOCAL_PORT_BASE, API_REMOTE_PORT_BASE, GCS_LOCAL_PORT_BASE,
-                           GCS_REMOTE_PORT_BASE, SIM_PORT_BASE, UdpEndpoint, parse_address,
-                           wait_readable)
+                           GCS_REMOTE_PORT_BASE, SIM_PORT_BASE, Readiness, UdpEndpoint,
+                           parse_address, wait_readable)
 from autopilot.airframe import load_airframe
 
 COMPONENT_ID = mavlink2.MAV_COMP_ID_AUTOPILOT1
@@ -205,7 +205,7 @@ class AutopilotProcess:
         self.now_s = stamp / 1e6
         self.started = True
         cmd = self.commander
-        waiting = (self.hold_for_target and cmd.armed and cmd.mode.name == "OFFBOARD"
+        waiting = (self.hold_for_target and cmd.armed and cmd.mode is FlightMode.OFFBOARD
                    and not cmd.targets.covers(self.now_s)
                    and cmd.targets.received != self.released_at_received)
         if waiting:
@@ -287,7 +287,7 @@ class AutopilotProcess:
         if self.estimator is not None:
             self.estimate(stamp, frame)
             self.server.truth = truth  # ground truth for HIL_STATE_QUATERNION only
-        state = self.flown_state(truth)
+        state = truth if self.estimator is None else self.estimator.vehicle_state()
         controls, out, telemetry_setpoint = self.control(tick, stamp, state, truth)
         cmd = self.commander
         reply = self.codec.encode_actuators(stamp, controls, cmd.armed, lockstep=True)
@@ -560,7 +560,11 @@ class AutopilotProcess:
             print(f"autopilot: parameters: {warning}", file=sys.stderr, flush=True)
         next_heartbeat = 0.0
         next_hello = 0.0
-        endpoints = [self.sim] + [link.endpoint for link in self.links]
+        # one wait per turn of the loop (a step, at most): the simulator link first, then the
+        # ground-station links in order, each when a datagram waits on it
+        readiness = Readiness([self.sim] + [link.endpoint for link in self.links])
+        sim_fd = self.sim.fileno()
+        link_fds = [(link, link.endpoint.fileno()) for link in self.links]
         try:
             while not self.stop_requested:
                 now = time.monotonic()
@@ -574,17 +578,21 @@ class AutopilotProcess:
                 if not self.started and now >= next_hello:
                     self.sim.send(self.codec.encode_heartbeat(), self.sim_address)
                     next_hello = now + SIM_HELLO_PERIOD_S
-                self.check_plant_link(now)
+                last = self.last_state_wall
+                if last is not None and (now - last > PLANT_LINK_TIMEOUT_S) != self.plant_link_lost:
+                    self.check_plant_link(now)  # the link lost, or back
                 if self.pending is not None and self.commander.targets.received and \
                         now - self.pending_since > HOLD_MAX_S:
                     self.release_pending(force=True)  # the stream stopped: fly on without it
-                ready = wait_readable(endpoints, min(next_heartbeat - now, 0.2))
-                if self.sim in ready:
+                wait_s = next_heartbeat - now
+                ready = readiness.wait(wait_s if wait_s < 0.2 else 0.2)
+                if sim_fd in ready:
                     self.drain_sim()
-                for link in self.links:
-                    if link.endpoint in ready:
+                for link, fd in link_fds:
+                    if fd in ready:
                         self.drain_link(link)
         finally:
+            readiness.close()
             if self.log is not None:
                 self.log.close()
             if self.foreign_states or self.bad_states:

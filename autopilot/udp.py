@@ -86,3 +86,34 @@ def parse_address(text: str, default_host: str = "127.0.0.1") -> Address:
     if not 0 <= value <= 65535:
         raise ValueError(f"bad UDP port in {text!r}")
     return (host or default_host, value)
+
+
+class Readiness:
+    """Which of a fixed set of endpoints have a datagram waiting: ``wait_readable`` for a loop
+    that asks about the same endpoints at every turn, on epoll where the system has it
+    (registered once: no descriptor sets built per call), else on ``select``."""
+
+    def __init__(self, endpoints) -> None:
+        self.endpoints = list(endpoints)
+        self._epoll = None
+        if hasattr(select, "epoll"):
+            self._epoll = select.epoll()
+            for endpoint in self.endpoints:
+                self._epoll.register(endpoint.fileno(), select.EPOLLIN)
+
+    def wait(self, timeout_s: float) -> set[int] | list:
+        """The file descriptors (``fileno()``) of the endpoints with a datagram waiting, after
+        at most ``timeout_s`` seconds (a container: test with ``in``)."""
+        if self._epoll is None:
+            return {e.fileno() for e in wait_readable(self.endpoints, timeout_s)}
+        try:
+            events = self._epoll.poll(max(0.0, timeout_s))
+        except InterruptedError:
+            return ()
+        if len(events) == 1:
+            return (events[0][0],)
+        return {fd for fd, _ in events}
+
+    def close(self) -> None:
+        if self._epoll is not None:
+            self._epoll.close()
