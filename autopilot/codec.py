@@ -402,6 +402,7 @@ _HIL_SENSOR_ID3 = _HIL_SENSOR.id.to_bytes(3, "little")
 _ODOMETRY_EXTRA = bytes((_ODOMETRY.crc_extra,))
 _HIL_SENSOR_EXTRA = bytes((_HIL_SENSOR.crc_extra,))
 _ODOMETRY_SIZE = _ODOMETRY.unpacker.size
+_HIL_ACTUATOR_CONTROLS_4 = struct.Struct("<QQ4f48xB")  # time, flags, 4 controls, 12 x 0.0, mode
 _ODOMETRY_HEAD = struct.Struct("<Q13f")  # time_usec, x y z, q (w x y z), vx vy vz, rates
 _HIL_SENSOR_SIZE = _HIL_SENSOR.unpacker.size
 
@@ -970,9 +971,15 @@ class Codec:
         when lockstep."""
         if len(controls) > HIL_ACTUATOR_CHANNELS:
             raise ValueError(f"at most {HIL_ACTUATOR_CHANNELS} controls, got {len(controls)}")
-        padded = [float(c) for c in controls] + [0.0] * (HIL_ACTUATOR_CHANNELS - len(controls))
         mode = mavlink2.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0
         flags = mavlink2.HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP if lockstep else 0
+        if len(controls) == 4 and not self._mav.signing.sign_outgoing:
+            # the autopilot's reply at every step: four rotors, the twelve zeros as pad bytes
+            # (0.0 is all zero bits), so the same bytes as below
+            c0, c1, c2, c3 = controls
+            return self._pack_payload(_HIL_ACTUATOR_CONTROLS, _HIL_ACTUATOR_CONTROLS_4.pack(
+                int(time_usec), flags, float(c0), float(c1), float(c2), float(c3), mode))
+        padded = [float(c) for c in controls] + [0.0] * (HIL_ACTUATOR_CHANNELS - len(controls))
         if self._plain():
             # the same fields as below, packed in wire order: bytes identical to pymavlink's
             return self._pack_payload(_HIL_ACTUATOR_CONTROLS, _HIL_ACTUATOR_CONTROLS.unpacker.pack(

@@ -472,6 +472,23 @@ def test_state_datagram_takes_every_odometry_decode_odometry_takes(plant, autopi
         autopilot.parse(good)[0])
 
 
+def test_four_rotor_actuators_are_pymavlinks_bytes():
+    """The reply at every step (four controls, the rest padded) is the frame pymavlink packs,
+    for every sign, NaN, infinity, subnormal and the armed and lockstep bits."""
+    values = (0.0, -0.0, 1.0, -1.0, math.nan, math.inf, -math.inf, 1e-45, 3.4e38, 0.123456789)
+    ours, ref = Codec(1, 1), Codec(1, 1)
+    rng = np.random.default_rng(17)
+    for i in range(400):
+        controls = tuple(float(values[j]) for j in rng.integers(0, len(values), 4))
+        armed, lockstep = bool(i & 1), bool(i & 2)
+        stamp = (0, 1, 2000, 2**63 - 1)[i % 4]
+        want = ref._pack(ref._mav.hil_actuator_controls_encode(
+            stamp, list(controls) + [0.0] * 12,
+            mavlink2.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0,
+            mavlink2.HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP if lockstep else 0))
+        assert ours.encode_actuators(stamp, controls, armed, lockstep=lockstep) == want, i
+
+
 def test_actuators_datagram_decodes_as_parse_and_decode_actuators(plant, autopilot):
     for armed in (True, False):
         data = autopilot.encode_actuators(4000, (0.1, 0.2, 0.3, 0.4), armed, lockstep=True)
