@@ -57,6 +57,10 @@ class TargetTracker:
         self.active: Target | None = None
         self._queue: deque[Target] = deque(maxlen=QUEUE_MAX)
         self.received = 0
+        # the queue's head as last judged by ``setpoint`` (every step), and whether its position,
+        # velocity and acceleration are all finite (constant jerk towards it)
+        self._judged: Target | None = None
+        self._judged_whole = False
 
     def hold(self, position_m: Vec3, yaw_rad: float, time_s: float) -> None:
         """Make "stay at this point" the active target (e.g. at start, before any stream)."""
@@ -110,14 +114,19 @@ class TargetTracker:
         queue = self._queue
         while queue and queue[0].stamp_s <= time_s:
             self._activate(queue.popleft(), time_s)
-        if self.active is None:
+        active = self.active
+        if active is None:
             return PositionSetpoint()
-        if queue and queue[0].stamp_s - self.active.stamp_s <= EXTRAPOLATION_MAX_S:
-            following = queue[0].setpoint
-            if (_finite3(following.position_m) and _finite3(following.velocity_m_s)
-                    and _finite3(following.acceleration_m_s2)):
-                return constant_jerk(self.active.stamp_s, self.active.setpoint, queue[0].stamp_s,
-                               following, time_s)
+        if queue and queue[0].stamp_s - active.stamp_s <= EXTRAPOLATION_MAX_S:
+            following = queue[0]
+            if following is not self._judged:  # a target is immutable: judged once
+                f = following.setpoint
+                self._judged = following
+                self._judged_whole = (_finite3(f.position_m) and _finite3(f.velocity_m_s)
+                                      and _finite3(f.acceleration_m_s2))
+            if self._judged_whole:
+                return constant_jerk(active.stamp_s, active.setpoint, following.stamp_s,
+                                     following.setpoint, time_s)
         return self._extrapolate(time_s)
 
     def _extrapolate(self, time_s: float) -> PositionSetpoint:
