@@ -238,7 +238,9 @@ class AutopilotProcess:
         for severity, text in est.events():
             print(f"autopilot: t = {self.now_s:.3f} s: {text}", flush=True)
             self.server.statustext(severity, text)
-        valid = est.status().position_valid
+        # the flag itself, not ``status()`` (13 µs a step: the accuracies and the preflight
+        # checks of the full status, for the one field that is this attribute)
+        valid = est.position_valid
         if self.position_valid and not valid:
             self.commander.position_lost()
         self.position_valid = valid
