@@ -1,4 +1,4 @@
-"""The suite's collection order, for pytest-xdist's ``load`` scheduling (``pytest -n 2``).
+"""The suite's collection order, for pytest-xdist's ``load`` scheduling (``pytest -n 3``).
 
 xdist hands the workers the tests in collection order, a chunk at a time, the chunks shrinking
 as the run ends. A long test collected last keeps one worker busy while the other has nothing
