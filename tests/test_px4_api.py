@@ -7,9 +7,7 @@ rate, lockstep, the command-to-thrust map, free running, a closed link and the r
 
 The acceptance test flies ``seed_gps`` with the pair over PX4's protocol (``sitl demo
 --px4-api``: ``sitl-plant --px4-api`` + ``autopilot --simulator tcp:HOST:PORT``) and compares
-its figures with the same flight over this project's own UDP link. It needs the autopilot's
-client (``--simulator``), built on another branch: until that is merged it is skipped, saying
-so.
+its figures with the same flight over this project's own UDP link.
 """
 
 from __future__ import annotations
@@ -351,12 +349,6 @@ def test_sitl_demo_px4_api_refuses_the_seed_with_the_reason(tmp_path):
 
 # --- acceptance: the pair over PX4's protocol flies seed_gps as over its own link -------------
 
-def _autopilot_has_simulator_client() -> bool:
-    done = subprocess.run([sys.executable, "-m", "autopilot", "--help"], capture_output=True,
-                          text=True, timeout=WAIT_S)
-    return "--simulator" in done.stdout
-
-
 OWN_LINK_SEED_GPS = {"max_pos_err_after_3s_m": 0.07176, "rms_pos_err_after_5s_m": 0.04892,
                      "tau_step_rms_after_3s_Nm": 0.2414}
 """``sitl demo --scenario seed_gps`` over this project's UDP link (measured 2026-12-15; README,
@@ -366,15 +358,11 @@ RELATIVE_TOLERANCE = {"max_pos_err_after_3s_m": 0.15, "rms_pos_err_after_5s_m": 
 """Within the noise: the same sensor seed, so the same GPS error dominates both (46.6 mm RMS);
 what differs: over PX4's API the autopilot flies the trajectory onboard (it holds no clock for a
 ground station) where the own link's demo streams it from ``gcs lissajous`` at 50 Hz, and the
-rotor command goes through THR_MDL_FAC = 1 and the plant's u² in float32. Measured with both
-branches together (2026-12-15): 71.4 mm, 48.4 mm, 0.235 N m."""
+rotor command goes through THR_MDL_FAC = 1 and the plant's u² in float32. Measured
+(2026-12-15): 71.4 mm, 48.4 mm, 0.235 N m."""
 
 
 def test_seed_gps_over_px4_protocol_flies_as_over_the_own_link(tmp_path):
-    if not _autopilot_has_simulator_client():
-        pytest.skip("autopilot --help has no --simulator: the autopilot's PX4 simulator client "
-                    "(issue 14 part 1, another branch) is not merged yet; this test runs once it "
-                    "is")
     from sitl.demo import run_demo
     metrics, _ = run_demo("seed_gps", echo=False, workdir=tmp_path, px4_api=True)
     assert metrics["transport"] == "px4-api" and metrics["lost_datagrams"] == 0
@@ -383,10 +371,6 @@ def test_seed_gps_over_px4_protocol_flies_as_over_the_own_link(tmp_path):
 
 
 def test_sitl_run_px4_api_starts_the_pair_over_tcp():
-    if not _autopilot_has_simulator_client():
-        pytest.skip("autopilot --help has no --simulator: the autopilot's PX4 simulator client "
-                    "(issue 14 part 1, another branch) is not merged yet; this test runs once it "
-                    "is")
     sitl = Child("sitl", [sys.executable, "-u", "-c", SITL_MAIN, "run", "--px4-api",
                           "--free-ports", "--scenario", "ground", "--cpu", "none", "--speed",
                           "0"], echo=False)
