@@ -16,6 +16,10 @@ the JSON; what each one measures and models is in ``bench/README.md``):
   unpinned pair of figures, ``socket_floor_unpinned_speed_factor`` and
   ``floor_fraction_unpinned``;
 - ``inprocess_speed_factor``: the seed through ``sitl.runner.run_inprocess``;
+  ``inprocess_fast_speed_factor`` (and ``_quad_x``): the same on the compiled loop
+  (``fast=True``, ``sitl.fast_runner``);
+- ``campaign_flights_per_min``, ``campaign_fast_flights_per_min``: the robustness campaign's
+  flights per minute on a local pool of every usable CPU, reference and compiled;
 - ``lockstep_speed_factor_seed_gps``, ``inprocess_speed_factor_seed_gps``: the same two on
   ``seed_gps``, flown on its sensors and the onboard estimator;
 - ``realtime_*``: a seed pair at ``--speed 1`` with ``gcs lissajous`` streaming, both
@@ -443,12 +447,34 @@ def lockstep_speed_factor(cpu: int | None, scenario: str = "seed") -> float:
     return float(lockstep_run(cpu, scenario)["speed_factor"])
 
 
-def inprocess_speed_factor(name: str = "seed") -> float:
+def inprocess_speed_factor(name: str = "seed", fast: bool = False) -> float:
+    """Simulated s per wall s of ``run_inprocess`` on ``name``; ``fast``: the compiled loop
+    (its compilation, or the loading of its cached machine code, is not in the wall time)."""
     from sitl.runner import run_inprocess
     from sitl_plant.scenario import load_scenario
     scenario = load_scenario(name)
-    result = run_inprocess(scenario)
+    result = run_inprocess(scenario, fast=fast)
     return scenario.duration_s / result.wall_time_s
+
+
+def campaign_throughput(flights: int, fast: bool | str) -> dict:
+    """The robustness campaign (quad_x on drawn vehicles, 20 s flights) on a local pool of every
+    usable CPU: flights per minute of wall time, from the pool's start to the last row (worker
+    start-up, scenario loading, metrics and the results files included)."""
+    from sitl.campaign import load_spec, run_campaign
+    spec = load_spec("robustness")
+    spec["flights"] = flights
+    spec["fast"] = fast
+    with tempfile.TemporaryDirectory(prefix="bench-campaign-") as tmp:
+        done = run_campaign(spec, Path(tmp) / "out", progress=False)
+    rows = done["rows"]
+    bad = [r for r in rows if r["status"] != "ok"]
+    if bad or len(rows) != flights:
+        raise RuntimeError(f"campaign: {len(rows)} rows of {flights}, {len(bad)} failed: "
+                           f"{bad[0]['error'] if bad else ''}")
+    compiled = sum(bool(r.get("compiled")) for r in rows)
+    return {"flights_per_min": 60.0 * flights / done["wall_time_s"], "compiled": compiled,
+            "wall_s": done["wall_time_s"]}
 
 
 # --- real time ------------------------------------------------------------------------------
@@ -646,9 +672,11 @@ def _target_checks(fig: dict) -> list[tuple[str, str, bool | None]]:
         v = get(name)
         checks.append((name, text, None if v is None else bool(predicate(v))))
 
-    check("lockstep_speed_factor", ">= 10", lambda v: v >= 10)
+    check("lockstep_speed_factor", ">= 30", lambda v: v >= 30)
     check("floor_fraction", ">= 0.4", lambda v: v >= 0.4)
     check("inprocess_speed_factor", ">= 50", lambda v: v >= 50)
+    check("inprocess_fast_speed_factor", ">= 500", lambda v: v >= 500)
+    check("lockstep_speed_factor_seed_gps", ">= 20", lambda v: v >= 20)
     nominal = fig.get("realtime_nominal_period_ms")
     for loop, period in (("plant", nominal), ("attitude", nominal),
                          ("position", None if nominal is None else 5 * nominal)):
@@ -716,15 +744,16 @@ def main(argv: list[str] | None = None) -> int:
                    help="fewer repeats and shorter runs (under a minute)")
     p.add_argument("--json", metavar="PATH", help="write the figures here")
     p.add_argument("--only", metavar="SECTIONS",
-                   default="lockstep,inprocess,estimator,realtime,instances",
-                   help="comma-separated subset of lockstep,inprocess,estimator,realtime,"
-                        "instances")
+                   default="lockstep,inprocess,campaign,estimator,realtime,instances",
+                   help="comma-separated subset of lockstep,inprocess,campaign,estimator,"
+                        "realtime,instances")
     p.add_argument("--keep-timing", metavar="DIR",
                    help="keep the real-time runs' --timing stamps (.npz) in DIR")
     args = p.parse_args(argv)
     sections = set(args.only.split(","))
     quick = args.quick
     repeats = {"lockstep": 2 if quick else 5, "inprocess": 3 if quick else 5,
+               "campaign": 1 if quick else 2,
                "estimator": 1 if quick else 3,
                "realtime": 1 if quick else 2, "instances": 1 if quick else 3}
     realtime_s = 10.0 if quick else 30.0
@@ -805,8 +834,27 @@ def main(argv: list[str] | None = None) -> int:
             for i in range(repeats["inprocess"]):
                 v = inprocess_speed_factor()
                 add("inprocess_speed_factor", v)
-                log(f"in-process {i + 1}/{repeats['inprocess']}: {v:.2f}x")
+                fast = inprocess_speed_factor(fast=True)
+                add("inprocess_fast_speed_factor", fast)
+                fast_x = inprocess_speed_factor("quad_x", fast=True)
+                add("inprocess_fast_speed_factor_quad_x", fast_x)
+                log(f"in-process {i + 1}/{repeats['inprocess']}: {v:.2f}x; compiled "
+                    f"{fast:.1f}x (quad_x {fast_x:.1f}x)")
         guarded("inprocess", inprocess)
+
+    if "campaign" in sections:
+        def campaign():
+            flights = 8 if quick else 40
+            for i in range(repeats["campaign"]):
+                ref = campaign_throughput(flights, False)
+                fast = campaign_throughput(flights, "auto")
+                add("campaign_flights_per_min", ref["flights_per_min"])
+                add("campaign_fast_flights_per_min", fast["flights_per_min"])
+                log(f"campaign {i + 1}/{repeats['campaign']}: robustness, {flights} flights of "
+                    f"20 s on {len(usable)} CPUs: {ref['flights_per_min']:.0f} flights/min on "
+                    f"the reference, {fast['flights_per_min']:.0f} compiled "
+                    f"({fast['compiled']} of {flights} compiled)")
+        guarded("campaign", campaign)
 
     if "estimator" in sections:
         def estimator():  # flying on sensors and the onboard estimator (README, "Flying on sensors")
@@ -877,7 +925,8 @@ def main(argv: list[str] | None = None) -> int:
         doc = dict(fig)
         doc["machine"] = machine
         doc["repeats"] = {"lockstep_and_floor": repeats["lockstep"],
-                          "inprocess": repeats["inprocess"], "realtime": repeats["realtime"],
+                          "inprocess": repeats["inprocess"], "campaign": repeats["campaign"],
+                          "realtime": repeats["realtime"],
                           "instances": repeats["instances"]}
         doc["settings"] = {"quick": quick, "realtime_duration_s": realtime_s,
                            "instances_duration_s": instances_s,

@@ -68,7 +68,8 @@ import numpy as np
 
 CAMPAIGN_DIR = Path(__file__).parent / "campaigns"
 DRAW_KINDS = ("uniform", "normal", "choice", "scale_uniform", "integers")
-SPEC_KEYS = ("description", "base", "flights", "seed", "duration_s", "set", "grid", "draw")
+SPEC_KEYS = ("description", "base", "flights", "seed", "duration_s", "set", "grid", "draw",
+             "fast")
 PARQUET_EVERY = 50
 """Rows between rewrites of results.parquet (the CSV and the journal take every row)."""
 HEADLINE_METRICS = ("max_pos_err_after_3s_m", "rms_pos_err_after_5s_m",
@@ -135,6 +136,10 @@ def check_spec(spec: dict) -> dict:
     spec.setdefault("flights", grid_size(spec))
     spec.setdefault("seed", 0)
     spec.setdefault("description", "")
+    spec.setdefault("fast", "auto")
+    if spec["fast"] not in (True, False, "auto"):
+        raise ValueError(f"campaign {name}: fast must be true, false or \"auto\", got "
+                         f"{spec['fast']!r}")
     for key in ("flights", "seed"):
         if not isinstance(spec[key], int) or isinstance(spec[key], bool) or spec[key] < 0:
             raise ValueError(f"campaign {name}: {key} must be a whole number >= 0")
@@ -283,13 +288,14 @@ def fly_one(spec: dict, index: int) -> dict:
             merged = merge_tables(merged, parse_override(text))
         scenario = load_scenario(spec["base"], merged or None)
         cascade = Cascade(scenario.controller)
-        result = run_inprocess(scenario)
+        result = run_inprocess(scenario, fast=spec.get("fast", "auto"))
         metrics = compute_metrics(result.samples, wall_time_s=result.wall_time_s,
                                   transport=result.transport, scenario=scenario.name)
     except Exception as exc:
         row.update(status="error", error=f"{type(exc).__name__}: {exc}")
         return row
     row.update(metrics)
+    row["compiled"] = result.compiled
     row["position_loop_gain_T"] = cascade.position.loop_gain_times_period(
         1.0 / scenario.controller.position_hz)
     row["attitude_loop_gain_T"] = cascade.attitude.loop_gain_times_period(

@@ -54,7 +54,13 @@ quad_x's ε1; README, "Flying on sensors")."""
 
 def cmd_simulate(args) -> int:
     scenario = _load(args)
-    result = run_inprocess(scenario)
+    try:
+        result = run_inprocess(scenario, fast=args.fast)
+    except ValueError as exc:
+        if not args.fast:
+            raise
+        print(f"sitl simulate: --fast: {exc}", file=sys.stderr)
+        return 2
     metrics = compute_metrics(result.samples, wall_time_s=result.wall_time_s,
                               transport=result.transport, scenario=scenario.name)
     report(metrics, f"scenario {scenario.name}: {scenario.description}",
@@ -63,7 +69,7 @@ def cmd_simulate(args) -> int:
         # the same flight on the true state, for the table beside it
         truth_args = argparse.Namespace(**vars(args))
         truth_args.set = [*(args.set or []), *TRUTH_RUN_SETS]
-        truth = run_inprocess(_load(truth_args))
+        truth = run_inprocess(_load(truth_args), fast="auto" if args.fast else False)
         truth_metrics = compute_metrics(truth.samples, wall_time_s=truth.wall_time_s,
                                         transport=truth.transport, scenario=scenario.name)
         print(f"\nthe same flight on the estimate ({scenario.estimator}) and on the true state "
@@ -175,6 +181,8 @@ def cmd_campaign(args) -> int:
         spec["seed"] = args.seed
     if args.duration is not None:
         spec["duration_s"] = args.duration
+    if args.reference:
+        spec["fast"] = False
     out = args.out or f"campaign-{spec['name']}"
     where = f"Dask scheduler {args.scheduler}" if args.scheduler else (
         f"a local pool of {args.workers} processes" if args.workers else "a local pool, every CPU")
@@ -218,6 +226,10 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--no-truth-run", action="store_true",
                      help="a scenario flown on the estimator: skip the second flight on the "
                           "true state (the table beside it)")
+    sim.add_argument("--fast", action="store_true",
+                     help="the compiled loop (numba, the fast extra): the same figures bit for "
+                          "bit, faster; refused with the reason for a scenario it cannot "
+                          "fly (sensors and the onboard estimator, another controller kind)")
     sim.set_defaults(func=cmd_simulate)
     run = sub.add_parser("run", help="the SITL pair (the default command): plant and autopilot "
                                      "over UDP MAVLink, until Ctrl-C")
@@ -295,6 +307,10 @@ def build_parser() -> argparse.ArgumentParser:
                            "'smc-quad-sitl[cluster]') instead of the local pool")
     camp.add_argument("--workers", type=int, help="local pool size (default every CPU)")
     camp.add_argument("--quiet", action="store_true", help="no progress bar")
+    camp.add_argument("--reference", action="store_true",
+                      help="fly every flight on the pure-Python reference loop (default: the "
+                           "compiled loop where it can fly the flight and numba is installed; "
+                           "the rows are the same bit for bit, the flights faster)")
     camp.set_defaults(func=cmd_campaign)
     cmp_ = sub.add_parser("compare", help="fly scenarios under every controller (the seed's SMC "
                                           "and the others registered) and print the figures "

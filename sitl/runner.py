@@ -84,15 +84,32 @@ class RunResult:
     samples: dict[str, np.ndarray]
     wall_time_s: float
     transport: str = "inprocess"
+    compiled: bool = False
+    """Flown on the compiled path (``sitl.fast_runner``): the same samples, bit for bit."""
 
 
 def run_inprocess(scenario: Scenario, trajectory: Trajectory | None = None,
-                  progress: Callable[[float], None] | None = None) -> RunResult:
+                  progress: Callable[[float], None] | None = None,
+                  fast: bool | str = False) -> RunResult:
     """Fly ``scenario`` (with its own trajectory unless one is given) and return the samples.
 
     progress : called with the simulated time every simulated second, if given.
+    fast : False, this module's loop (the reference); True, the compiled loop
+    (``sitl.fast_runner``: the same samples bit for bit, ValueError with the reason when it
+    cannot fly the scenario); ``"auto"``, the compiled loop when it can, else the reference.
     """
     trajectory = trajectory or scenario.trajectory()
+    if fast not in (False, True, "auto"):
+        raise ValueError(f"fast must be False, True or 'auto', got {fast!r}")
+    if fast:
+        from sitl import fast_runner
+        reason = fast_runner.supports(scenario, trajectory)
+        if reason is None:
+            samples, wall = fast_runner.fly_compiled(scenario, trajectory, progress)
+            return RunResult(scenario=scenario, samples=samples, wall_time_s=wall,
+                             compiled=True)
+        if fast is True:
+            raise ValueError(f"scenario {scenario.name}: {reason}")
     plant = make_plant(scenario)
     cascade = Cascade(scenario.controller)
     cascade.reset(plant.state.vehicle_state())
