@@ -168,7 +168,7 @@ def test_a_campaign_gives_the_same_rows_on_both_paths(tmp_path):
         done = run_campaign(spec, tmp_path / str(fast), progress=False, workers=1)
         assert len(done["rows"]) == 3 and all(r["status"] == "ok" for r in done["rows"])
         assert all(bool(r["compiled"]) == bool(fast) for r in done["rows"])
-        rows[fast] = [{k: v for k, v in r.items()
-                       if "wall" not in k and "speed" not in k and k != "compiled"}
+        rows[fast] = [repr(sorted((k, v) for k, v in r.items()  # repr: NaN equals NaN
+                                  if "wall" not in k and "speed" not in k and k != "compiled"))
                       for r in done["rows"]]
     assert rows["auto"] == rows[False]
