@@ -43,6 +43,11 @@ Gazebo and PX4's lockstep do, and counts the lost wall time in the summary (``re
 
 ``--px4-api``: the same plant serves PX4's simulator API instead (TCP, HIL_SENSOR / HIL_GPS /
 HIL_STATE_QUATERNION, rotor commands in [0, 1]): ``sitl_plant.px4_api``.
+
+``--fast``: the physics step runs as the compiled kernel (``sitl_plant.dynamics_kernels``,
+numba), the same floats as the pure-Python plant (the default, the reference) to the last bit;
+a scenario it does not cover (``dynamics_kernels.supports``), or a machine without numba, is
+refused with the reason (exit status 2).
 """
 
 from __future__ import annotations
@@ -100,7 +105,7 @@ class PlantProcess:
     def __init__(self, scenario, host: str, port: int, speed: float, duration_s: float | None,
                  link_timeout_s: float = LINK_TIMEOUT_S, resend_s: float = RESEND_S,
                  timing_enabled: bool = False, max_lag_s: float = 0.0,
-                 keep_samples: bool = False) -> None:
+                 keep_samples: bool = False, fast: bool = False) -> None:
         self.max_lag_s = max_lag_s
         self.bad_actuators = 0
         self.rotors_last_on_s: float | None = None  # the last step any rotor was commanded
@@ -108,7 +113,8 @@ class PlantProcess:
         self.lag_s = 0.0
         self.pace_start = 0.0
         self.scenario = scenario
-        self.plant = make_plant(scenario)
+        self.fast = fast
+        self.plant = make_plant(scenario, fast=fast)  # fast: the compiled kernel, same floats
         self.codec = Codec(PLANT_SYSTEM_ID, PLANT_COMPONENT_ID)
         # the vehicle's sensors (None: the truth world, where HIL_SENSOR carries the exact IMU)
         self.sensors = SensorSuite.from_config(scenario.sensors_config,
@@ -353,8 +359,11 @@ class PlantProcess:
                 self.bad_actuators += 1
             if rotors[0] or rotors[1] or rotors[2] or rotors[3]:
                 self.rotors_last_on_s = self.tick / self.attitude_hz
-            for _ in range(self.substeps):
-                self.plant.step(rotors)
+            if self.fast:  # the kernel's steps, no PlantState between them
+                self.plant.advance(rotors, self.substeps)
+            else:
+                for _ in range(self.substeps):
+                    self.plant.step(rotors)
             self.tick += 1
         return status
 
@@ -414,6 +423,11 @@ def build_parser() -> argparse.ArgumentParser:
                         "autopilot --simulator tcp:HOST:PORT), send HIL_SENSOR, HIL_GPS and "
                         "HIL_STATE_QUATERNION each step, rotor commands u in [0, 1] with thrust "
                         "thrust_max_N u^2 (sitl_plant/px4_api.py)")
+    p.add_argument("--fast", action="store_true",
+                   help="step the physics with the compiled kernel (numba; "
+                        "sitl_plant/dynamics_kernels.py): the same floats as the default "
+                        "pure-Python plant, to the last bit; refused, with the reason, for a "
+                        "scenario it does not cover or without numba")
     p.add_argument("--speed", type=float, default=0.0,
                    help="0: as fast as possible (default); N: N x real time")
     p.add_argument("--duration", type=float, default=None, metavar="S",
@@ -454,6 +468,14 @@ def main(argv: list[str] | None = None) -> int:
     if not args.resend > 0:
         print("sitl-plant: error: --resend must be > 0", file=sys.stderr)
         return 2
+    if args.fast:
+        from autopilot import jit
+        from sitl_plant.dynamics_kernels import supports
+        reason = supports(scenario) or (None if jit.AVAILABLE else jit.MISSING_REASON)
+        if reason is not None:
+            print(f"sitl-plant: error: --fast: scenario {scenario.name}: {reason}",
+                  file=sys.stderr)
+            return 2
     kind = PlantProcess
     if args.px4_api:
         from sitl_plant.px4_api import Px4ApiError, Px4ApiPlant, check_scenario
@@ -466,7 +488,11 @@ def main(argv: list[str] | None = None) -> int:
     proc = kind(scenario, args.bind, port, args.speed, args.duration, args.link_timeout,
                 resend_s=args.resend, timing_enabled=bool(args.timing),
                 max_lag_s=args.max_lag,
-                keep_samples=bool(args.samples))
+                keep_samples=bool(args.samples), fast=args.fast)
+
+    if args.fast:
+        print("sitl-plant: physics on the compiled kernel (--fast, "
+              "sitl_plant/dynamics_kernels.py)", flush=True)
 
     def stop(_signum, _frame):
         proc.stop_requested = True
