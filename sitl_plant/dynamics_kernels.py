@@ -19,6 +19,15 @@ Interface (the in-process fast runner and ``FastPlant`` call these)::
     params, state = plant_arrays(plant)       # from a reference Plant after its reset
     touched = plant_step(state, params, c0, c1, c2, c3)   # one physics step, in place; 1 on a
                                                           # touchdown this step, else 0
+    n = plant_run(state, params, commands, steps_per_command)  # a compiled loop: (N, 4)
+                                                          # commands, each held for the steps
+    plant = make_plant(scenario, fast=True)   # FastPlant: the reference Plant's drop-in
+    plant.advance(rotors, substeps)           # the steps of one attitude period, no PlantState
+                                              # between them (sitl-plant --fast)
+
+``plant_step`` is itself compiled, so a compiled flight loop calls it directly. The reference
+records every contact (``Plant.contacts``); the state holds the count and the latest one, so a
+loop that wants them all reads S_CONTACT_* after each step that returns 1 (``FastPlant`` does).
 
 State (float64[STATE_SIZE]; frames as ``PlantState``: NED position and velocity, attitude
 body FRD -> NED scalar last, body rate FRD):

@@ -250,3 +250,13 @@ def test_sitl_plant_fast_refuses_an_unsupported_scenario(tmp_path, capsys):
     assert main(["--fast", "--scenario", str(f), "--port", "0"]) == 2
     err = capsys.readouterr().err
     assert "--fast" in err and "python disturbance" in err
+
+
+def test_without_numba_the_fast_plant_is_refused_with_the_reason(monkeypatch, capsys):
+    from sitl_plant.process import main
+    monkeypatch.setattr(jit, "AVAILABLE", False)
+    monkeypatch.setattr(K, "AVAILABLE", False)
+    with pytest.raises(RuntimeError, match="numba"):
+        make_plant(load_scenario("seed"), fast=True)
+    assert main(["--fast", "--scenario", "seed", "--port", "0"]) == 2
+    assert "numba" in capsys.readouterr().err
