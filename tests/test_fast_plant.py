@@ -260,3 +260,16 @@ def test_without_numba_the_fast_plant_is_refused_with_the_reason(monkeypatch, ca
         make_plant(load_scenario("seed"), fast=True)
     assert main(["--fast", "--scenario", "seed", "--port", "0"]) == 2
     assert "numba" in capsys.readouterr().err
+
+
+def test_quad_x_clamps_non_finite_and_signed_zero_commands_as_the_reference():
+    """CPython's min/max keep the first of equals and never pick a NaN here; the kernel's
+    comparisons must agree (a NaN command is clamped to thrust_min_N, -0.0 to 0.0)."""
+    ref, fast = plant_pair("quad_x", {"kind": "seed"}, start=(
+        (0.0, 0.0, -10.0), (0.0, 0.0, 0.0), quat.IDENTITY, (0.0, 0.0, 0.0)))
+    odd = [math.nan, math.inf, -math.inf, -0.0, 0.0, 1e308, -1e-320, 7.5]
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        command = tuple(odd[i] for i in rng.integers(0, len(odd), 4))
+        assert bits(fast.step(command)) == bits(ref.step(command))
+    assert_same_plants(ref, fast)
