@@ -22,7 +22,6 @@ sys.path.insert(0, str(ROOT))
 
 from autopilot.control import cascade_kernels as ck  # noqa: E402
 from autopilot.control.cascade import Cascade  # noqa: E402
-from autopilot.control.types import PositionSetpoint, VehicleState  # noqa: E402
 from autopilot.jit import njit  # noqa: E402
 
 

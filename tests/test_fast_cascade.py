@@ -21,7 +21,7 @@ import pytest
 
 from autopilot.control import cascade_kernels as ck
 from autopilot.control.cascade import Cascade, ControllerConfig
-from autopilot.control.envelope import EnvelopeLimits, GovernorMode
+from autopilot.control.envelope import GovernorMode
 from autopilot.control.types import AttitudeLaw, PositionSetpoint, VehicleState
 from autopilot.quaternion import from_euler_zyx
 
@@ -315,3 +315,22 @@ def test_the_bare_kernel_matches_the_drop_in():
         assert out[ck.O_DESIRED:ck.O_DESIRED + 4].tolist() == list(want.desired_attitude)
         assert out[ck.O_POSITION_UPDATED] == float(want.position_updated)
         assert out[ck.O_SATURATED] == float(want.saturated)
+
+
+def test_a_nan_setpoint_raises_as_the_reference_does():
+    """A setpoint not set (NaN) gives no attitude: both raise ValueError (quat.normalize)."""
+    config = _config(scenario="seed")
+    ref, fast = Cascade(config), ck.FastCascade(config)
+    ref.reset(VehicleState())
+    fast.reset(VehicleState())
+    bad = PositionSetpoint(position_m=(math.nan, 0.0, 0.0))
+    with pytest.raises(ValueError):
+        ref.step(0, VehicleState(), bad)
+    with pytest.raises(ValueError):
+        fast.step(0, VehicleState(), bad)
+
+
+def test_python_min_max_semantics_on_signed_zeros_and_nan():
+    for a in (0.0, -0.0, 1.0, math.nan):
+        for b in (0.0, -0.0, -1.0, math.nan):
+            assert repr(ck._min(a, b)) == repr(min(a, b)) and repr(ck._max(a, b)) == repr(max(a, b))

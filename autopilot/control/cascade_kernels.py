@@ -43,12 +43,15 @@ import math
 
 import numpy as np
 
+from autopilot.control.attitude_reference import MIN_THRUST_N
+from autopilot.control.attitude_smc import AttitudeSMCOutput
+from autopilot.control.cascade import CascadeOutput, check_rate_ratio, make_stages
 from autopilot.control.envelope import (BLEND_S, CAPTURE_ACCELERATION_M_S2, CAPTURE_POSITION_M,
                                         CAPTURE_VELOCITY_M_S, CAPTURE_YAW_RAD,
-                                        GOVERNOR_BANDWIDTH_RAD_S, LIMIT_SLACK,
+                                        GOVERNOR_BANDWIDTH_RAD_S, LIMIT_SLACK, GovernorMode,
                                         STREAM_POSITION_JUMP_M, STREAM_VELOCITY_JUMP_M_S)
-from autopilot.control.attitude_reference import MIN_THRUST_N
-from autopilot.control.types import AttitudeLaw
+from autopilot.control.position_smc import PositionSMCOutput
+from autopilot.control.types import AttitudeLaw, AttitudeReference, PositionSetpoint
 from autopilot.jit import njit, py_hypot
 from autopilot.mixer import ROTOR_COUNT, allocation_inverse
 
@@ -155,7 +158,13 @@ S_GOV_STARTED = 104
 S_ALLOC_HAS_PREV = 105
 S_ALLOC_PREV = 106     # (4) u1, τ
 S_ALLOC_SATURATED = 110
-N_STATE = 111
+# scratch (no state between calls: work arrays kept here so the kernels allocate nothing)
+S_SCRATCH_RP = 111     # (4) the allocator's roll/pitch part
+S_SCRATCH_YAW = 115    # (4) its yaw part
+S_SCRATCH_EXACT = 119  # (4) the unbounded commands
+S_SCRATCH_BASE = 123   # (4) collective + roll/pitch
+S_SCRATCH_TARGET = 127  # (10) the governor's previous target
+N_STATE = 137
 
 GOVERN = 0
 BLEND = 1
@@ -199,7 +208,6 @@ def supports(config) -> str | None:
 def cascade_params(config) -> np.ndarray:
     """The float64 parameter array of ``config`` (``P_*``), the numbers the reference's stages
     hold, converted exactly as they convert them (every value here is a float or a small int)."""
-    from autopilot.control.cascade import check_rate_ratio
     reason = supports(config)
     if reason is not None:
         raise ValueError(reason)
@@ -674,7 +682,7 @@ def _governor_update(cstate, cparams, vs, sp, flown):
     has_previous = cstate[S_GOV_HAS_LAST] != 0.0
     smooth = has_previous and _continues(cstate, cparams, sp)
     # previous target kept in locals, the last target becomes sp
-    prev = np.empty(N_SP)
+    prev = cstate[S_SCRATCH_TARGET:S_SCRATCH_TARGET + N_SP]
     for i in range(N_SP):
         prev[i] = cstate[S_GOV_LAST + i]
         cstate[S_GOV_LAST + i] = sp[i]
@@ -761,9 +769,9 @@ def _allocate(cstate, cparams, u1, tx, ty, tz, out):
         u1, tx, ty, tz = (u1 + k * (u1 - pu), tx + k * (tx - px), ty + k * (ty - py),
                           tz + k * (tz - pz))
     f_max = cparams[P_ROTOR_MAX]
-    rp = np.empty(4)
-    yaw = np.empty(4)
-    exact = np.empty(4)
+    rp = cstate[S_SCRATCH_RP:S_SCRATCH_RP + 4]
+    yaw = cstate[S_SCRATCH_YAW:S_SCRATCH_YAW + 4]
+    exact = cstate[S_SCRATCH_EXACT:S_SCRATCH_EXACT + 4]
     for i in range(4):
         r = P_MIX + 4 * i
         rp[i] = cparams[r + 1] * tx + cparams[r + 2] * ty
@@ -826,7 +834,7 @@ def _allocate(cstate, cparams, u1, tx, ty, tz, out):
                 rp_max = _max(rp_max, rp[i])
             collective = _min(_min(0.25 * u1, f_max - rp_max), f_max)
     share = 1.0
-    base = np.empty(4)
+    base = cstate[S_SCRATCH_BASE:S_SCRATCH_BASE + 4]
     for i in range(4):
         base[i] = collective + rp[i]
     for i in range(4):
@@ -1090,7 +1098,6 @@ class _GovernorView:
 
     @property
     def mode(self):
-        from autopilot.control.envelope import GovernorMode
         return (GovernorMode.GOVERN, GovernorMode.BLEND,
                 GovernorMode.LOCKED)[int(self._owner.cstate[S_GOV_MODE])]
 
@@ -1114,7 +1121,6 @@ class FastCascade:
     and the same outputs, bit for bit. ValueError for a configuration ``supports`` refuses."""
 
     def __init__(self, config) -> None:
-        from autopilot.control.cascade import make_stages
         reason = supports(config)
         if reason is not None:
             raise ValueError(reason)
@@ -1131,6 +1137,7 @@ class FastCascade:
         self._reference = None
         self._position_out = None
         self._setpoint = None
+        self._last_setpoint = None
 
     def configure(self, config) -> None:
         """As ``Cascade.configure``: new gains and limits from the next step, the state kept."""
@@ -1141,7 +1148,6 @@ class FastCascade:
             changed.append("envelope")
         if changed:
             raise ValueError(f"cannot change {', '.join(changed)} in flight")
-        from autopilot.control.cascade import make_stages
         params = cascade_params(config)   # ValueError for a kind without a kernel
         self.position, self.attitude = make_stages(config)
         self.cparams = params
@@ -1153,13 +1159,14 @@ class FastCascade:
         self._position_out = None
 
     def step(self, tick: int, state, setpoint):
-        from autopilot.control.attitude_smc import AttitudeSMCOutput
-        from autopilot.control.cascade import CascadeOutput
-        from autopilot.control.position_smc import PositionSMCOutput
-        from autopilot.control.types import AttitudeReference, PositionSetpoint
         out = self._out
-        cascade_step(self.cstate, self.cparams, tick, vehicle_state_array(state, self._vs),
-                     setpoint_array(setpoint, self._sp), out)
+        vs = self._vs
+        vs[:] = (state.position_m + state.velocity_m_s + state.attitude
+                 + state.body_rate_rad_s)
+        if setpoint is not self._last_setpoint:   # a position setpoint is held for its period
+            setpoint_array(setpoint, self._sp)
+            self._last_setpoint = setpoint
+        cascade_step(self.cstate, self.cparams, tick, vs, self._sp, out)
         o = out.tolist()
         updated = o[O_POSITION_UPDATED] != 0.0
         if updated or self._reference is None:
