@@ -45,7 +45,7 @@ import numpy as np
 
 from autopilot.control.attitude_reference import MIN_THRUST_N
 from autopilot.control.attitude_smc import AttitudeSMCOutput
-from autopilot.control.cascade import CascadeOutput, check_rate_ratio, make_stages
+from autopilot.control.cascade import Cascade, CascadeOutput, check_rate_ratio, make_stages
 from autopilot.control.envelope import (BLEND_S, CAPTURE_ACCELERATION_M_S2, CAPTURE_POSITION_M,
                                         CAPTURE_VELOCITY_M_S, CAPTURE_YAW_RAD,
                                         GOVERNOR_BANDWIDTH_RAD_S, LIMIT_SLACK, GovernorMode,
@@ -1124,12 +1124,14 @@ class FastCascade:
         reason = supports(config)
         if reason is not None:
             raise ValueError(reason)
+        # the reference, built once: its checks (rates, gains, the envelope's allocator) refuse
+        # what it refuses; its stages serve for their loop gains (sitl/campaign.py), never stepped
+        reference = Cascade(config)
         self.cparams, self.cstate = cascade_arrays(config)
         self.config = config
-        self.position_divider = int(self.cparams[P_DIVIDER])
-        self.attitude_period_s = 1.0 / config.attitude_hz
-        # the reference stages, for their loop gains (sitl/campaign.py); never stepped
-        self.position, self.attitude = make_stages(config)
+        self.position_divider = reference.position_divider
+        self.attitude_period_s = reference.attitude_period_s
+        self.position, self.attitude = reference.position, reference.attitude
         self.governor = None if config.envelope is None else _GovernorView(self)
         self._vs = np.empty(N_VS)
         self._sp = np.empty(N_SP)
