@@ -334,3 +334,18 @@ def test_python_min_max_semantics_on_signed_zeros_and_nan():
     for a in (0.0, -0.0, 1.0, math.nan):
         for b in (0.0, -0.0, -1.0, math.nan):
             assert repr(ck._min(a, b)) == repr(min(a, b)) and repr(ck._max(a, b)) == repr(max(a, b))
+
+
+def test_a_state_of_arrays_is_read_as_the_reference_reads_it():
+    import numpy as np
+    config = _config(scenario="quad_x")
+    ref, fast = Cascade(config), ck.FastCascade(config)
+    state = VehicleState(position_m=np.array([0.1, 0.2, -0.3]),
+                         velocity_m_s=np.array([0.0, 1.0, 0.0]),
+                         attitude=np.array(from_euler_zyx(0.1, 0.0, 0.2)),
+                         body_rate_rad_s=np.array([0.1, 0.0, 0.0]))
+    ref.reset(state)
+    fast.reset(state)
+    for tick in range(12):
+        sp = PositionSetpoint(position_m=(1.0, 0.0, -1.0))
+        assert_same(ref.step(tick, state, sp), fast.step(tick, state, sp), f"tick {tick}")

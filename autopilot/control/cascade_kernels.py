@@ -1163,8 +1163,11 @@ class FastCascade:
     def step(self, tick: int, state, setpoint):
         out = self._out
         vs = self._vs
-        vs[:] = (state.position_m + state.velocity_m_s + state.attitude
-                 + state.body_rate_rad_s)
+        try:   # tuples (VehicleState's): one concatenation, one copy
+            vs[:] = (state.position_m + state.velocity_m_s + state.attitude
+                     + state.body_rate_rad_s)
+        except ValueError:   # arrays (added, not concatenated: the wrong size) or a mix
+            vehicle_state_array(state, vs)
         if setpoint is not self._last_setpoint:   # a position setpoint is held for its period
             setpoint_array(setpoint, self._sp)
             self._last_setpoint = setpoint
