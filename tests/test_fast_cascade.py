@@ -337,8 +337,9 @@ def test_python_min_max_semantics_on_signed_zeros_and_nan():
 
 
 def test_a_state_of_arrays_is_read_as_the_reference_reads_it():
+    """(Without an envelope: the reference's governor would hand the arrays on in its output.)"""
     import numpy as np
-    config = _config(scenario="quad_x")
+    config = _config(scenario="seed")
     ref, fast = Cascade(config), ck.FastCascade(config)
     state = VehicleState(position_m=np.array([0.1, 0.2, -0.3]),
                          velocity_m_s=np.array([0.0, 1.0, 0.0]),
