@@ -27,12 +27,11 @@ from autopilot.quaternion import from_euler_zyx
 
 FLIGHTS = ("seed", "quad_x", "seed_printed_law", "ground_truth", "seed_no_rate_ff", "calm",
            "ground", "seed_ground")
-FLIGHT_S = float(os.environ.get("FAST_CASCADE_FLIGHT_S", "3.0"))
-"""Simulated seconds of each flight here (the reference loop is slow in Python: the eight whole
-flights take 75 s on 2 cores); 0: the scenario's whole duration
-(FAST_CASCADE_FLIGHT_S=0 pytest tests/test_fast_cascade.py -k golden). In 3 s ``ground`` only
-waits for its estimator (rotors off, the cascade stepped on the estimate all the same); it arms
-after about 10 s, so its flight on the estimate is checked by the whole-flight run."""
+FLIGHT_S = float(os.environ.get("FAST_CASCADE_FLIGHT_S", "0"))
+"""Simulated seconds of each flight here; 0 (the default): the scenario's whole duration (20 s:
+2-3 s of wall time each on an idle core, 16 s for the eight). FAST_CASCADE_FLIGHT_S=3 shortens
+them; ``ground`` then only waits for its estimator (rotors off, the cascade stepped on the
+estimate all the same): it arms after about 10 s (the ESKF's 10 s GPS check)."""
 
 
 def _bits(values) -> list[bytes]:
