@@ -156,3 +156,22 @@ def fly_compiled(scenario, trajectory=None, progress=None) -> tuple[dict[str, np
     for name, (col, width) in COLUMNS.items():
         samples[name] = rows[:, col].copy() if width == 0 else rows[:, col:col + width].copy()
     return samples, wall_s
+
+
+def warm_up() -> float:
+    """Compile every kernel of the fast path (or load its cached machine code) and return the
+    wall time it took (s). A cold machine pays this once (numba's cache in ``__pycache__``);
+    the test suite calls it once before its workers start (tests/conftest.py), so they load
+    the machine code instead of each compiling it."""
+    from sitl_plant.scenario import load_scenario
+    start = time.perf_counter()
+    if not jit.AVAILABLE:
+        return 0.0
+    for name in ("seed", "quad_x"):
+        scenario = load_scenario(name, {"duration_s": 0.01})
+        fly_compiled(scenario)
+        plant = pk.make_fast_plant(scenario)
+        plant.advance((1.0, 1.0, 1.0, 1.0), 2)
+        pk.plant_run(plant.arrays_state.copy(), plant.arrays_params,
+                     np.ones((1, 4)), 1)
+    return time.perf_counter() - start

@@ -32,3 +32,13 @@ LONG_FIRST = (
 def pytest_collection_modifyitems(session, config, items) -> None:
     rank = {name: i for i, name in enumerate(LONG_FIRST)}
     items.sort(key=lambda item: rank.get(item.path.name, len(LONG_FIRST)))  # stable
+
+
+def pytest_configure(config) -> None:
+    """Compile the fast path's kernels once, in the controller, before xdist starts its workers:
+    each worker then loads the cached machine code (a second) instead of compiling it (10 s of
+    CPU each on a clean clone, three at once on two cores)."""
+    if hasattr(config, "workerinput"):  # an xdist worker: the controller has compiled them
+        return
+    from sitl.fast_runner import warm_up
+    warm_up()
