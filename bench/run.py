@@ -844,16 +844,17 @@ def main(argv: list[str] | None = None) -> int:
 
     if "campaign" in sections:
         def campaign():
-            flights = 8 if quick else 40
+            flights = 8 if quick else 40       # the reference: ~0.4 s a flight
+            fast_flights = 10 * flights         # compiled: ~15 ms a flight, start-up weighs more
             for i in range(repeats["campaign"]):
                 ref = campaign_throughput(flights, False)
-                fast = campaign_throughput(flights, "auto")
+                fast = campaign_throughput(fast_flights, "auto")
                 add("campaign_flights_per_min", ref["flights_per_min"])
                 add("campaign_fast_flights_per_min", fast["flights_per_min"])
-                log(f"campaign {i + 1}/{repeats['campaign']}: robustness, {flights} flights of "
-                    f"20 s on {len(usable)} CPUs: {ref['flights_per_min']:.0f} flights/min on "
-                    f"the reference, {fast['flights_per_min']:.0f} compiled "
-                    f"({fast['compiled']} of {flights} compiled)")
+                log(f"campaign {i + 1}/{repeats['campaign']}: robustness (20 s flights) on "
+                    f"{len(usable)} CPUs: {ref['flights_per_min']:.0f} flights/min on the "
+                    f"reference ({flights} flights), {fast['flights_per_min']:.0f} compiled "
+                    f"({fast['compiled']} of {fast_flights} flights compiled)")
         guarded("campaign", campaign)
 
     if "estimator" in sections:
