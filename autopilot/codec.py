@@ -95,6 +95,11 @@ _HIL_ACTUATOR_CONTROLS = mavlink2.MAVLink_hil_actuator_controls_message
 _LOCAL_POSITION_NED = mavlink2.MAVLink_local_position_ned_message
 _ATTITUDE_QUATERNION = mavlink2.MAVLink_attitude_quaternion_message
 _POSITION_TARGET_LOCAL_NED = mavlink2.MAVLink_position_target_local_ned_message
+# issue 17, second round: the 10 Hz telemetry and the 50 Hz target, framed without pymavlink
+_SET_POSITION_TARGET_LOCAL_NED = mavlink2.MAVLink_set_position_target_local_ned_message
+_ATTITUDE = mavlink2.MAVLink_attitude_message
+_GLOBAL_POSITION_INT = mavlink2.MAVLink_global_position_int_message
+_ATTITUDE_TARGET = mavlink2.MAVLink_attitude_target_message
 _DEBUG_VECT = mavlink2.MAVLink_debug_vect_message
 _NAMED_VALUE_FLOAT = mavlink2.MAVLink_named_value_float_message
 _SERVO_OUTPUT_RAW = mavlink2.MAVLink_servo_output_raw_message
@@ -556,6 +561,19 @@ class Codec:
         self._mav.seq = (self._mav.seq + 1) % 256
         return bytes(frame)
 
+    def _pack_lean(self, msg: mavlink2.MAVLink_message) -> bytes:
+        """``_pack``, byte for byte, without pymavlink's framing: the payload as the message's
+        own ``pack`` builds it (its struct call), framed by ``_pack_payload`` (the CRC in C).
+        Signed links take ``_pack`` (issue 17: the telemetry and target encoders)."""
+        if self._mav.signing.sign_outgoing:
+            return self._pack(msg)
+        msg._pack = _payload_only  # the generated pack() ends in self._pack(mav, extra, payload)
+        try:
+            payload = msg.pack(self._mav)
+        finally:
+            del msg._pack  # the message stays pymavlink's
+        return self._pack_payload(type(msg), payload)  # its type: a field may be named "id"
+
     def _pack_payload(self, msgtype, payload: bytes) -> bytes:
         """Frame ``payload`` (``msgtype.unpacker.pack`` of the fields in wire order) as
         ``msg.pack`` and ``_pack`` do: trailing zeros trimmed (one byte kept), header with this
@@ -627,7 +645,7 @@ class Codec:
                          custom_mode: int = 0,
                          system_status: int = mavlink2.MAV_STATE_ACTIVE) -> bytes:
         """HEARTBEAT (#0). base_mode: MAV_MODE_FLAG bits; system_status: MAV_STATE."""
-        return self._pack(self._mav.heartbeat_encode(type, autopilot, base_mode, custom_mode,
+        return self._pack_lean(self._mav.heartbeat_encode(type, autopilot, base_mode, custom_mode,
                                                      system_status))
 
     # --- ODOMETRY: the plant's state for the autopilot -----------------------------------------
@@ -656,7 +674,7 @@ class Codec:
                 float(v[0]), float(v[1]), float(v[2]), float(w[0]), float(w[1]), float(w[2]),
                 *_UNKNOWN_COVARIANCE, *_UNKNOWN_COVARIANCE, mavlink2.MAV_FRAME_LOCAL_NED,
                 mavlink2.MAV_FRAME_LOCAL_NED, 0, mavlink2.MAV_ESTIMATOR_TYPE_NAIVE, 100))
-        return self._pack(self._mav.odometry_encode(
+        return self._pack_lean(self._mav.odometry_encode(
             int(time_usec), mavlink2.MAV_FRAME_LOCAL_NED, mavlink2.MAV_FRAME_LOCAL_NED,
             float(p[0]), float(p[1]), float(p[2]), xyzw_to_wxyz(state.attitude),
             float(v[0]), float(v[1]), float(v[2]), float(w[0]), float(w[1]), float(w[2]),
@@ -746,7 +764,7 @@ class Codec:
                 int(time_usec), float(a[0]), float(a[1]), float(a[2]),
                 float(w[0]), float(w[1]), float(w[2]), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
                 HIL_SENSOR_ACCEL_GYRO, sensor_id))
-        return self._pack(self._mav.hil_sensor_encode(
+        return self._pack_lean(self._mav.hil_sensor_encode(
             int(time_usec), float(a[0]), float(a[1]), float(a[2]),
             float(w[0]), float(w[1]), float(w[2]), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
             HIL_SENSOR_ACCEL_GYRO, id=sensor_id))
@@ -800,7 +818,7 @@ class Codec:
                 out.append(self._pack_payload(_HIL_SENSOR, _HIL_SENSOR.unpacker.pack(
                     *fields, sensor_id)))
             else:
-                out.append(self._pack(self._mav.hil_sensor_encode(*fields, id=sensor_id)))
+                out.append(self._pack_lean(self._mav.hil_sensor_encode(*fields, id=sensor_id)))
         if frame.gps is not None:
             out.append(self.encode_hil_gps(frame.gps, home))
         if frame.mocap is not None:
@@ -828,7 +846,7 @@ class Codec:
                   max(0, min(255, int(gps.fix_type))), max(0, min(255, int(gps.satellites))))
         if self._plain():  # wire order: the fields above, then fix_type, satellites, id, yaw
             return self._pack_payload(_HIL_GPS, _HIL_GPS.unpacker.pack(*fields, gps_id, 0))
-        return self._pack(self._mav.hil_gps_encode(fields[0], fields[11], *fields[1:11],
+        return self._pack_lean(self._mav.hil_gps_encode(fields[0], fields[11], *fields[1:11],
                                                    fields[12], id=gps_id, yaw=0))
 
     def encode_mocap_odometry(self, mocap: MocapSample) -> bytes:
@@ -850,7 +868,7 @@ class Codec:
             return self._pack_payload(_ODOMETRY, _ODOMETRY.unpacker.pack(
                 int(mocap.time_usec), *p, *q, *nan3, *nan3, *pose, *_UNKNOWN_COVARIANCE,
                 frame, child, 0, MOCAP_ESTIMATOR_TYPE, 100))
-        return self._pack(self._mav.odometry_encode(
+        return self._pack_lean(self._mav.odometry_encode(
             int(mocap.time_usec), frame, child, *p, q, *nan3, *nan3, pose, _UNKNOWN_COVARIANCE,
             reset_counter=0, estimator_type=MOCAP_ESTIMATOR_TYPE, quality=100))
 
@@ -984,7 +1002,7 @@ class Codec:
             # the same fields as below, packed in wire order: bytes identical to pymavlink's
             return self._pack_payload(_HIL_ACTUATOR_CONTROLS, _HIL_ACTUATOR_CONTROLS.unpacker.pack(
                 int(time_usec), flags, *padded, mode))
-        return self._pack(self._mav.hil_actuator_controls_encode(int(time_usec), padded, mode,
+        return self._pack_lean(self._mav.hil_actuator_controls_encode(int(time_usec), padded, mode,
                                                                  flags))
 
     @staticmethod
@@ -1036,7 +1054,7 @@ class Codec:
         if self._plain():  # a 50 Hz stream: the fields below, packed in wire order
             return self._pack_payload(_SERVO_OUTPUT_RAW, _SERVO_OUTPUT_RAW.unpacker.pack(
                 stamp, *raw[:8], port, *raw[8:]))
-        return self._pack(self._mav.servo_output_raw_encode(stamp, port, *raw))
+        return self._pack_lean(self._mav.servo_output_raw_encode(stamp, port, *raw))
 
     @staticmethod
     def decode_servo_output_raw(msg) -> tuple[int, int, tuple[int, ...]]:
@@ -1059,7 +1077,7 @@ class Codec:
             return self._pack_payload(_ACTUATOR_OUTPUT_STATUS,
                                       _ACTUATOR_OUTPUT_STATUS.unpacker.pack(
                                           int(time_usec), n, *values))
-        return self._pack(self._mav.actuator_output_status_encode(int(time_usec), n, values))
+        return self._pack_lean(self._mav.actuator_output_status_encode(int(time_usec), n, values))
 
     @staticmethod
     def decode_actuator_output_status(msg) -> tuple[int, tuple[float, ...]]:
@@ -1095,7 +1113,13 @@ class Codec:
         """SET_POSITION_TARGET_LOCAL_NED (#84), a command. Fields in ``coordinate_frame`` (NED,
         m, m/s, m/s², yaw rad). type_mask None: ignore the setpoint's NaN fields and yaw rate."""
         mask = self.type_mask_of(setpoint) if type_mask is None else type_mask
-        return self._pack(self._mav.set_position_target_local_ned_encode(
+        if self._plain():  # a 50 Hz stream (gcs lissajous): the fields in wire order
+            return self._pack_payload(_SET_POSITION_TARGET_LOCAL_NED,
+                                      _SET_POSITION_TARGET_LOCAL_NED.unpacker.pack(
+                                          int(time_boot_ms), *self._target_fields(setpoint),
+                                          mask, target_system, target_component,
+                                          coordinate_frame))
+        return self._pack_lean(self._mav.set_position_target_local_ned_encode(
             int(time_boot_ms), target_system, target_component, coordinate_frame, mask,
             *self._target_fields(setpoint)))
 
@@ -1111,7 +1135,7 @@ class Codec:
                                       _POSITION_TARGET_LOCAL_NED.unpacker.pack(
                                           int(time_boot_ms), *self._target_fields(setpoint),
                                           mask, coordinate_frame))
-        return self._pack(self._mav.position_target_local_ned_encode(
+        return self._pack_lean(self._mav.position_target_local_ned_encode(
             int(time_boot_ms), coordinate_frame, mask, *self._target_fields(setpoint)))
 
     @staticmethod
@@ -1144,7 +1168,7 @@ class Codec:
         if self._plain():  # a 50 Hz stream: the fields below, packed in wire order
             return self._pack_payload(_LOCAL_POSITION_NED, _LOCAL_POSITION_NED.unpacker.pack(
                 int(time_boot_ms), *_vec3(position_m), *_vec3(velocity_m_s)))
-        return self._pack(self._mav.local_position_ned_encode(
+        return self._pack_lean(self._mav.local_position_ned_encode(
             int(time_boot_ms), *_vec3(position_m), *_vec3(velocity_m_s)))
 
     @staticmethod
@@ -1161,7 +1185,7 @@ class Codec:
             return self._pack_payload(_ATTITUDE_QUATERNION, _ATTITUDE_QUATERNION.unpacker.pack(
                 int(time_boot_ms), *xyzw_to_wxyz(attitude), *_vec3(body_rate_rad_s),
                 0.0, 0.0, 0.0, 0.0))
-        return self._pack(self._mav.attitude_quaternion_encode(
+        return self._pack_lean(self._mav.attitude_quaternion_encode(
             int(time_boot_ms), *xyzw_to_wxyz(attitude), *_vec3(body_rate_rad_s)))
 
     @staticmethod
@@ -1188,7 +1212,7 @@ class Codec:
         if self._plain():  # wire order: time, the floats, flags
             return self._pack_payload(_ESTIMATOR_STATUS, _ESTIMATOR_STATUS.unpacker.pack(
                 int(time_usec), *ratios, int(flags)))
-        return self._pack(self._mav.estimator_status_encode(int(time_usec), int(flags), *ratios))
+        return self._pack_lean(self._mav.estimator_status_encode(int(time_usec), int(flags), *ratios))
 
     @staticmethod
     def decode_estimator_status(msg) -> tuple[int, int, float, float, float, float, float,
@@ -1229,7 +1253,7 @@ class Codec:
             return self._pack_payload(_ODOMETRY, _ODOMETRY.unpacker.pack(
                 int(time_usec), *p, *q, *v, *w, *pose, *vel, ned, ned, int(reset_counter),
                 int(estimator_type), int(quality)))
-        return self._pack(self._mav.odometry_encode(
+        return self._pack_lean(self._mav.odometry_encode(
             int(time_usec), ned, ned, *p, q, *v, *w, pose, vel, reset_counter=int(reset_counter),
             estimator_type=int(estimator_type), quality=int(quality)))
 
@@ -1268,7 +1292,7 @@ class Codec:
         if self._plain():  # HIL_STATE_QUATERNION's wire order is its field order
             return self._pack_payload(_HIL_STATE_QUATERNION, _HIL_STATE_QUATERNION.unpacker.pack(
                 fields[0], *fields[1], *fields[2:]))
-        return self._pack(self._mav.hil_state_quaternion_encode(*fields))
+        return self._pack_lean(self._mav.hil_state_quaternion_encode(*fields))
 
     @staticmethod
     def decode_hil_state_quaternion(msg, home: GeoPoint = PX4_SITL_HOME
@@ -1294,7 +1318,7 @@ class Codec:
         """AUTOPILOT_VERSION (#148): MAV_PROTOCOL_CAPABILITY bits, version word
         (major << 24 | minor << 16 | patch << 8 | FIRMWARE_VERSION_TYPE), a unique id."""
         zeros8 = [0] * 8
-        return self._pack(self._mav.autopilot_version_encode(
+        return self._pack_lean(self._mav.autopilot_version_encode(
             capabilities, flight_sw_version, 0, 0, 0, zeros8, zeros8, zeros8, 0, 0, uid,
             [0] * 18))
 
@@ -1302,7 +1326,7 @@ class Codec:
                            target_component: int, result_param2: int = 0) -> bytes:
         """COMMAND_ACK (#77) for ``command`` (MAV_CMD) with ``result`` (MAV_RESULT), addressed
         to the sender (MAVLink 2 extension fields target_system/target_component)."""
-        return self._pack(self._mav.command_ack_encode(command, result, 0, result_param2,
+        return self._pack_lean(self._mav.command_ack_encode(command, result, 0, result_param2,
                                                        target_system, target_component))
 
     STATUSTEXT_CHUNK = 50
@@ -1314,18 +1338,18 @@ class Codec:
         raw = text.encode("ascii", "replace")
         n = self.STATUSTEXT_CHUNK
         if len(raw) <= n:
-            return self._pack(self._mav.statustext_encode(severity, raw, 0, 0))
+            return self._pack_lean(self._mav.statustext_encode(severity, raw, 0, 0))
         chunks = [raw[i:i + n] for i in range(0, len(raw), n)]
         if len(chunks[-1]) == n:
             chunks.append(b"")  # a full last chunk needs an empty terminator
-        return b"".join(self._pack(self._mav.statustext_encode(severity, c, message_id, i))
+        return b"".join(self._pack_lean(self._mav.statustext_encode(severity, c, message_id, i))
                         for i, c in enumerate(chunks))
 
     def encode_param_value(self, name: str, wire_value: float, param_type: int, count: int,
                            index: int) -> bytes:
         """PARAM_VALUE (#22). ``wire_value`` already encoded (see ``autopilot.params.to_wire``:
         INT32 bytewise, as PX4); ``index`` −1 for a value not in the list."""
-        return self._pack(self._mav.param_value_encode(name.encode("ascii"), wire_value,
+        return self._pack_lean(self._mav.param_value_encode(name.encode("ascii"), wire_value,
                                                        param_type, count, index))
 
     @staticmethod
@@ -1339,26 +1363,26 @@ class Codec:
     def encode_mission_count(self, target_system: int, target_component: int,
                              mission_type: int, count: int = 0) -> bytes:
         """MISSION_COUNT (#44): this autopilot holds no missions, so ``count`` is 0."""
-        return self._pack(self._mav.mission_count_encode(target_system, target_component, count,
+        return self._pack_lean(self._mav.mission_count_encode(target_system, target_component, count,
                                                          mission_type))
 
     def encode_mission_ack(self, target_system: int, target_component: int, result: int,
                            mission_type: int) -> bytes:
         """MISSION_ACK (#47) with MAV_MISSION_RESULT ``result``."""
-        return self._pack(self._mav.mission_ack_encode(target_system, target_component, result,
+        return self._pack_lean(self._mav.mission_ack_encode(target_system, target_component, result,
                                                        mission_type))
 
     def encode_message_interval(self, message_id: int, interval_us: int) -> bytes:
         """MESSAGE_INTERVAL (#244): −1 = not sent, otherwise the period in µs."""
-        return self._pack(self._mav.message_interval_encode(message_id, interval_us))
+        return self._pack_lean(self._mav.message_interval_encode(message_id, interval_us))
 
     def encode_timesync(self, tc1_ns: int, ts1_ns: int) -> bytes:
         """TIMESYNC (#111) reply: tc1 = our time (ns), ts1 = the request's ts1."""
-        return self._pack(self._mav.timesync_encode(tc1_ns, ts1_ns))
+        return self._pack_lean(self._mav.timesync_encode(tc1_ns, ts1_ns))
 
     def encode_system_time(self, time_unix_usec: int, time_boot_ms: int) -> bytes:
         """SYSTEM_TIME (#2): wall-clock Unix time (µs) and simulation time since start (ms)."""
-        return self._pack(self._mav.system_time_encode(time_unix_usec, time_boot_ms))
+        return self._pack_lean(self._mav.system_time_encode(time_unix_usec, time_boot_ms))
 
     # --- telemetry for ground stations ---------------------------------------------------------
 
@@ -1366,7 +1390,10 @@ class Codec:
                         body_rate_rad_s: Sequence[float]) -> bytes:
         """ATTITUDE (#30): ZYX Euler angles (rad) of ``attitude`` (x, y, z, w), body rate FRD."""
         roll, pitch, yaw = quat.to_euler_zyx(attitude)
-        return self._pack(self._mav.attitude_encode(int(time_boot_ms), roll, pitch, yaw,
+        if self._plain():  # wire order is the field order
+            return self._pack_payload(_ATTITUDE, _ATTITUDE.unpacker.pack(
+                int(time_boot_ms), roll, pitch, yaw, *_vec3(body_rate_rad_s)))
+        return self._pack_lean(self._mav.attitude_encode(int(time_boot_ms), roll, pitch, yaw,
                                                     *_vec3(body_rate_rad_s)))
 
     def encode_global_position_int(self, time_boot_ms: int, position_m: Sequence[float],
@@ -1377,16 +1404,20 @@ class Codec:
         lat_deg, lon_deg, alt_m = home.to_global(position_m)
         heading = math.degrees(quat.to_euler_zyx(attitude)[2]) % 360.0
         v = _vec3(velocity_m_s)
-        return self._pack(self._mav.global_position_int_encode(
-            int(time_boot_ms), round(lat_deg * 1e7), round(lon_deg * 1e7), round(alt_m * 1e3),
-            round(-position_m[2] * 1e3), _clamp_i16(v[0] * 100), _clamp_i16(v[1] * 100),
-            _clamp_i16(v[2] * 100), int(round(heading * 100)) % 36000))
+        fields = (int(time_boot_ms), round(lat_deg * 1e7), round(lon_deg * 1e7),
+                  round(alt_m * 1e3), round(-position_m[2] * 1e3), _clamp_i16(v[0] * 100),
+                  _clamp_i16(v[1] * 100), _clamp_i16(v[2] * 100),
+                  int(round(heading * 100)) % 36000)
+        if self._plain():  # wire order is the field order
+            return self._pack_payload(_GLOBAL_POSITION_INT,
+                                      _GLOBAL_POSITION_INT.unpacker.pack(*fields))
+        return self._pack_lean(self._mav.global_position_int_encode(*fields))
 
     def encode_home_position(self, home: "GeoPoint", home_local_m: Sequence[float],
                              time_usec: int) -> bytes:
         """HOME_POSITION (#242): home in WGS84 and in the local NED frame; q = identity."""
         lat_deg, lon_deg, alt_m = home.to_global(home_local_m)
-        return self._pack(self._mav.home_position_encode(
+        return self._pack_lean(self._mav.home_position_encode(
             round(lat_deg * 1e7), round(lon_deg * 1e7), round(alt_m * 1e3),
             *_vec3(home_local_m), [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, time_usec))
 
@@ -1394,7 +1425,11 @@ class Codec:
                                body_rate_rad_s: Sequence[float], thrust_normalized: float) -> bytes:
         """ATTITUDE_TARGET (#83): Q_d (x, y, z, w) sent (w, x, y, z), Ω_d FRD rad/s, and the
         collective thrust u1 normalised by the rotors' total (0..1)."""
-        return self._pack(self._mav.attitude_target_encode(
+        if self._plain():  # wire order: time, q, the rates, thrust, type_mask
+            return self._pack_payload(_ATTITUDE_TARGET, _ATTITUDE_TARGET.unpacker.pack(
+                int(time_boot_ms), *xyzw_to_wxyz(attitude), *_vec3(body_rate_rad_s),
+                float(thrust_normalized), 0))
+        return self._pack_lean(self._mav.attitude_target_encode(
             int(time_boot_ms), 0, list(xyzw_to_wxyz(attitude)), *_vec3(body_rate_rad_s),
             float(thrust_normalized)))
 
@@ -1404,19 +1439,19 @@ class Codec:
         """SYS_STATUS (#1): MAV_SYS_STATUS_SENSOR bits present = enabled = ``sensors``, healthy
         = ``health`` (default: all), battery voltage mV and %, link drop rate (c%) and errors."""
         health = sensors if health is None else health
-        return self._pack(self._mav.sys_status_encode(
+        return self._pack_lean(self._mav.sys_status_encode(
             sensors, sensors, health, load_permille, voltage_mv, -1, battery_remaining_pct,
             drop_rate_comm, min(errors_comm, 65535), 0, 0, 0, 0))
 
     def encode_extended_sys_state(self, landed_state: int) -> bytes:
         """EXTENDED_SYS_STATE (#245): MAV_LANDED_STATE; not a VTOL."""
-        return self._pack(self._mav.extended_sys_state_encode(
+        return self._pack_lean(self._mav.extended_sys_state_encode(
             mavlink2.MAV_VTOL_STATE_UNDEFINED, landed_state))
 
     def encode_battery_status(self, voltage_v: float, remaining_pct: int) -> bytes:
         """BATTERY_STATUS (#147): one cell entry of the pack voltage (mV), current unknown."""
         cells = [min(65534, round(voltage_v * 1000))] + [65535] * 9
-        return self._pack(self._mav.battery_status_encode(
+        return self._pack_lean(self._mav.battery_status_encode(
             0, mavlink2.MAV_BATTERY_FUNCTION_ALL, mavlink2.MAV_BATTERY_TYPE_LIPO, 32767, cells,
             -1, -1, -1, remaining_pct))
 
@@ -1425,7 +1460,7 @@ class Codec:
         if self._plain():  # a 50 Hz stream: the fields below, packed in wire order
             return self._pack_payload(_DEBUG_VECT, _DEBUG_VECT.unpacker.pack(
                 int(time_usec), *_vec3(v), name.encode("ascii")))
-        return self._pack(self._mav.debug_vect_encode(name.encode("ascii"), int(time_usec),
+        return self._pack_lean(self._mav.debug_vect_encode(name.encode("ascii"), int(time_usec),
                                                       *_vec3(v)))
 
     def encode_named_value_float(self, name: str, time_boot_ms: int, value: float) -> bytes:
@@ -1433,7 +1468,7 @@ class Codec:
         if self._plain():  # a 50 Hz stream: the fields below, packed in wire order
             return self._pack_payload(_NAMED_VALUE_FLOAT, _NAMED_VALUE_FLOAT.unpacker.pack(
                 int(time_boot_ms), float(value), name.encode("ascii")))
-        return self._pack(self._mav.named_value_float_encode(int(time_boot_ms),
+        return self._pack_lean(self._mav.named_value_float_encode(int(time_boot_ms),
                                                              name.encode("ascii"), float(value)))
 
 
@@ -1654,7 +1689,7 @@ def encode_px4_hil_sensor_tick(codec: Codec, time_usec: int, sensor_id: int = 0)
     fields = (int(time_usec),) + (0.0,) * 13 + (0,)
     if codec._plain():
         return codec._pack_payload(_HIL_SENSOR, _HIL_SENSOR.unpacker.pack(*fields, sensor_id))
-    return codec._pack(codec._mav.hil_sensor_encode(*fields, id=sensor_id))
+    return codec._pack_lean(codec._mav.hil_sensor_encode(*fields, id=sensor_id))
 
 
 # === the ground station's selective parse (issue 17: `gcs lissajous`'s cost per datagram) =======
@@ -1760,3 +1795,14 @@ def decode_actuators_fast(data: bytes) -> tuple[int, tuple[float, ...], bool] | 
         payload += bytes(_HIL_ACTUATOR_CONTROLS_SIZE - len(payload))
     f = _HIL_ACTUATOR_CONTROLS_UNPACK(payload)  # time, flags, 16 controls, mode
     return f[0], f[2:18], bool(f[18] & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
+
+
+# === issue 17, second round (helper L): lean framing for every encoder =========================
+# ``Codec._pack_lean`` frames a message as ``Codec._pack`` does (pymavlink's ``msg.pack``), the
+# payload from the message's own generated ``pack`` (its one struct call) and the rest by
+# ``_pack_payload``: pymavlink's framing builds a header object and a bytearray and runs its CRC
+# byte by byte in Python (~20 µs a frame); ``tests/test_codec_lean.py`` holds them equal.
+
+def _payload_only(mav, crc_extra: int, payload: bytes, force_mavlink1: bool = False) -> bytes:
+    """Stands in for ``MAVLink_message._pack`` on one message: the payload, unframed."""
+    return payload

@@ -283,7 +283,7 @@ class Vehicle:
             self.endpoint.send(data, self.peer)
 
     def pack(self, msg) -> bytes:
-        return self.codec._pack(msg)
+        return self.codec._pack_lean(msg)
 
     def send_heartbeat(self) -> None:
         self.send(self.codec.encode_heartbeat(type=mavlink2.MAV_TYPE_GCS,
