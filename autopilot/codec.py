@@ -1806,3 +1806,21 @@ def decode_actuators_fast(data: bytes) -> tuple[int, tuple[float, ...], bool] | 
 def _payload_only(mav, crc_extra: int, payload: bytes, force_mavlink1: bool = False) -> bytes:
     """Stands in for ``MAVLink_message._pack`` on one message: the payload, unframed."""
     return payload
+
+
+def encode_true_odometry(codec: Codec, time_usec: int, state) -> bytes:
+    """``codec.encode_odometry(time_usec, state)``, byte for byte (sequence number included),
+    with ``encode_state_datagram``'s lean ODOMETRY: the sensor world's first frame (the true
+    state) at every step. Frames as ``Codec.encode_odometry``."""
+    if not codec._plain():
+        return codec.encode_odometry(time_usec, state)
+    p, v, w, q = state.position_m, state.velocity_m_s, state.body_rate_rad_s, state.attitude
+    mav = codec._mav
+    seq = mav.seq
+    # its last byte (quality 100) is not zero: nothing trimmed, the length is the size
+    frame = _V2_HEADER.pack(253, _ODOMETRY_SIZE, 0, 0, seq, mav.srcSystem, mav.srcComponent,
+                            331, 0) + _ODOMETRY_HEAD.pack(
+        int(time_usec), p[0], p[1], p[2], q[3], q[0], q[1], q[2], v[0], v[1], v[2], w[0], w[1],
+        w[2]) + _ODOMETRY_TAIL
+    mav.seq = (seq + 1) % 256
+    return frame + _CRC.pack(_mcrf4xx(_ODOMETRY_CRC_EXTRA, _mcrf4xx(frame[1:], 0xFFFF)))

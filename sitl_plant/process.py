@@ -59,7 +59,8 @@ import time
 import numpy as np
 
 from autopilot import timing
-from autopilot.codec import Codec, decode_actuators_fast, encode_state_datagram
+from autopilot.codec import (Codec, decode_actuators_fast, encode_state_datagram,
+                             encode_true_odometry)
 from autopilot.udp import UdpEndpoint, wait_readable
 from pymavlink.dialects.v20 import common as mavlink2
 from sitl_plant.plant import make_plant
@@ -168,7 +169,9 @@ class PlantProcess:
         t = self.time_usec(self.tick)
         if self.sensors is not None:  # once per tick: a resend repeats this datagram
             frame = self.sensors.sample(self.tick, st)
-            return self.codec.encode_odometry(t, st) + self.codec.encode_sensor_frame(t, frame)
+            # the true ODOMETRY (encode_odometry's bytes), then the samples
+            return (encode_true_odometry(self.codec, t, st)
+                    + self.codec.encode_sensor_frame(t, frame))
         # ODOMETRY + HIL_SENSOR, as encode_odometry and encode_hil_sensor give them
         return encode_state_datagram(self.codec, t, st)
 

@@ -148,3 +148,22 @@ def test_fast_encoders_equal_the_pymavlink_messages():
         assert fast.encode_set_position_target_local_ned(ms, 7, 3, sp, coordinate_frame=frame) \
             == ref._pack(mav.set_position_target_local_ned_encode(
                 ms, 7, 3, frame, mask, *Codec._target_fields(sp)))
+
+
+def test_true_odometry_equals_encode_odometry():
+    """The plant's lean ODOMETRY (the sensor world's first frame) against the codec's, random
+    states, the sequence number wrapping; a signed codec takes the codec's own."""
+    from autopilot.codec import encode_true_odometry
+    from autopilot.control.types import VehicleState
+    fast, ref = Codec(1, 0), Codec(1, 0)
+    rng = random.Random(3)
+    for i in range(600):
+        q = [rng.uniform(-1, 1) for _ in range(4)]
+        state = VehicleState(tuple(rng.uniform(-1e3, 1e3) for _ in range(3)),
+                             tuple(rng.uniform(-50, 50) for _ in range(3)), tuple(q),
+                             tuple(rng.choice([0.0, rng.uniform(-9, 9)]) for _ in range(3)))
+        t = rng.randrange(2 ** 40)
+        assert encode_true_odometry(fast, t, state) == ref.encode_odometry(t, state)
+    signed = Codec(1, 0, signing_key=bytes(32))
+    data = encode_true_odometry(signed, 5, VehicleState())
+    assert data[2] & mavlink2.MAVLINK_IFLAG_SIGNED
