@@ -63,6 +63,11 @@ from sitl_plant.dynamics import PlantState
 GRAVITY_M_S2_DEFAULT = 9.81
 """The vehicle gravity the accelerometer model subtracts, unless ``from_config`` is given one."""
 
+IMU_DRAW_BLOCK = 256
+"""The IMU draws the normals of this many samples at once: numpy's Generator fills an array in
+draw order, so each sample gets the same numbers as from its own ``standard_normal(12)``
+(``tests/test_sensors.py``); one call per block instead of one per tick (issue 17)."""
+
 TICK_TOLERANCE = 1e-9
 """How far (in ticks) delay_s * attitude_hz may sit from a whole number (float rounding)."""
 
@@ -435,9 +440,12 @@ class Imu:
         self.accel_bias_m_s2: Vec3 = (0.0, 0.0, 0.0)
         self._previous: PlantState | None = None
         self._previous_tick = 0
+        self._normals: list[float] = []  # the current block's draws (IMU_DRAW_BLOCK samples)
+        self._next = 0  # the next sample's first index into it
 
     def reset(self, rng: np.random.Generator, state: PlantState, tick: int) -> None:
         self.rng = rng
+        self._normals, self._next = [], 0  # the blocks start after the turn-on draws
         c = self.config
         n = rng.standard_normal(6).tolist()
         sg, sa = c.gyro_turn_on_bias_sigma_rad_s, c.accel_turn_on_bias_sigma_m_s2
@@ -461,7 +469,12 @@ class Imu:
         accel_ned = ((v1[0] - v0[0]) / dt, (v1[1] - v0[1]) / dt,
                      (v1[2] - v0[2]) / dt - self.gravity_m_s2)
         accel = quat.rotate_inverse(q_mid, accel_ned)
-        n = self.rng.standard_normal(12).tolist()
+        i = self._next
+        if i == len(self._normals):  # the next block: the same numbers, in the same order
+            self._normals = self.rng.standard_normal(12 * IMU_DRAW_BLOCK).tolist()
+            i = 0
+        self._next = i + 12
+        n = self._normals[i:i + 12]
         pg, sg = self.gyro_phi, self.gyro_walk_sigma_rad_s
         pa, sa = self.accel_phi, self.accel_walk_sigma_m_s2
         bg, ba = self.gyro_bias_rad_s, self.accel_bias_m_s2

@@ -508,3 +508,27 @@ def test_outages_deliver_nothing_inside_the_window_and_resume_after_it_unchanged
     assert cut[60].gps is not None and cut[260].gps is not None
     assert plain[22].mocap is not None and cut[22].mocap is None
     assert cut[27].mocap is not None
+
+
+def test_imu_block_draws_are_the_per_sample_draws():
+    """The IMU draws its normals IMU_DRAW_BLOCK samples at a time: every sample still gets the
+    twelve numbers of its own ``standard_normal(12)`` after the turn-on six, across blocks."""
+    from sitl_plant.sensors import IMU_DRAW_BLOCK, _generator
+    seed = 7
+    count = IMU_DRAW_BLOCK * 2 + 5
+    frames = fly(suite({"seed": seed, "imu": {}}), rest(count + 1))
+    rng = _generator(seed, SensorKind.IMU)
+    rng.standard_normal(6)  # the turn-on biases
+    imu = suite({"seed": seed, "imu": {}}).sensors["imu"]
+    bg, ba = np.array([0.0] * 3), np.array([0.0] * 3)
+    turn_on = _generator(seed, SensorKind.IMU).standard_normal(6)
+    bg = imu.config.gyro_turn_on_bias_sigma_rad_s * turn_on[:3]
+    ba = imu.config.accel_turn_on_bias_sigma_m_s2 * turn_on[3:]
+    for f in frames[1:]:
+        n = rng.standard_normal(12)
+        bg = imu.gyro_phi * bg + imu.gyro_walk_sigma_rad_s * n[:3]
+        ba = imu.accel_phi * ba + imu.accel_walk_sigma_m_s2 * n[3:6]
+        gyro = bg + imu.gyro_white_sigma_rad_s * n[6:9]
+        assert f.imu.body_rate_rad_s == tuple(gyro.tolist())
+        accel = np.array([0.0, 0.0, -G]) + ba + imu.accel_white_sigma_m_s2 * n[9:12]
+        assert np.allclose(f.imu.specific_force_m_s2, accel, atol=1e-12, rtol=0)
