@@ -646,7 +646,7 @@ class Codec:
                          system_status: int = mavlink2.MAV_STATE_ACTIVE) -> bytes:
         """HEARTBEAT (#0). base_mode: MAV_MODE_FLAG bits; system_status: MAV_STATE."""
         return self._pack_lean(self._mav.heartbeat_encode(type, autopilot, base_mode, custom_mode,
-                                                     system_status))
+                                                          system_status))
 
     # --- ODOMETRY: the plant's state for the autopilot -----------------------------------------
 
@@ -847,7 +847,7 @@ class Codec:
         if self._plain():  # wire order: the fields above, then fix_type, satellites, id, yaw
             return self._pack_payload(_HIL_GPS, _HIL_GPS.unpacker.pack(*fields, gps_id, 0))
         return self._pack_lean(self._mav.hil_gps_encode(fields[0], fields[11], *fields[1:11],
-                                                   fields[12], id=gps_id, yaw=0))
+                                                        fields[12], id=gps_id, yaw=0))
 
     def encode_mocap_odometry(self, mocap: MocapSample) -> bytes:
         """ODOMETRY (#331) of a motion-capture pose, as PX4's receiver takes one into
@@ -1003,7 +1003,7 @@ class Codec:
             return self._pack_payload(_HIL_ACTUATOR_CONTROLS, _HIL_ACTUATOR_CONTROLS.unpacker.pack(
                 int(time_usec), flags, *padded, mode))
         return self._pack_lean(self._mav.hil_actuator_controls_encode(int(time_usec), padded, mode,
-                                                                 flags))
+                                                                      flags))
 
     @staticmethod
     def decode_actuators(msg) -> tuple[int, tuple[float, ...], bool]:
@@ -1212,7 +1212,8 @@ class Codec:
         if self._plain():  # wire order: time, the floats, flags
             return self._pack_payload(_ESTIMATOR_STATUS, _ESTIMATOR_STATUS.unpacker.pack(
                 int(time_usec), *ratios, int(flags)))
-        return self._pack_lean(self._mav.estimator_status_encode(int(time_usec), int(flags), *ratios))
+        return self._pack_lean(self._mav.estimator_status_encode(int(time_usec), int(flags),
+                                                                 *ratios))
 
     @staticmethod
     def decode_estimator_status(msg) -> tuple[int, int, float, float, float, float, float,
@@ -1327,7 +1328,7 @@ class Codec:
         """COMMAND_ACK (#77) for ``command`` (MAV_CMD) with ``result`` (MAV_RESULT), addressed
         to the sender (MAVLink 2 extension fields target_system/target_component)."""
         return self._pack_lean(self._mav.command_ack_encode(command, result, 0, result_param2,
-                                                       target_system, target_component))
+                                                            target_system, target_component))
 
     STATUSTEXT_CHUNK = 50
 
@@ -1350,7 +1351,7 @@ class Codec:
         """PARAM_VALUE (#22). ``wire_value`` already encoded (see ``autopilot.params.to_wire``:
         INT32 bytewise, as PX4); ``index`` −1 for a value not in the list."""
         return self._pack_lean(self._mav.param_value_encode(name.encode("ascii"), wire_value,
-                                                       param_type, count, index))
+                                                            param_type, count, index))
 
     @staticmethod
     def param_id(msg) -> str:
@@ -1363,14 +1364,14 @@ class Codec:
     def encode_mission_count(self, target_system: int, target_component: int,
                              mission_type: int, count: int = 0) -> bytes:
         """MISSION_COUNT (#44): this autopilot holds no missions, so ``count`` is 0."""
-        return self._pack_lean(self._mav.mission_count_encode(target_system, target_component, count,
-                                                         mission_type))
+        return self._pack_lean(self._mav.mission_count_encode(target_system, target_component,
+                                                              count, mission_type))
 
     def encode_mission_ack(self, target_system: int, target_component: int, result: int,
                            mission_type: int) -> bytes:
         """MISSION_ACK (#47) with MAV_MISSION_RESULT ``result``."""
         return self._pack_lean(self._mav.mission_ack_encode(target_system, target_component, result,
-                                                       mission_type))
+                                                            mission_type))
 
     def encode_message_interval(self, message_id: int, interval_us: int) -> bytes:
         """MESSAGE_INTERVAL (#244): −1 = not sent, otherwise the period in µs."""
@@ -1394,7 +1395,7 @@ class Codec:
             return self._pack_payload(_ATTITUDE, _ATTITUDE.unpacker.pack(
                 int(time_boot_ms), roll, pitch, yaw, *_vec3(body_rate_rad_s)))
         return self._pack_lean(self._mav.attitude_encode(int(time_boot_ms), roll, pitch, yaw,
-                                                    *_vec3(body_rate_rad_s)))
+                                                         *_vec3(body_rate_rad_s)))
 
     def encode_global_position_int(self, time_boot_ms: int, position_m: Sequence[float],
                                    velocity_m_s: Sequence[float], attitude: Sequence[float],
@@ -1461,15 +1462,15 @@ class Codec:
             return self._pack_payload(_DEBUG_VECT, _DEBUG_VECT.unpacker.pack(
                 int(time_usec), *_vec3(v), name.encode("ascii")))
         return self._pack_lean(self._mav.debug_vect_encode(name.encode("ascii"), int(time_usec),
-                                                      *_vec3(v)))
+                                                           *_vec3(v)))
 
     def encode_named_value_float(self, name: str, time_boot_ms: int, value: float) -> bytes:
         """NAMED_VALUE_FLOAT (#251): a named (≤ 10 characters) scalar at simulation time."""
         if self._plain():  # a 50 Hz stream: the fields below, packed in wire order
             return self._pack_payload(_NAMED_VALUE_FLOAT, _NAMED_VALUE_FLOAT.unpacker.pack(
                 int(time_boot_ms), float(value), name.encode("ascii")))
-        return self._pack_lean(self._mav.named_value_float_encode(int(time_boot_ms),
-                                                             name.encode("ascii"), float(value)))
+        return self._pack_lean(self._mav.named_value_float_encode(
+            int(time_boot_ms), name.encode("ascii"), float(value)))
 
 
 _ROUNDTRIP_CODEC: list[Codec] = []

@@ -1,6 +1,6 @@
 """CPU time per 2 ms step of each process of ``sitl demo`` (plant, autopilot, ``gcs lissajous``).
 
-    python bench/cpu_per_step.py [--scenario seed] [--runs 3] [--cpu auto|none|N]
+    python bench/cpu_per_step.py [--scenario seed] [--runs 3] [--cpu auto|none|N] [--gcs-cpu N]
 
 Each process's CPU time (the kernel's ``/proc/PID/task/*/schedstat``, nanoseconds, all
 threads) is read whenever ``gcs lissajous`` prints a progress line (one per simulated second);
@@ -45,7 +45,7 @@ def cpu_ns(pid: int) -> int:
     return total
 
 
-def one_run(scenario: str, cpu: int | None) -> dict:
+def one_run(scenario: str, cpu: int | None, gcs_cpu: int | None = None) -> dict:
     children: list[supervisor.Child] = []
     original_init = supervisor.Child.__init__
 
@@ -70,7 +70,7 @@ def one_run(scenario: str, cpu: int | None) -> dict:
     supervisor.Child.__init__ = init
     demo._show_progress = show_progress
     try:
-        metrics, _ = demo.run_demo(scenario, echo=False, cpu=cpu)
+        metrics, _ = demo.run_demo(scenario, echo=False, cpu=cpu, gcs_cpu=gcs_cpu)
     finally:
         supervisor.Child.__init__ = original_init
     usable = samples[1:-1]
@@ -87,12 +87,14 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenario", default="seed")
     ap.add_argument("--runs", type=int, default=3)
-    ap.add_argument("--cpu", default="auto")
+    ap.add_argument("--cpu", default="auto", help="the three processes' CPU (sitl demo --cpu)")
+    ap.add_argument("--gcs-cpu", type=int, default=None,
+                    help="gcs lissajous on this CPU instead (the pair stays on --cpu)")
     args = ap.parse_args()
     cpu = supervisor.pick_cpu(args.cpu)
     runs = []
     for i in range(args.runs):
-        r = one_run(args.scenario, cpu)
+        r = one_run(args.scenario, cpu, args.gcs_cpu)
         runs.append(r)
         print(f"run {i + 1}: " + ", ".join(f"{k} {v:.2f}" for k, v in r.items()), flush=True)
     print("median: " + ", ".join(f"{k} {statistics.median(r[k] for r in runs):.2f}"

@@ -90,14 +90,17 @@ def run_demo(scenario_name: str = "seed", gcs_rate_hz: float = 50.0, echo=None,
              workdir: Path | None = None, log_path: Path | None = None,
              cpu: int | None = None,
              signing_passphrase_file: str | None = None,
-             px4_api: bool = False) -> tuple[dict, dict[str, np.ndarray]]:
+             px4_api: bool = False,
+             gcs_cpu: int | None = None) -> tuple[dict, dict[str, np.ndarray]]:
     """Fly the demo; return (figures, merged samples). ``log_path``: the autopilot's telemetry
     log (None: none). The autopilot's parameters start from the scenario's (a fresh data
     directory), so a gain tuned in an earlier session never changes the demo. ``cpu``: run the
     three processes on this one CPU (``sitl demo --cpu``; None: unpinned).
     ``signing_passphrase_file``: MAVLink 2 signing between the autopilot and ``gcs lissajous``
     (both given the file; the flight is the same, bit for bit). ``px4_api``: the pair over
-    PX4's simulator API (``sitl demo --px4-api``; the figures' ``transport`` is "px4-api")."""
+    PX4's simulator API (``sitl demo --px4-api``; the figures' ``transport`` is "px4-api").
+    ``gcs_cpu``: ``gcs lissajous`` on this CPU instead of ``cpu`` (the pair stays on ``cpu``;
+    ``bench/cpu_per_step.py --gcs-cpu``: a placement to measure, not a default)."""
     scenario = load_scenario(scenario_name)
     duration = scenario.duration_s
     tmp = tempfile.TemporaryDirectory(prefix="sitl-demo-") if workdir is None else None
@@ -123,7 +126,7 @@ def run_demo(scenario_name: str = "seed", gcs_rate_hz: float = 50.0, echo=None,
             gcs = Child("gcs", python_module(
                 "gcs_tools", "lissajous", "--master", f"udpout:{host}:{port}", "--t0", "0",
                 "--duration", repr(duration), "--rate", repr(gcs_rate_hz), "--progress",
-                *signing), _without_progress(echo), cpu)
+                *signing), _without_progress(echo), cpu if gcs_cpu is None else gcs_cpu)
             _show_progress(gcs, pair.plant, duration)
         status = pair.plant.wait(timeout_s=DEMO_TIMEOUT_S)
         if status != 0:
