@@ -59,7 +59,9 @@ from autopilot import px4_simulator
 from autopilot.codec import (PX4_SITL_HOME, Codec, SimulatorOrigin, MavlinkStream,
                              decode_px4_hil_gps, decode_px4_hil_sensor, decode_px4_state,
                              external_pose, simulator_origin_of)
+from autopilot import jit
 from autopilot.commander import Commander
+from autopilot.control import cascade_kernels
 from autopilot.control.cascade import Cascade
 from autopilot.control.types import VehicleState
 from autopilot.estimation.onboard import estimation_error, estimator_config, make_estimator
@@ -104,7 +106,7 @@ class AutopilotProcess:
                  data_dir: Path, log_path: Path | None, timing_enabled: bool = False,
                  keep_samples: bool = False, signing_key: bytes | None = None,
                  simulator: tuple[str, int] | None = None,
-                 simulator_timeout_s: float | None = None) -> None:
+                 simulator_timeout_s: float | None = None, fast: bool = False) -> None:
         self.airframe = airframe
         self.system_id = instance + 1
         self.codec = Codec(self.system_id, COMPONENT_ID)
@@ -122,7 +124,16 @@ class AutopilotProcess:
         self.params = Parameters(param_table(airframe, self.system_id), data_dir / "params.json")
         self.param_warnings = self.params.load()
         self.applied_params = self.params.version
-        self.cascade = Cascade(self.params.controller_config(self.base_config))
+        config = self.params.controller_config(self.base_config)
+        self.fast = fast
+        if fast:  # the compiled cascade (numba): the same commands bit for bit
+            jit.require()
+            reason = cascade_kernels.supports(config)
+            if reason is not None:
+                raise ValueError(f"--fast: {reason}")
+            self.cascade = cascade_kernels.FastCascade(config)
+        else:
+            self.cascade = Cascade(config)
         trajectory = airframe.trajectory() if onboard_trajectory else None
         self.commander = Commander(self.params, self.base_config.mass_kg *
                                    self.base_config.gravity_m_s2,
@@ -309,7 +320,19 @@ class AutopilotProcess:
         time_s = tick / self.attitude_hz
         if self.params.version != self.applied_params:
             self.applied_params = self.params.version
-            self.cascade.configure(self.params.controller_config(self.base_config))
+            config = self.params.controller_config(self.base_config)
+            if self.fast and isinstance(self.cascade, cascade_kernels.FastCascade) and \
+                    cascade_kernels.supports(config) is not None:
+                # a controller kind the compiled cascade has no kernel for (CTRL_KIND): the
+                # reference flies it from here, started afresh on the current state
+                self.cascade = Cascade(config)
+                self.was_flying = False
+                text = (f"--fast: CTRL_KIND {config.kind} flies on the reference cascade (the "
+                        "compiled one is the SMC's)")
+                print(f"autopilot: t = {time_s:.3f} s: {text}", flush=True)
+                self.server.statustext(mavlink2.MAV_SEVERITY_INFO, text)
+            else:
+                self.cascade.configure(config)
         cmd = self.commander
         setpoint = cmd.update(time_s, state, self.last_thrust_N)
         out = None
@@ -763,6 +786,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "'signing setup PASSPHRASE' and QGroundControl derive it. Telemetry "
                         "goes out signed; unsigned, wrongly signed and replayed messages are "
                         "refused. Default: no signing")
+    p.add_argument("--fast", action="store_true",
+                   help="the compiled cascade (numba, the fast extra): the same commands bit for "
+                        "bit as the reference, less CPU a step; the SMC only (another "
+                        "CTRL_KIND set in flight goes to the reference cascade)")
     p.add_argument("--list-params", action="store_true",
                    help="print the parameter table (name, type, default, range, unit, "
                         "description) for the scenario as Markdown, and exit")
@@ -817,8 +844,8 @@ def main(argv: list[str] | None = None) -> int:
                                 data_dir, log_path, timing_enabled=bool(args.timing),
                                 keep_samples=bool(args.samples), signing_key=signing_key,
                                 simulator=simulator,
-                                simulator_timeout_s=args.simulator_timeout)
-    except (ValueError, FileNotFoundError, OSError) as exc:
+                                simulator_timeout_s=args.simulator_timeout, fast=args.fast)
+    except (ValueError, FileNotFoundError, OSError, RuntimeError) as exc:
         print(f"autopilot: error: {exc}", file=sys.stderr)
         return 2
 

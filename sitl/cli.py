@@ -100,11 +100,11 @@ def cmd_run(args) -> int:
         pair = Pair(args.scenario, instance=args.instance, speed=args.speed, plant_port=0,
                     gcs_port=0, gcs_remote="none", api_port=0, api_remote="none",
                     data_dir=args.data_dir, autopilot_extra=extra, cpu=cpu,
-                    signing_passphrase_file=signed, px4_api=args.px4_api)
+                    signing_passphrase_file=signed, px4_api=args.px4_api, fast=args.fast)
     else:
         pair = Pair(args.scenario, instance=args.instance, speed=args.speed,
                     data_dir=args.data_dir, autopilot_extra=extra, cpu=cpu,
-                    signing_passphrase_file=signed, px4_api=args.px4_api)
+                    signing_passphrase_file=signed, px4_api=args.px4_api, fast=args.fast)
     i = args.instance
     print(f"sitl: sitl-plant pid {pair.plant.proc.pid}, autopilot pid "
           f"{pair.autopilot.proc.pid}", flush=True)
@@ -143,7 +143,7 @@ def cmd_demo(args) -> int:
                           echo=False if args.quiet else sys.stdout, log_path=log_path,
                           cpu=pick_cpu(args.cpu),
                           signing_passphrase_file=args.signing_passphrase_file,
-                          px4_api=args.px4_api)
+                          px4_api=args.px4_api, fast=args.fast)
     link = "PX4's simulator API (TCP)" if args.px4_api else "UDP"
     source = ("the trajectory onboard" if args.px4_api
               else f"gcs lissajous at {args.rate:g} Hz")
@@ -260,6 +260,10 @@ def build_parser() -> argparse.ArgumentParser:
                           "HIL_STATE_QUATERNION, rotor commands in [0, 1]) instead of this "
                           "project's UDP link; needs a scenario with sensors and rotors "
                           "(seed_gps, ground)")
+    run.add_argument("--fast", action="store_true",
+                     help="the compiled physics and cascade (sitl-plant --fast, autopilot --fast; "
+                          "numba, the fast extra): the same flight bit for bit, less CPU a "
+                          "step; the SMC only"))
     run.add_argument("--free-ports", action="store_true",
                      help="bind free ports instead of the instance's (for tests), send nothing "
                           "unasked")
@@ -283,6 +287,10 @@ def build_parser() -> argparse.ArgumentParser:
                            "HIL_STATE_QUATERNION, rotor commands in [0, 1]) instead of this "
                            "project's UDP link; needs a scenario with sensors and rotors "
                            "(seed_gps, ground)")
+    demo.add_argument("--fast", action="store_true",
+                      help="the compiled physics and cascade (sitl-plant --fast, autopilot --fast; "
+                          "numba, the fast extra): the same flight bit for bit, less CPU a "
+                          "step; the SMC only"))
     demo.add_argument("--out", metavar="DIR", default="sitl-demo",
                       help="where the telemetry log (flight.tlog), the report's pictures and "
                            "claims.md, and metrics.json go (default ./sitl-demo)")

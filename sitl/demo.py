@@ -91,7 +91,8 @@ def run_demo(scenario_name: str = "seed", gcs_rate_hz: float = 50.0, echo=None,
              cpu: int | None = None,
              signing_passphrase_file: str | None = None,
              px4_api: bool = False,
-             gcs_cpu: int | None = None) -> tuple[dict, dict[str, np.ndarray]]:
+             gcs_cpu: int | None = None,
+             fast: bool = False) -> tuple[dict, dict[str, np.ndarray]]:
     """Fly the demo; return (figures, merged samples). ``log_path``: the autopilot's telemetry
     log (None: none). The autopilot's parameters start from the scenario's (a fresh data
     directory), so a gain tuned in an earlier session never changes the demo. ``cpu``: run the
@@ -100,7 +101,9 @@ def run_demo(scenario_name: str = "seed", gcs_rate_hz: float = 50.0, echo=None,
     (both given the file; the flight is the same, bit for bit). ``px4_api``: the pair over
     PX4's simulator API (``sitl demo --px4-api``; the figures' ``transport`` is "px4-api").
     ``gcs_cpu``: ``gcs lissajous`` on this CPU instead of ``cpu`` (the pair stays on ``cpu``;
-    ``bench/cpu_per_step.py --gcs-cpu``: a placement to measure, not a default)."""
+    ``bench/cpu_per_step.py --gcs-cpu``: a placement to measure, not a default). ``fast``: the
+    plant's physics and the autopilot's cascade compiled (``sitl demo --fast``; the same flight
+    bit for bit)."""
     scenario = load_scenario(scenario_name)
     duration = scenario.duration_s
     tmp = tempfile.TemporaryDirectory(prefix="sitl-demo-") if workdir is None else None
@@ -116,7 +119,7 @@ def run_demo(scenario_name: str = "seed", gcs_rate_hz: float = 50.0, echo=None,
                 plant_extra=["--samples", str(plant_npz), "--summary", str(summary)],
                 autopilot_extra=[*source, "--samples", str(ap_npz), *log_args],
                 echo=echo, api_port=0, api_remote="none", data_dir=str(work / "data"), cpu=cpu,
-                signing_passphrase_file=signing_passphrase_file, px4_api=px4_api)
+                signing_passphrase_file=signing_passphrase_file, px4_api=px4_api, fast=fast)
     signing = ([] if signing_passphrase_file is None
                else ["--signing-passphrase-file", str(signing_passphrase_file)])
     gcs = None

@@ -154,7 +154,8 @@ class Pair:
                  plant_extra: list[str] | None = None, autopilot_extra: list[str] | None = None,
                  echo=None, api_port: int | None = None, api_remote: str | None = None,
                  data_dir: str | None = None, cpu: int | None = None,
-                 signing_passphrase_file: str | None = None, px4_api: bool = False) -> None:
+                 signing_passphrase_file: str | None = None, px4_api: bool = False,
+                 fast: bool = False) -> None:
         if px4_api:  # the plant would refuse it: say why here, before any process starts
             from sitl_plant.px4_api import check_scenario
             from sitl_plant.scenario import load_scenario
@@ -175,6 +176,8 @@ class Pair:
             plant_args += ["--duration", repr(duration_s)]
         if px4_api:
             plant_args += ["--px4-api"]
+        if fast:  # the compiled physics and cascade: the same flight, bit for bit
+            plant_args += ["--fast"]
         self.plant = Child("sitl-plant", python_module("sitl_plant", *plant_args,
                                                        *(plant_extra or [])), echo, cpu)
         self.autopilot: Child | None = None
@@ -198,6 +201,8 @@ class Pair:
                 ap_args += ["--data-dir", str(data_dir)]
             if signing_passphrase_file is not None:
                 ap_args += ["--signing-passphrase-file", str(signing_passphrase_file)]
+            if fast:
+                ap_args += ["--fast"]
             self.autopilot = Child("autopilot", python_module("autopilot", *ap_args,
                                                               *(autopilot_extra or [])), echo,
                                    cpu)
