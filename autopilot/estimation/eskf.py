@@ -89,6 +89,76 @@ def rot(q) -> np.ndarray:
     return np.array(qt.rotation_matrix(q))
 
 
+# ---- the covariance prediction without BLAS -------------------------------------------------
+# F_x = I + a few sparse blocks, so P ← F P Fᵀ is two passes of the same row operation (F M, on
+# P's rows, then on the columns of the result). Each of the nine mixing rows (δp, δv, δθ) is a
+# sum of eight terms c_k · M[TRANSITION_SOURCES[i, k]], summed in one fixed tree order
+#     ((t0 + t4) + (t2 + t6)) + ((t1 + t5) + (t3 + t7))
+# with numpy's elementwise multiply and add only (exact IEEE operations, never fused; BLAS's
+# order and FMA would make the bits depend on the library build). A row with fewer than eight
+# terms is padded with coefficient 0.0 on row 0. The b_gps rows are scaled by e^{−dt/τ}; the
+# others are identity. ``eskf_kernels`` loops in exactly this order.
+TRANSITION_SOURCES = np.array(
+    [[0, 3, 6, 7, 8, 9, 10, 11], [1, 4, 6, 7, 8, 9, 10, 11], [2, 5, 6, 7, 8, 9, 10, 11],  # δp
+     [3, 6, 7, 8, 9, 10, 11, 0], [4, 6, 7, 8, 9, 10, 11, 0], [5, 6, 7, 8, 9, 10, 11, 0],  # δv
+     [6, 7, 8, 12, 0, 0, 0, 0], [6, 7, 8, 13, 0, 0, 0, 0], [6, 7, 8, 14, 0, 0, 0, 0]],    # δθ
+    dtype=np.intp)
+TRANSITION_SOURCES.setflags(write=False)
+
+
+def mat_skew(r, u) -> tuple:
+    """R [u]× for a 3×3 R (three rows of three floats) and a 3-vector u, as explicit sums:
+    row i = (r_i1 u_2 − r_i2 u_1, r_i2 u_0 − r_i0 u_2, r_i0 u_1 − r_i1 u_0)."""
+    return tuple((ri[1] * u[2] - ri[2] * u[1], ri[2] * u[0] - ri[0] * u[2],
+                  ri[0] * u[1] - ri[1] * u[0]) for ri in r)
+
+
+def transition_coefficients(A, R_mid, R_step, dt: float, hdt2: float) -> np.ndarray:
+    """The coefficients of F_x's nine mixing rows, term-major: (8, 9), [k, i] the factor of
+    term k of row i (its source row ``TRANSITION_SOURCES[i, k]``):
+    δp_i: 1, dt, −½dt² A_i·, −½dt² R(q_mid)_i·;  δv_i: 1, −dt A_i·, −dt R(q_mid)_i·, 0;
+    δθ_i: R(q_step)ᵀ_i· (= column i of R(q_step)), −dt, 0, 0, 0, 0.
+    A = R(q)[u]× (``mat_skew``); matrices as three rows of three floats."""
+    nh = -hdt2
+    nd = -dt
+    a0, a1, a2 = A
+    m0, m1, m2 = R_mid
+    s0, s1, s2 = R_step
+    return np.array((
+        (1.0, 1.0, 1.0, 1.0, 1.0, 1.0, s0[0], s0[1], s0[2]),
+        (dt, dt, dt, nd * a0[0], nd * a1[0], nd * a2[0], s1[0], s1[1], s1[2]),
+        (nh * a0[0], nh * a1[0], nh * a2[0], nd * a0[1], nd * a1[1], nd * a2[1],
+         s2[0], s2[1], s2[2]),
+        (nh * a0[1], nh * a1[1], nh * a2[1], nd * a0[2], nd * a1[2], nd * a2[2], nd, nd, nd),
+        (nh * a0[2], nh * a1[2], nh * a2[2], nd * m0[0], nd * m1[0], nd * m2[0], 0.0, 0.0, 0.0),
+        (nh * m0[0], nh * m1[0], nh * m2[0], nd * m0[1], nd * m1[1], nd * m2[1], 0.0, 0.0, 0.0),
+        (nh * m0[1], nh * m1[1], nh * m2[1], nd * m0[2], nd * m1[2], nd * m2[2], 0.0, 0.0, 0.0),
+        (nh * m0[2], nh * m1[2], nh * m2[2], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)))
+
+
+_SOURCES_BY_TERM = np.ascontiguousarray(TRANSITION_SOURCES.T)      # (8, 9): term k of row i
+
+
+def _transition_rows(M: np.ndarray, C3: np.ndarray, phi: float) -> np.ndarray:
+    """M ← F_x M in place for a C-ordered (19, n) M: the mixing rows by the fixed tree of eight
+    terms, the b_gps rows scaled."""
+    t = M.take(_SOURCES_BY_TERM, axis=0)        # (8, 9, n): M[source_ik]
+    t *= C3                                     # t[k, i] = c_ki M[source_ik]
+    b = t[0:4] + t[4:8]                         # t0 + t4, t1 + t5, t2 + t6, t3 + t7
+    c = b[0:2] + b[2:4]                         # (t0 + t4) + (t2 + t6), (t1 + t5) + (t3 + t7)
+    np.add(c[0], c[1], out=M[0:9])
+    M[15:18] *= phi                             # b_gps: e^{−dt/τ}
+    return M
+
+
+def covariance_predict(P: np.ndarray, C: np.ndarray, phi: float) -> np.ndarray:
+    """F_x P F_xᵀ (19×19, a new C-ordered array) without BLAS: F_x (F_x P)ᵀ, transposed, each
+    by the same row operation. C: ``transition_coefficients``; phi: b_gps's e^{−dt/τ}."""
+    C3 = C[:, :, None]
+    FP = _transition_rows(np.array(P, order="C"), C3, phi)
+    return np.ascontiguousarray(_transition_rows(np.array(FP.T, order="C"), C3, phi).T)
+
+
 @dataclass(frozen=True)
 class EskfNoise:
     """The filter's process model: noise densities (the IMU datasheet figures), the GPS error
@@ -150,13 +220,19 @@ class Eskf:
     with the measurements (built by the module's ``gps_position``, ``baro``, ... functions) of
     time t."""
 
-    def __init__(self, noise: EskfNoise = EskfNoise()):
+    def __init__(self, noise: EskfNoise = EskfNoise(), fast: bool = False):
+        """fast: predict with the compiled kernel (``eskf_kernels``, needs numba to be fast;
+        the same floats either way)."""
         self.noise = noise
+        self.fast = bool(fast)
+        if self.fast:
+            from autopilot.estimation import eskf_kernels
+            self._kernel = eskf_kernels.propagate
         self.buffer: deque[_Step] = deque()
         self.counters: dict[str, int] = {"predicts": 0, "dropped_old": 0, "replayed_steps": 0,
                                          "resets": 0}
         self._q_cache: dict[float, np.ndarray] = {}
-        self._f_cache: dict[float, np.ndarray] = {}
+        self._phi_cache: dict[float, float] = {}
 
     # ---- state access ------------------------------------------------------------------------
     @property
@@ -247,19 +323,20 @@ class Eskf:
             self._q_cache[dt] = Q
         return Q
 
-    def _transition_template(self, dt: float) -> np.ndarray:
-        F = self._f_cache.get(dt)
-        if F is None:
-            F = np.eye(N)
-            F[P_, V_] = dt * I3
-            F[TH, BG] = -dt * I3
-            F[BGPS, BGPS] = math.exp(-dt / self.noise.gps_bias_correlation_time_s) * I3
-            if len(self._f_cache) < 16:
-                self._f_cache[dt] = F
-        return F
+    def _gps_decay(self, dt: float) -> float:
+        """e^{−dt/τ}: the b_gps Gauss–Markov process's decay over one IMU period."""
+        phi = self._phi_cache.get(dt)
+        if phi is None:
+            phi = math.exp(-dt / self.noise.gps_bias_correlation_time_s)
+            if len(self._phi_cache) < 16:
+                self._phi_cache[dt] = phi
+        return phi
 
     def _propagate(self, x: np.ndarray, P: np.ndarray, imu: ImuSample):
-        """One IMU step of the nominal state (§5.4.1) and of P (§5.4.3). 3-vectors as floats."""
+        """One IMU step of the nominal state (§5.4.1) and of P (§5.4.3). 3-vectors as floats;
+        P ← F P Fᵀ by ``covariance_predict`` (fixed-order elementwise sums, no BLAS)."""
+        if self.fast:
+            return self._propagate_fast(x, P, imu)
         dt = imu.dt_s
         xs = x.tolist()
         wm, fm = imu.body_rate_rad_s, imu.specific_force_m_s2
@@ -278,25 +355,31 @@ class Eskf:
                   xs[3] + acc[0] * dt, xs[4] + acc[1] * dt, xs[5] + acc[2] * dt)
         q_step = qt.multiply(q_half, q_half)                         # Exp(ω dt)
         y[X_Q] = qt.normalize(qt.multiply(q, q_step))               # q ⊗ Exp(ω dt)
-        F = self._transition_template(dt)
-        y[X_BGPS] = F[15, 15] * x[X_BGPS]
+        phi = self._gps_decay(dt)
+        y[X_BGPS] = phi * x[X_BGPS]
 
         # F_x (269), the accelerometer rotated by q_mid: δv ← δv − R(q_mid)([a]× δθ_mid + δb_a) dt
         # with R(q_mid)[a]× δθ_mid = R(q)[R_half a]× δθ (δθ_mid = R_halfᵀ δθ)
-        F = F.copy()
         u = qt.rotate(q_half, a)
-        A = np.array(qt.rotation_matrix(q)) @ skew(u)
-        R_mid = np.array(qt.rotation_matrix(q_mid))
-        F[V_, TH] = -dt * A
-        F[P_, TH] = -hdt2 * A
-        F[V_, BA] = -dt * R_mid
-        F[P_, BA] = -hdt2 * R_mid
-        F[TH, TH] = np.array(qt.rotation_matrix(q_step)).T           # R{(ω_m − b_g)dt}ᵀ
-        P = F @ P @ F.T
+        A = mat_skew(qt.rotation_matrix(q), u)                       # R(q) [u]×
+        C = transition_coefficients(A, qt.rotation_matrix(q_mid), qt.rotation_matrix(q_step),
+                                    dt, hdt2)
+        P = covariance_predict(P, C, phi)
         P += self._process_noise(dt)
         P += P.T
         P *= 0.5
         return y, P
+
+    def _propagate_fast(self, x: np.ndarray, P: np.ndarray, imu: ImuSample):
+        """``_propagate`` by the compiled kernel (``eskf_kernels.propagate``): the same floats."""
+        dt = imu.dt_s
+        wm, fm = imu.body_rate_rad_s, imu.specific_force_m_s2
+        y = np.empty(NX)
+        P_out = np.empty((N, N))
+        self._kernel(x, P, float(wm[0]), float(wm[1]), float(wm[2]), float(fm[0]),
+                    float(fm[1]), float(fm[2]), float(dt), float(self.noise.gravity_m_s2),
+                    self._gps_decay(dt), self._process_noise(dt), y, P_out)
+        return y, P_out
 
     def predict(self, imu: ImuSample) -> None:
         last = self.buffer[-1]
