@@ -237,10 +237,12 @@ class Estimator:
     ``reset_counter``. ``position_valid`` goes False after ``no_aid_timeout_s`` without a fused
     horizontal position (dead reckoning until then)."""
 
-    def __init__(self, config: EstimatorConfig, attitude_hz: int):
+    def __init__(self, config: EstimatorConfig, attitude_hz: int, fast: bool = False):
+        """fast: the filter predicts with the compiled kernel (``eskf_kernels``; the same
+        floats as the pure-Python reference)."""
         self.config = config
         self.attitude_hz = int(attitude_hz)
-        self.filter = E.Eskf(config.noise())
+        self.filter = E.Eskf(config.noise(), fast=fast)
         self.gyro_lpf = LowPassFilter2p(attitude_hz, config.gyro_cutoff_hz)
         self._lpf_started = False
         self._body_rate = (0.0, 0.0, 0.0)

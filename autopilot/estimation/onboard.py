@@ -31,11 +31,12 @@ def estimator_config(airframe) -> EstimatorConfig:
     return EstimatorConfig.from_tables(airframe.sensors_config, airframe.estimator_config)
 
 
-def make_estimator(airframe, params=None) -> Estimator | None:
+def make_estimator(airframe, params=None, fast: bool = False) -> Estimator | None:
     """The airframe's onboard estimator, started (None when it flies on the true state).
 
     params : the autopilot's live ``Parameters``: EKF2_EN chooses the kind, and the EKF2_* and
     IMU_GYRO_CUTOFF values override the file's settings; None: the file's own.
+    fast : predict with the compiled kernel (``eskf_kernels``): the same floats, faster.
     """
     kind = airframe.estimator if params is None else params.estimator_kind()
     if kind != "eskf":
@@ -43,7 +44,7 @@ def make_estimator(airframe, params=None) -> Estimator | None:
     config = estimator_config(airframe)
     if params is not None:
         config = params.estimator_config(config)
-    estimator = Estimator(config, airframe.controller.attitude_hz)
+    estimator = Estimator(config, airframe.controller.attitude_hz, fast=fast)
     if not starts_on_ground(airframe):
         init = airframe.initial
         estimator.start_known(0, VehicleState(init.position_m, init.velocity_m_s, init.attitude,
