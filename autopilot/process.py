@@ -158,7 +158,7 @@ class AutopilotProcess:
             PX4_SITL_HOME, self.log, self.plant_link_ok,
             thrust_total_N=4 * self.thrust_scale_N)
         # the onboard estimator (None: the controller flies on the plant's true state)
-        self.estimator = make_estimator(airframe, self.params)
+        self.estimator = make_estimator(airframe, self.params, fast=fast)
         self.imu_dt_s = 1.0 / self.attitude_hz
         self.position_valid = True
         self.server.estimator = self.estimator

@@ -263,7 +263,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--fast", action="store_true",
                      help="the compiled physics and cascade (sitl-plant --fast, autopilot --fast; "
                           "numba, the fast extra): the same flight bit for bit, less CPU a "
-                          "step; the SMC only"))
+                          "step; the SMC only")
     run.add_argument("--free-ports", action="store_true",
                      help="bind free ports instead of the instance's (for tests), send nothing "
                           "unasked")
@@ -290,7 +290,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--fast", action="store_true",
                       help="the compiled physics and cascade (sitl-plant --fast, autopilot --fast; "
                           "numba, the fast extra): the same flight bit for bit, less CPU a "
-                          "step; the SMC only"))
+                          "step; the SMC only")
     demo.add_argument("--out", metavar="DIR", default="sitl-demo",
                       help="where the telemetry log (flight.tlog), the report's pictures and "
                            "claims.md, and metrics.json go (default ./sitl-demo)")

@@ -53,6 +53,15 @@ COLUMNS = {"time_s": (C_TIME, 0), "position_m": (C_POSITION, 3), "target_m": (C_
 """SampleLog field -> (first column, width; 0 for a scalar column)."""
 
 
+def supports_kernels(scenario) -> str | None:
+    """None when the plant and the cascade of ``scenario`` both have kernels (``FastPlant``,
+    ``FastCascade``; the estimator's predict always has one), else why not: what a flight on the
+    estimator, which the compiled loop does not fly, needs to fly its parts compiled."""
+    if not jit.AVAILABLE:
+        return jit.MISSING_REASON
+    return pk.supports(scenario) or ck.supports(scenario.controller)
+
+
 def supports(scenario, trajectory=None) -> str | None:
     """None when the compiled loop can fly ``scenario`` (with ``trajectory``), else why not."""
     if not jit.AVAILABLE:
@@ -174,4 +183,7 @@ def warm_up() -> float:
         plant.advance((1.0, 1.0, 1.0, 1.0), 2)
         pk.plant_run(plant.arrays_state.copy(), plant.arrays_params,
                      np.ones((1, 4)), 1)
+    # the drop-ins and the estimator's predict: a flight on sensors with its kernels
+    from sitl.runner import run_inprocess
+    run_inprocess(load_scenario("seed_gps", {"duration_s": 0.05}), fast=True)
     return time.perf_counter() - start

@@ -84,8 +84,10 @@ class RunResult:
     samples: dict[str, np.ndarray]
     wall_time_s: float
     transport: str = "inprocess"
-    compiled: bool = False
-    """Flown on the compiled path (``sitl.fast_runner``): the same samples, bit for bit."""
+    compiled: str = ""
+    """"" the reference; "loop": the whole flight compiled (``sitl.fast_runner``); "kernels":
+    this loop with the plant, the cascade and the estimator's predict compiled (a flight on the
+    estimator). The same samples, bit for bit, whichever."""
 
 
 def run_inprocess(scenario: Scenario, trajectory: Trajectory | None = None,
@@ -94,24 +96,35 @@ def run_inprocess(scenario: Scenario, trajectory: Trajectory | None = None,
     """Fly ``scenario`` (with its own trajectory unless one is given) and return the samples.
 
     progress : called with the simulated time every simulated second, if given.
-    fast : False, this module's loop (the reference); True, the compiled loop
-    (``sitl.fast_runner``: the same samples bit for bit, ValueError with the reason when it
-    cannot fly the scenario); ``"auto"``, the compiled loop when it can, else the reference.
+    fast : False, this module's loop (the reference); True, the compiled path, the same samples
+    bit for bit: the whole flight as one compiled loop on the true state (``sitl.fast_runner``),
+    this loop with the plant, the cascade and the estimator's predict compiled on the estimator,
+    ValueError with the reason when neither can fly the scenario (another controller kind, a
+    ``python`` disturbance); ``"auto"``, the compiled path when it can, else the reference.
     """
     trajectory = trajectory or scenario.trajectory()
     if fast not in (False, True, "auto"):
         raise ValueError(f"fast must be False, True or 'auto', got {fast!r}")
+    kernels = False
     if fast:
         from sitl import fast_runner
         reason = fast_runner.supports(scenario, trajectory)
         if reason is None:
             samples, wall = fast_runner.fly_compiled(scenario, trajectory, progress)
             return RunResult(scenario=scenario, samples=samples, wall_time_s=wall,
-                             compiled=True)
-        if fast is True:
+                             compiled="loop")
+        # on the estimator: this loop, with the plant, the cascade and the predict compiled
+        if scenario.airframe.estimator == "eskf":
+            reason = fast_runner.supports_kernels(scenario)
+            kernels = reason is None
+        if not kernels and fast is True:
             raise ValueError(f"scenario {scenario.name}: {reason}")
-    plant = make_plant(scenario)
-    cascade = Cascade(scenario.controller)
+    plant = make_plant(scenario, fast=True) if kernels else make_plant(scenario)
+    if kernels:
+        from autopilot.control.cascade_kernels import FastCascade
+        cascade = FastCascade(scenario.controller)
+    else:
+        cascade = Cascade(scenario.controller)
     cascade.reset(plant.state.vehicle_state())
     attitude_hz = scenario.controller.attitude_hz
     substeps = scenario.physics_steps_per_attitude_step
@@ -123,7 +136,7 @@ def run_inprocess(scenario: Scenario, trajectory: Trajectory | None = None,
                                       gravity_m_s2=scenario.vehicle.gravity_m_s2)
     if sensors is not None:
         sensors.reset(plant.state)
-    estimator = make_estimator(scenario.airframe)
+    estimator = make_estimator(scenario.airframe, fast=kernels)
     flying = estimator is None
     # the GPS receiver's own error at each fix it measures (gps_err_rms_after_5s_m)
     gps = None if sensors is None else sensors.sensors.get("gps")
@@ -169,4 +182,5 @@ def run_inprocess(scenario: Scenario, trajectory: Trajectory | None = None,
     if gps is not None:
         samples["gps_error_time_s"] = np.asarray(gps_error_time, dtype=float)
         samples["gps_error_m"] = np.asarray(gps_error, dtype=float).reshape(-1, 3)
-    return RunResult(scenario=scenario, samples=samples, wall_time_s=wall)
+    return RunResult(scenario=scenario, samples=samples, wall_time_s=wall,
+                     compiled="kernels" if kernels else "")

@@ -54,7 +54,7 @@ def test_golden_scenarios_are_bit_identical_on_both_paths(name):
     scenario = load_scenario(name)
     reference = run_inprocess(scenario)
     compiled = run_inprocess(scenario, fast=True)
-    assert not reference.compiled and compiled.compiled
+    assert reference.compiled == "" and compiled.compiled == "loop"
     _assert_equal(reference.samples, compiled.samples)
     golden = np.load(GOLDEN)
     for key in golden.files:
@@ -87,9 +87,23 @@ def test_a_mismatched_vehicle_and_a_scaled_disturbance_are_bit_identical():
     _assert_equal(run_inprocess(scenario).samples, run_inprocess(scenario, fast=True).samples)
 
 
-def test_the_estimator_is_refused_with_its_reason_and_auto_falls_back():
-    scenario = load_scenario("seed_gps", {"duration_s": 1.0})
-    with pytest.raises(ValueError, match="estimator"):
+@pytest.mark.parametrize("name", ("seed_gps", "seed_mocap"))
+def test_a_flight_on_the_estimator_flies_its_kernels_bit_for_bit(name):
+    """On the estimator the reference loop runs with the plant, the cascade and the ESKF's
+    predict compiled: the samples (estimate and its error included) are the reference's."""
+    scenario = load_scenario(name, {"duration_s": 4.0})
+    reference = run_inprocess(scenario)
+    compiled = run_inprocess(scenario, fast=True)
+    assert compiled.compiled == "kernels" and reference.compiled == ""
+    assert set(compiled.samples) == set(reference.samples)
+    for key, a in reference.samples.items():
+        assert np.array_equal(a, compiled.samples[key]), _first_difference(
+            key, a, compiled.samples[key])
+
+
+def test_another_controller_kind_is_refused_with_its_reason_and_auto_falls_back():
+    scenario = load_scenario("seed_geometric", {"duration_s": 1.0})
+    with pytest.raises(ValueError, match="geometric"):
         run_inprocess(scenario, fast=True)
     assert not run_inprocess(scenario, fast="auto").compiled
     with pytest.raises(ValueError, match="fast must be"):
@@ -110,10 +124,10 @@ def test_sitl_simulate_fast_prints_the_reference_figures(tmp_path):
                       if "wall" not in k and "speed" not in k}
     assert out["fast"] == out["reference"]
     refused = subprocess.run([sys.executable, "-m", "sitl.cli", "simulate", "--scenario",
-                              "seed_gps", "--fast"], capture_output=True, text=True, timeout=120,
-                             cwd=ROOT)
+                              "seed_geometric", "--fast"], capture_output=True, text=True,
+                             timeout=120, cwd=ROOT)
     assert refused.returncode == 2
-    assert "--fast" in refused.stderr and "estimator" in refused.stderr
+    assert "--fast" in refused.stderr and "geometric" in refused.stderr
 
 
 # --- the kernels' arithmetic helpers ----------------------------------------------------------
