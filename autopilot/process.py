@@ -565,6 +565,11 @@ class AutopilotProcess:
 
     # --- main loop --------------------------------------------------------------------------
     def run(self) -> int:
+        if self.fast:
+            print("autopilot: cascade on the compiled kernel (--fast, "
+                  "autopilot.control.cascade_kernels"
+                  + (", and the estimator's predict" if self.estimator is not None else "")
+                  + ")", flush=True)
         if self.px4 is not None:
             return self.run_px4()
         gcs, api = (link.endpoint.address for link in self.links)

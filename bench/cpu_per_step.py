@@ -45,7 +45,7 @@ def cpu_ns(pid: int) -> int:
     return total
 
 
-def one_run(scenario: str, cpu: int | None, gcs_cpu: int | None = None) -> dict:
+def one_run(scenario: str, cpu: int | None, gcs_cpu: int | None = None, fast: bool = False) -> dict:
     children: list[supervisor.Child] = []
     original_init = supervisor.Child.__init__
 
@@ -70,7 +70,7 @@ def one_run(scenario: str, cpu: int | None, gcs_cpu: int | None = None) -> dict:
     supervisor.Child.__init__ = init
     demo._show_progress = show_progress
     try:
-        metrics, _ = demo.run_demo(scenario, echo=False, cpu=cpu, gcs_cpu=gcs_cpu)
+        metrics, _ = demo.run_demo(scenario, echo=False, cpu=cpu, gcs_cpu=gcs_cpu, fast=fast)
     finally:
         supervisor.Child.__init__ = original_init
     usable = samples[1:-1]
@@ -90,11 +90,13 @@ def main() -> None:
     ap.add_argument("--cpu", default="auto", help="the three processes' CPU (sitl demo --cpu)")
     ap.add_argument("--gcs-cpu", type=int, default=None,
                     help="gcs lissajous on this CPU instead (the pair stays on --cpu)")
+    ap.add_argument("--fast", action="store_true",
+                    help="the pair on its compiled kernels (sitl demo --fast)")
     args = ap.parse_args()
     cpu = supervisor.pick_cpu(args.cpu)
     runs = []
     for i in range(args.runs):
-        r = one_run(args.scenario, cpu, args.gcs_cpu)
+        r = one_run(args.scenario, cpu, args.gcs_cpu, fast=args.fast)
         runs.append(r)
         print(f"run {i + 1}: " + ", ".join(f"{k} {v:.2f}" for k, v in r.items()), flush=True)
     print("median: " + ", ".join(f"{k} {statistics.median(r[k] for r in runs):.2f}"

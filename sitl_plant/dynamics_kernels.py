@@ -611,6 +611,9 @@ class FastPlant:
         self.contacts: list[Contact] = list(plant.contacts)
         self._state: PlantState | None = plant.state
         self._contact = plant.state.contact
+        # the first call compiles the kernel or loads its cached machine code (0.3 s and
+        # more): here, on a copy, so that a flight's first step does not stall on it
+        plant_step(self.arrays_state.copy(), self.arrays_params, 0.0, 0.0, 0.0, 0.0)
 
     @property
     def state(self) -> PlantState:

@@ -186,3 +186,29 @@ def test_a_campaign_gives_the_same_rows_on_both_paths(tmp_path):
                                   if "wall" not in k and "speed" not in k and k != "compiled"))
                       for r in done["rows"]]
     assert rows["auto"] == rows[False]
+
+
+def test_sitl_demo_fast_flies_the_golden_demo_over_udp(tmp_path):
+    """`sitl demo --fast`: plant and autopilot on their kernels, over UDP with the ground
+    station streaming: the golden demo flight (made on the reference), to the last bit."""
+    from sitl.demo import run_demo
+
+    class Lines(list):
+        def __bool__(self):  # an echo, even while empty
+            return True
+
+        def write(self, text):
+            self.append(text)
+
+        def flush(self):
+            pass
+    echo = Lines()
+    _, samples = run_demo("seed", echo=echo, workdir=tmp_path, fast=True)
+    out = "".join(echo)
+    assert "compiled kernel" in out  # the plant said it flies its kernel
+    golden = np.load(ROOT / "tests" / "data" / "golden_demo.npz")
+    for key in golden.files:
+        got = np.ascontiguousarray(samples[key.split("/", 1)[1]][::5])
+        want = np.ascontiguousarray(golden[key])
+        assert got.dtype == want.dtype and got.shape == want.shape, key
+        assert np.array_equal(got.view(np.uint8), want.view(np.uint8)), key

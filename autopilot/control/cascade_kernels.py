@@ -1136,6 +1136,13 @@ class FastCascade:
         self._vs = np.empty(N_VS)
         self._sp = np.empty(N_SP)
         self._out = np.zeros(N_OUT)
+        # the first call compiles the kernels or loads their cached machine code (0.3 s and
+        # more): here, on copies, so that a flight's first step does not stall on it
+        vs = np.zeros(N_VS)
+        vs[9] = 1.0  # the identity attitude (x, y, z, w), at rest at the origin
+        scratch = self.cstate.copy()
+        cascade_reset(scratch, self.cparams, vs)
+        cascade_step(scratch, self.cparams, 0, vs, np.zeros(N_SP), np.zeros(N_OUT))
         self._reference = None
         self._position_out = None
         self._setpoint = None

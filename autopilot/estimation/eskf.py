@@ -228,6 +228,12 @@ class Eskf:
         if self.fast:
             from autopilot.estimation import eskf_kernels
             self._kernel = eskf_kernels.propagate
+            # the first call compiles the kernel or loads its cached machine code (0.3 s and
+            # more): here, so that a flight's first predict does not stall on it
+            x0 = np.zeros(NX)
+            x0[9] = 1.0  # the identity attitude (x, y, z, w)
+            self._kernel(x0, np.eye(N), 0.0, 0.0, 0.0, 0.0, 0.0, -9.81, 0.002, 9.81, 1.0,
+                         np.zeros((N, N)), np.empty(NX), np.empty((N, N)))
         self.buffer: deque[_Step] = deque()
         self.counters: dict[str, int] = {"predicts": 0, "dropped_old": 0, "replayed_steps": 0,
                                          "resets": 0}
