@@ -20,8 +20,10 @@ the JSON; what each one measures and models is in ``bench/README.md``):
   (``fast=True``, ``sitl.fast_runner``);
 - ``campaign_flights_per_min``, ``campaign_fast_flights_per_min``: the robustness campaign's
   flights per minute on a local pool of every usable CPU, reference and compiled;
+- ``lockstep_fast_speed_factor``: ``sitl demo --fast`` (the same flight, compiled kernels);
 - ``lockstep_speed_factor_seed_gps``, ``inprocess_speed_factor_seed_gps``: the same two on
-  ``seed_gps``, flown on its sensors and the onboard estimator;
+  ``seed_gps``, flown on its sensors and the onboard estimator; ``lockstep_fast_…`` and
+  ``inprocess_fast_…_seed_gps`` with the kernels;
 - ``realtime_*``: a seed pair at ``--speed 1`` with ``gcs lissajous`` streaming, both
   processes stamping every step (``--timing``): each loop's period p50/p99/max, missed
   deadlines, state-to-actuator latency;
@@ -429,22 +431,24 @@ class _Tail:
         pass
 
 
-def lockstep_run(cpu: int | None, scenario: str = "seed") -> dict:
+def lockstep_run(cpu: int | None, scenario: str = "seed", fast: bool = False) -> dict:
     """`sitl demo`'s flight of ``scenario``; ``cpu``: its processes pinned there (``sitl demo``'s
-    default ``--cpu auto``), or None (unpinned, ``--cpu none``). Its figures: ``speed_factor``
-    (from the first target on) and ``held_start_s`` (t = 0 held while gcs lissajous starts)."""
+    default ``--cpu auto``), or None (unpinned, ``--cpu none``); ``fast``: ``sitl demo --fast``
+    (the plant's physics and the autopilot's cascade and predict compiled). Its figures:
+    ``speed_factor`` (from the first target on) and ``held_start_s`` (t = 0 held while gcs
+    lissajous starts)."""
     from sitl.demo import run_demo
     tail = _Tail()
     try:
-        metrics, _ = run_demo(scenario, echo=tail, cpu=cpu)
+        metrics, _ = run_demo(scenario, echo=tail, cpu=cpu, fast=fast)
     except Exception as exc:
         raise RuntimeError(f"{exc}; last output: " + " | ".join(tail.lines)) from exc
     return metrics
 
 
-def lockstep_speed_factor(cpu: int | None, scenario: str = "seed") -> float:
+def lockstep_speed_factor(cpu: int | None, scenario: str = "seed", fast: bool = False) -> float:
     """``lockstep_run``'s speed factor."""
-    return float(lockstep_run(cpu, scenario)["speed_factor"])
+    return float(lockstep_run(cpu, scenario, fast)["speed_factor"])
 
 
 def inprocess_speed_factor(name: str = "seed", fast: bool = False) -> float:
@@ -677,6 +681,8 @@ def _target_checks(fig: dict) -> list[tuple[str, str, bool | None]]:
     check("inprocess_speed_factor", ">= 50", lambda v: v >= 50)
     check("inprocess_fast_speed_factor", ">= 500", lambda v: v >= 500)
     check("lockstep_speed_factor_seed_gps", ">= 20", lambda v: v >= 20)
+    check("lockstep_fast_speed_factor", ">= 30", lambda v: v >= 30)
+    check("lockstep_fast_speed_factor_seed_gps", ">= 20", lambda v: v >= 20)
     nominal = fig.get("realtime_nominal_period_ms")
     for loop, period in (("plant", nominal), ("attitude", nominal),
                          ("position", None if nominal is None else 5 * nominal)):
@@ -793,6 +799,7 @@ def main(argv: list[str] | None = None) -> int:
                 try:
                     run = lockstep_run(cpu0)                    # `sitl demo` (--cpu auto)
                     lock = float(run["speed_factor"])
+                    fast = lockstep_speed_factor(cpu0, fast=True)  # `sitl demo --fast`
                     loose = lockstep_speed_factor(None)        # `sitl demo --cpu none`
                 except RuntimeError as exc:  # one failed flight: note it, fly the next
                     errors.append(f"lockstep {i + 1}: {exc}")
@@ -801,6 +808,7 @@ def main(argv: list[str] | None = None) -> int:
                 # the floor with the same placement as the flight: all on one CPU
                 floor = socket_floor(traffic, floor_trips, with_gcs=True, cpus=(cpu0,) * 3)
                 add("lockstep_speed_factor", lock)
+                add("lockstep_fast_speed_factor", fast)
                 add("lockstep_held_start_s", float(run["held_start_s"]))
                 add("socket_floor_speed_factor", floor["speed_factor"])
                 add("socket_floor_round_trips_per_s", floor["round_trips_per_s"])
@@ -821,7 +829,8 @@ def main(argv: list[str] | None = None) -> int:
                                          cpus=(cpu0, cpu1, None))["speed_factor"]
                     add("socket_floor_cross_cpu_pingpong_speed_factor", cross)
                     line = f", plant and autopilot on different CPUs {cross:.1f}x"
-                log(f"lockstep {i + 1}/{repeats['lockstep']}: {lock:.3f}x on one CPU (t = 0 "
+                log(f"lockstep {i + 1}/{repeats['lockstep']}: {lock:.3f}x on one CPU, "
+                    f"{fast:.3f}x with --fast (t = 0 "
                     f"held {run['held_start_s']:.3f} s before the first target), "
                     f"{loose:.3f}x unpinned; socket floor {one['speed_factor']:.1f}x on one "
                     f"CPU ({floor['round_trips_per_s']:.0f} round trips/s), "
@@ -861,11 +870,16 @@ def main(argv: list[str] | None = None) -> int:
         def estimator():  # flying on sensors and the onboard estimator (README, "Flying on sensors")
             for i in range(repeats["estimator"]):
                 lock = lockstep_speed_factor(cpu0, "seed_gps")
+                lock_fast = lockstep_speed_factor(cpu0, "seed_gps", fast=True)
                 inproc = inprocess_speed_factor("seed_gps")
+                inproc_fast = inprocess_speed_factor("seed_gps", fast=True)
                 add("lockstep_speed_factor_seed_gps", lock)
+                add("lockstep_fast_speed_factor_seed_gps", lock_fast)
                 add("inprocess_speed_factor_seed_gps", inproc)
-                log(f"estimator {i + 1}/{repeats['estimator']}: seed_gps over UDP {lock:.3f}x, "
-                    f"in-process {inproc:.2f}x")
+                add("inprocess_fast_speed_factor_seed_gps", inproc_fast)
+                log(f"estimator {i + 1}/{repeats['estimator']}: seed_gps over UDP {lock:.3f}x "
+                    f"({lock_fast:.3f}x with --fast), in-process {inproc:.2f}x "
+                    f"({inproc_fast:.2f}x with its kernels)")
         guarded("estimator", estimator)
 
     if "realtime" in sections:
