@@ -32,6 +32,7 @@ from scipy.signal import lfilter
 from scipy.spatial.transform import Rotation
 from scipy.stats import chi2
 
+from autopilot import jit
 from autopilot import quaternion as qt
 from autopilot.control.types import VehicleState
 from autopilot.estimation import eskf as E
@@ -168,7 +169,8 @@ class Run:
 
     def __init__(self, flight: Flight, sensors, known_start=True, seed=0, record_from_s=0.0,
                  gps_drop=(), mocap_drop=(), gps_glitch=None, **overrides):
-        self.est = est = Estimator(config_for(sensors, **overrides), HZ)
+        # the compiled predict where numba is installed: the same floats (test_fast_eskf.py)
+        self.est = est = Estimator(config_for(sensors, **overrides), HZ, fast=jit.AVAILABLE)
         if known_start:
             est.start_known(0, flight.state(0), seed)
         self.rows = []          # (t, e_p, e_th, P_pp, P_thth)

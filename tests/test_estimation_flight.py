@@ -14,6 +14,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink2
 from scipy import stats
 
+from autopilot import jit
 from autopilot.estimation import estimator as est
 from gcs_tools.report import estimate_errors, load_tlog
 from sitl.demo import run_demo
@@ -23,7 +24,9 @@ from sitl_plant.scenario import load_scenario
 
 
 def fly(name: str, overrides: dict | None = None) -> dict:
-    run = run_inprocess(load_scenario(name, overrides))
+    # fast="auto": the kernels where numba is installed, the same samples bit for bit
+    # (tests/test_fast_path.py), in two thirds of the time
+    run = run_inprocess(load_scenario(name, overrides), fast="auto")
     metrics = compute_metrics(run.samples, wall_time_s=run.wall_time_s, transport="inprocess",
                               scenario=name)
     metrics["samples"] = run.samples
@@ -76,10 +79,11 @@ def test_the_estimate_is_consistent_over_seeds():
 def test_flights_on_sensors_repeat_bit_for_bit_and_differ_by_seed():
     short = {"duration_s": 2.0}
     a = run_inprocess(load_scenario("seed_mocap", short)).samples
-    b = run_inprocess(load_scenario("seed_mocap", short)).samples
+    b = run_inprocess(load_scenario("seed_mocap", short), fast="auto").samples
     for key in a:
         assert np.array_equal(a[key], b[key]), key
-    c = run_inprocess(load_scenario("seed_mocap", {**short, "sensors": {"seed": 9}})).samples
+    c = run_inprocess(load_scenario("seed_mocap", {**short, "sensors": {"seed": 9}}),
+                      fast="auto").samples
     assert not np.array_equal(a["est_position_m"], c["est_position_m"])
     assert not np.array_equal(a["torque_Nm"], c["torque_Nm"])
 
@@ -97,7 +101,8 @@ def tlog_messages(path) -> list:
 
 def test_seed_mocap_over_udp_in_lockstep(tmp_path, mocap):
     log = tmp_path / "flight.tlog"
-    metrics, samples = run_demo("seed_mocap", echo=False, workdir=tmp_path, log_path=log)
+    metrics, samples = run_demo("seed_mocap", echo=False, workdir=tmp_path, log_path=log,
+                                fast=jit.AVAILABLE)  # the pair on its kernels: same flight
     assert metrics["transport"] == "udp" and metrics["lost_datagrams"] == 0
     assert metrics["max_pos_err_after_3s_m"] <= 2.0e-3
     assert metrics["rms_pos_err_after_5s_m"] <= 1.0e-3
@@ -145,7 +150,8 @@ def test_a_sensor_that_stops_is_reported_flown_through_and_recovered(
     estimate recovers when the sensor returns."""
     log = tmp_path / "flight.tlog"
     scenario = outage_scenario(tmp_path, base, sensor, start_s, end_s)
-    metrics, samples = run_demo(str(scenario), echo=False, workdir=tmp_path, log_path=log)
+    metrics, samples = run_demo(str(scenario), echo=False, workdir=tmp_path, log_path=log,
+                                fast=jit.AVAILABLE)
     messages = tlog_messages(log)
     # STATUSTEXT carries no time: it is dated by the vehicle's clock in the telemetry before it
     clock_s = 0.0
@@ -184,7 +190,8 @@ def test_a_gps_loss_beyond_the_dead_reckoning_limit_lands(tmp_path):
     return makes the estimate valid again, the landing goes on."""
     log = tmp_path / "flight.tlog"
     scenario = outage_scenario(tmp_path, "seed_gps", "gps", 5.0, 12.0)
-    _, samples = run_demo(str(scenario), echo=False, workdir=tmp_path, log_path=log)
+    _, samples = run_demo(str(scenario), echo=False, workdir=tmp_path, log_path=log,
+                          fast=jit.AVAILABLE)
     texts = [m.text for m in tlog_messages(log) if m.get_type() == "STATUSTEXT"]
     want = ["GPS lost", "position estimate invalid: no aiding for 5 s",
             "Failsafe: no local position: Mode Land", "GPS regained", "position estimate valid"]
