@@ -59,9 +59,7 @@ from autopilot import px4_simulator
 from autopilot.codec import (PX4_SITL_HOME, Codec, SimulatorOrigin, MavlinkStream,
                              decode_px4_hil_gps, decode_px4_hil_sensor, decode_px4_state,
                              external_pose, simulator_origin_of)
-from autopilot import jit
 from autopilot.commander import Commander
-from autopilot.control import cascade_kernels
 from autopilot.control.cascade import Cascade
 from autopilot.control.types import VehicleState
 from autopilot.estimation.onboard import estimation_error, estimator_config, make_estimator
@@ -100,6 +98,12 @@ def default_data_dir(instance: int) -> Path:
     return Path(base) / "smc-quad-sitl" / f"instance_{instance}"
 
 
+def _kernel_refuses(config) -> bool:
+    """The compiled cascade has no kernel for ``config`` (a CTRL_KIND other than the SMC)."""
+    from autopilot.control import cascade_kernels
+    return cascade_kernels.supports(config) is not None
+
+
 class AutopilotProcess:
     def __init__(self, airframe, instance: int, sim_address, gcs_bind, gcs_remote, api_bind,
                  api_remote, telemetry_hz: int, onboard_trajectory: bool, hold_for_target: bool,
@@ -127,6 +131,8 @@ class AutopilotProcess:
         config = self.params.controller_config(self.base_config)
         self.fast = fast
         if fast:  # the compiled cascade (numba): the same commands bit for bit
+            from autopilot import jit  # numba is loaded only here, never on the reference
+            from autopilot.control import cascade_kernels
             jit.require()
             reason = cascade_kernels.supports(config)
             if reason is not None:
@@ -321,8 +327,8 @@ class AutopilotProcess:
         if self.params.version != self.applied_params:
             self.applied_params = self.params.version
             config = self.params.controller_config(self.base_config)
-            if self.fast and isinstance(self.cascade, cascade_kernels.FastCascade) and \
-                    cascade_kernels.supports(config) is not None:
+            if self.fast and type(self.cascade) is not Cascade and \
+                    _kernel_refuses(config):
                 # a controller kind the compiled cascade has no kernel for (CTRL_KIND): the
                 # reference flies it from here, started afresh on the current state
                 self.cascade = Cascade(config)
