@@ -212,3 +212,25 @@ def test_sitl_demo_fast_flies_the_golden_demo_over_udp(tmp_path):
         want = np.ascontiguousarray(golden[key])
         assert got.dtype == want.dtype and got.shape == want.shape, key
         assert np.array_equal(got.view(np.uint8), want.view(np.uint8)), key
+
+
+def test_autopilot_fast_takes_a_ctrl_kind_without_a_kernel_to_the_reference_cascade(tmp_path):
+    """`autopilot --fast` in flight, CTRL_KIND set to the geometric controller (no kernel): it
+    says so (console and STATUSTEXT), flies on with the reference cascade, keeps the value."""
+    from sitl.supervisor import Pair
+    pair = Pair("seed", speed=4.0, plant_port=0, gcs_port=0, gcs_remote="none",
+                data_dir=str(tmp_path / "data"), fast=True,
+                autopilot_extra=["--onboard-trajectory", "--no-log"])
+    try:
+        host, port = pair.gcs_address
+        out = subprocess.run([sys.executable, "-m", "gcs_tools", "param", "set", "--master",
+                              f"udpout:{host}:{port}", "--timeout", "20", "CTRL_KIND", "1"],
+                             capture_output=True, text=True, timeout=90,
+                             stdin=subprocess.DEVNULL)
+        assert out.returncode == 0, out.stdout + out.stderr
+        assert "CTRL_KIND = 1" in out.stdout
+        pair.autopilot.wait_for_line(r"--fast: CTRL_KIND geometric flies on the reference "
+                                     r"cascade", timeout_s=30.0)
+        assert pair.plant.alive() and pair.autopilot.alive()
+    finally:
+        pair.stop()
