@@ -7,6 +7,8 @@ A campaign spec is a TOML file (built-ins in ``sitl/campaigns/``, named by their
     flights = 1000             # default: the size of the grid (1 without one)
     seed = 2026                # the master seed
     duration_s = 20.0          # optional: overrides the base's
+    fast = "auto"              # optional: the compiled path where it can fly (default), true
+                               # (refuse a flight it cannot), false (the pure-Python reference)
 
     [set]                      # optional: the same value for every flight
     "controller.eps1" = 0.1
@@ -31,7 +33,8 @@ its row gives (``sitl simulate --scenario BASE --set k=v ...``, floats written e
 
 Each flight (``fly_one``) is the code of ``sitl simulate``: the overrides are written as
 ``--set`` texts, parsed by ``parse_override``, loaded with ``load_scenario`` and flown with
-``run_inprocess``; a flight that raises gives a row with its error. The flights are mapped over
+``run_inprocess`` (``fast``: its rows are the same bit for bit on either path; the row's
+``compiled`` says which flew it); a flight that raises gives a row with its error. The flights are mapped over
 a local process pool (``concurrent.futures``) or a Dask cluster (``distributed.Client``), the
 same function either way.
 

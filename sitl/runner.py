@@ -85,7 +85,7 @@ class RunResult:
     wall_time_s: float
     transport: str = "inprocess"
     compiled: str = ""
-    """"" the reference; "loop": the whole flight compiled (``sitl.fast_runner``); "kernels":
+    """Which path flew it: "" the reference; "loop": the whole flight compiled (``sitl.fast_runner``); "kernels":
     this loop with the plant, the cascade and the estimator's predict compiled (a flight on the
     estimator). The same samples, bit for bit, whichever."""
 
