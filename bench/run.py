@@ -440,7 +440,9 @@ def lockstep_run(cpu: int | None, scenario: str = "seed", fast: bool = False) ->
     from sitl.demo import run_demo
     tail = _Tail()
     try:
-        metrics, _ = run_demo(scenario, echo=tail, cpu=cpu, fast=fast)
+        # as `sitl demo` runs it: gcs lissajous off the pair's CPU when another is idle
+        metrics, _ = run_demo(scenario, echo=tail, cpu=cpu, fast=fast,
+                              gcs_cpu="auto" if cpu is not None else None)
     except Exception as exc:
         raise RuntimeError(f"{exc}; last output: " + " | ".join(tail.lines)) from exc
     return metrics

@@ -133,15 +133,31 @@ def cmd_run(args) -> int:
     return code or 1
 
 
+def _gcs_cpu(text: str):
+    """``sitl demo --gcs-cpu``: "auto", "same" (with the pair: None) or a CPU number."""
+    if text in ("auto", "same"):
+        return "auto" if text == "auto" else None
+    import os
+    try:
+        value = int(text)
+    except ValueError:
+        raise ValueError(f"--gcs-cpu {text!r}: expected auto, same or a CPU number") from None
+    allowed = sorted(os.sched_getaffinity(0))
+    if value not in allowed:
+        raise ValueError(f"--gcs-cpu {value}: not one of the CPUs available here {allowed}")
+    return value
+
+
 def cmd_demo(args) -> int:
     from sitl.demo import run_demo
+    gcs_cpu = _gcs_cpu(args.gcs_cpu)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     log_path = out / "flight.tlog"
     from sitl.supervisor import pick_cpu
     metrics, _ = run_demo(args.scenario, gcs_rate_hz=args.rate,
                           echo=False if args.quiet else sys.stdout, log_path=log_path,
-                          cpu=pick_cpu(args.cpu),
+                          cpu=pick_cpu(args.cpu), gcs_cpu=gcs_cpu,
                           signing_passphrase_file=args.signing_passphrase_file,
                           px4_api=args.px4_api, fast=args.fast)
     link = "PX4's simulator API (TCP)" if args.px4_api else "UDP"
@@ -278,6 +294,10 @@ def build_parser() -> argparse.ArgumentParser:
                       help="pin the three processes to one CPU: auto (default: the first CPU "
                            "available), a CPU number, or none. One CPU hands each "
                            "lockstep step over without waking another (faster; bench/README.md)")
+    demo.add_argument("--gcs-cpu", default="auto", metavar="auto|same|N",
+                      help="where gcs lissajous runs: auto (default: another CPU when one is "
+                           "idle, else with the pair), same (the pair's CPU), or a CPU number; "
+                           "the flight is the same bit for bit, the pair faster off its CPU")
     demo.add_argument("--signing-passphrase-file", metavar="PATH", default=None,
                       help="MAVLink 2 signing between the autopilot and the demo's gcs "
                            "lissajous, the key SHA-256 of the passphrase in PATH (as sitl run)")

@@ -30,7 +30,7 @@ from gcs_tools.progress import PROGRESS_LINE, Progress
 from gcs_tools.metrics import compute_metrics
 from sitl.runner import ESTIMATE_FIELDS
 from sitl_plant.scenario import load_scenario
-from sitl.supervisor import Child, Pair, python_module
+from sitl.supervisor import Child, Pair, free_cpu, python_module
 
 DEMO_TIMEOUT_S = 600.0
 
@@ -91,7 +91,7 @@ def run_demo(scenario_name: str = "seed", gcs_rate_hz: float = 50.0, echo=None,
              cpu: int | None = None,
              signing_passphrase_file: str | None = None,
              px4_api: bool = False,
-             gcs_cpu: int | None = None,
+             gcs_cpu: int | str | None = None,
              fast: bool = False) -> tuple[dict, dict[str, np.ndarray]]:
     """Fly the demo; return (figures, merged samples). ``log_path``: the autopilot's telemetry
     log (None: none). The autopilot's parameters start from the scenario's (a fresh data
@@ -100,12 +100,17 @@ def run_demo(scenario_name: str = "seed", gcs_rate_hz: float = 50.0, echo=None,
     ``signing_passphrase_file``: MAVLink 2 signing between the autopilot and ``gcs lissajous``
     (both given the file; the flight is the same, bit for bit). ``px4_api``: the pair over
     PX4's simulator API (``sitl demo --px4-api``; the figures' ``transport`` is "px4-api").
-    ``gcs_cpu``: ``gcs lissajous`` on this CPU instead of ``cpu`` (the pair stays on ``cpu``;
-    ``bench/cpu_per_step.py --gcs-cpu``: a placement to measure, not a default). ``fast``: the
+    ``gcs_cpu``: ``gcs lissajous`` on this CPU instead of ``cpu`` (the pair stays on ``cpu``);
+    "auto" (``sitl demo``'s default): on another CPU when one is free
+    (``sitl.supervisor.free_cpu``, sampled before the pair starts), else with the pair; None:
+    with the pair. The ground station is off the lockstep's path, so where it runs changes no
+    bit of the flight, only the pair's speed. ``fast``: the
     plant's physics and the autopilot's cascade compiled (``sitl demo --fast``; the same flight
     bit for bit)."""
     scenario = load_scenario(scenario_name)
     duration = scenario.duration_s
+    if gcs_cpu == "auto":
+        gcs_cpu = free_cpu(cpu)
     tmp = tempfile.TemporaryDirectory(prefix="sitl-demo-") if workdir is None else None
     work = Path(tmp.name) if tmp is not None else Path(workdir)
     plant_npz, ap_npz, summary = work / "plant.npz", work / "autopilot.npz", work / "plant.json"

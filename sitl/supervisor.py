@@ -48,6 +48,48 @@ def pick_cpu(cpu: str | int | None, instance: int = 0) -> int | None:
     return value
 
 
+IDLE_SAMPLE_S = 0.2
+"""How long ``free_cpu`` watches the CPUs' idle time."""
+FREE_IDLE_FRACTION = 0.8
+"""A CPU idle this much of ``IDLE_SAMPLE_S`` counts as free."""
+
+
+def _idle_ticks() -> dict[int, int]:
+    """CPU -> idle + iowait jiffies so far (/proc/stat); {} where it cannot be read."""
+    out = {}
+    try:
+        with open("/proc/stat") as f:
+            for line in f:
+                name, *fields = line.split()
+                if name.startswith("cpu") and name != "cpu":
+                    out[int(name[3:])] = int(fields[3]) + int(fields[4])
+    except (OSError, ValueError, IndexError):
+        return {}
+    return out
+
+
+def free_cpu(busy: int | None) -> int | None:
+    """A CPU other than ``busy`` that this process may use and that was idle at least
+    ``FREE_IDLE_FRACTION`` of the last ``IDLE_SAMPLE_S`` (the idlest), or None: where the ground
+    station's work can run beside a lockstep pair without taking the pair's CPU (``sitl demo
+    --gcs-cpu auto``). On a loaded machine (the test suite's workers) there is none, and the
+    ground station stays with the pair."""
+    others = [c for c in sorted(os.sched_getaffinity(0)) if c != busy]
+    if busy is None or not others:
+        return None
+    before = _idle_ticks()
+    time.sleep(IDLE_SAMPLE_S)
+    after = _idle_ticks()
+    hz = os.sysconf("SC_CLK_TCK")
+    best, best_idle = None, FREE_IDLE_FRACTION
+    for c in others:
+        if c in before and c in after:
+            idle = (after[c] - before[c]) / hz / IDLE_SAMPLE_S
+            if idle >= best_idle:
+                best, best_idle = c, idle
+    return best
+
+
 class Child:
     """A child process whose output lines are echoed and searchable.
 
