@@ -159,6 +159,84 @@ def covariance_predict(P: np.ndarray, C: np.ndarray, phi: float) -> np.ndarray:
     return np.ascontiguousarray(_transition_rows(np.array(FP.T, order="C"), C3, phi).T)
 
 
+# ---- the update without BLAS/LAPACK -----------------------------------------------------------
+# H has few non-zero entries per row (the position, velocity, baro, mag and mocap models touch
+# one to six states), so the products with H are sums over those entries: ``h_structure`` lists
+# them per row, padded to the same count with coefficient 0.0 on state 0 (x + 0.0·y == x). The
+# innovation covariance S (1×1, 2×2 or 3×3) is inverted in closed form (the adjugate over the
+# determinant). The Joseph form is written through its thin factors (exact algebra, any K):
+#     (I − KH) P (I − KH)ᵀ + K R Kᵀ = P − K Aᵀ − (A − K S) Kᵀ,   A = P Hᵀ,
+# the 2m rank-one terms subtracted one after the other. All sums in a fixed order with numpy's
+# elementwise multiply and add (exact IEEE operations, never fused); ``eskf_kernels.update``
+# loops in exactly this order.
+
+
+_STRUCTURES: dict[int, tuple] = {}        # id(H) -> (H, idx, coef): the last few H seen
+
+
+def _remember(H: np.ndarray, idx: np.ndarray, coef: np.ndarray) -> None:
+    if len(_STRUCTURES) >= 8:
+        _STRUCTURES.clear()
+    _STRUCTURES[id(H)] = (H, idx, coef)
+
+
+def h_structure(H: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """H (m, 19)'s non-zero entries by row: (idx (m, k) int, coef (m, k) float), the columns
+    in increasing order, rows with fewer than k entries padded with (0, 0.0) (a zero
+    coefficient adds nothing: the same sums). Remembered for the last few H objects (a
+    measurement's H is reused at every replayed step; an H is never written after its model
+    made it; ``mag``'s model gives its H's entries)."""
+    hit = _STRUCTURES.get(id(H))
+    if hit is not None and hit[0] is H:
+        return hit[1], hit[2]
+    m = H.shape[0]
+    f = np.flatnonzero(H)
+    fl = f.tolist()
+    n = len(fl)
+    k = n // m
+    if n == m * k and k > 0 and all(fl[i * k] // N == i and fl[i * k + k - 1] // N == i
+                                    for i in range(m)):
+        idx = (f % N).reshape(m, k)
+        coef = H.take(f).reshape(m, k)
+    else:
+        rows = [v // N for v in fl]
+        k = max([rows.count(i) for i in range(m)] + [1])
+        idx = np.zeros((m, k), dtype=np.intp)
+        coef = np.zeros((m, k))
+        fill = [0] * m
+        for v, i in zip(fl, rows):
+            idx[i, fill[i]] = v % N
+            coef[i, fill[i]] = H[i, v % N]
+            fill[i] += 1
+    _remember(H, idx, coef)
+    return idx, coef
+
+
+_MAG_IDX = np.array([[7, 8], [6, 8], [6, 7]], dtype=np.intp)   # [Rᵀh]×'s entries in H's δθ
+
+
+def small_inverse(S: list) -> list:
+    """S⁻¹ for a 1×1, 2×2 or 3×3 S (rows of floats) in closed form: the adjugate's entries
+    over the determinant (cofactor expansion along the first row)."""
+    m = len(S)
+    if m == 1:
+        return [[1.0 / S[0][0]]]
+    if m == 2:
+        (a, b), (c, d) = S
+        det = a * d - b * c
+        return [[d / det, -b / det], [-c / det, a / det]]
+    if m == 3:
+        (a, b, c), (d, e, f), (g, h, i) = S
+        c00 = e * i - f * h
+        c01 = f * g - d * i
+        c02 = d * h - e * g
+        det = a * c00 + b * c01 + c * c02
+        return [[c00 / det, (c * h - b * i) / det, (b * f - c * e) / det],
+                [c01 / det, (a * i - c * g) / det, (c * d - a * f) / det],
+                [c02 / det, (b * g - a * h) / det, (a * e - b * d) / det]]
+    raise ValueError(f"measurements of 1 to 3 rows only, not {m}")
+
+
 @dataclass(frozen=True)
 class EskfNoise:
     """The filter's process model: noise densities (the IMU datasheet figures), the GPS error
@@ -207,12 +285,13 @@ class UpdateResult:
 
 def inject(x: np.ndarray, dx: np.ndarray) -> np.ndarray:
     """x ⊕ δx (§6.2): additive except q ← q ⊗ Exp(δθ)."""
-    y = x.copy()
-    y[0:6] += dx[0:6]
-    q = qt.multiply(tuple(x[X_Q]), qt.from_rotation_vector(tuple(dx[TH])))
-    y[X_Q] = qt.normalize(q)
-    y[10:20] += dx[9:19]
-    return y
+    a = x.tolist()
+    d = dx.tolist()
+    q = qt.normalize(qt.multiply((a[6], a[7], a[8], a[9]), qt.from_rotation_vector((d[6], d[7], d[8]))))
+    return np.array((a[0] + d[0], a[1] + d[1], a[2] + d[2], a[3] + d[3], a[4] + d[4], a[5] + d[5],
+                     q[0], q[1], q[2], q[3], a[10] + d[9], a[11] + d[10], a[12] + d[11],
+                     a[13] + d[12], a[14] + d[13], a[15] + d[14], a[16] + d[15], a[17] + d[16],
+                     a[18] + d[17], a[19] + d[18]))
 
 
 class Eskf:
@@ -221,8 +300,8 @@ class Eskf:
     time t."""
 
     def __init__(self, noise: EskfNoise = EskfNoise(), fast: bool = False):
-        """fast: predict with the compiled kernel (``eskf_kernels``, needs numba to be fast;
-        the same floats either way)."""
+        """fast: predict and update with the compiled kernels (``eskf_kernels.propagate`` and
+        ``update``, needs numba to be fast; the same floats either way)."""
         self.noise = noise
         self.fast = bool(fast)
         if self.fast:
@@ -234,6 +313,10 @@ class Eskf:
             x0[9] = 1.0  # the identity attitude (x, y, z, w)
             self._kernel(x0, np.eye(N), 0.0, 0.0, 0.0, 0.0, 0.0, -9.81, 0.002, 9.81, 1.0,
                          np.zeros((N, N)), np.empty(NX), np.empty((N, N)))
+            self._update_kernel = eskf_kernels.update
+            Hw = np.zeros((3, N))
+            Hw[:, P_] = I3
+            self._update_fast(x0, np.eye(N), np.zeros(3), Hw, np.eye(3), 0.0)
         self.buffer: deque[_Step] = deque()
         self.counters: dict[str, int] = {"predicts": 0, "dropped_old": 0, "replayed_steps": 0,
                                          "resets": 0}
@@ -400,25 +483,101 @@ class Eskf:
     @staticmethod
     def _update(x: np.ndarray, P: np.ndarray, r: np.ndarray, H: np.ndarray, R: np.ndarray,
                 gate_sigma: float):
-        """One Kalman update; returns (UpdateResult, x, P) with x, P unchanged if rejected."""
-        PHt = P @ H.T
-        S = H @ PHt + R
-        s_diag = np.diag(S).copy()
+        """One Kalman update; returns (UpdateResult, x, P) with x, P unchanged if rejected.
+        P must be symmetric (it always is: every step leaves it so). Without BLAS/LAPACK and
+        with every sum in a fixed order (``eskf_kernels.update`` follows it): H through its
+        non-zero entries (``h_structure``), the m×m algebra in floats (S's upper triangle
+        mirrored, S⁻¹ by ``small_inverse``), the 19-vectors and P with numpy's elementwise
+        operations, the symmetrised Joseph form through its thin factors and the reset on the
+        δθ rows, mirrored (see ``joseph``)."""
+        idx, coef = h_structure(H)
+        m, k = idx.shape
+        T = P[idx] * coef[:, :, None]          # (m, k, 19): coef_aj P[idx_aj]
+        A = T[:, 0]                             # A[a] = row a of H P = column a of P Hᵀ
+        for j in range(1, k):
+            A = A + T[:, j]
+        Ag = A[:, idx].tolist()                 # [b][a][j] = A[b, idx_aj]
+        cl = coef.tolist()
+        Rl = R.tolist()
+        S = [[0.0] * m for _ in range(m)]       # S = H P Hᵀ + R: the upper triangle, mirrored
+        for a in range(m):
+            ca = cl[a]
+            for b in range(a, m):
+                g = Ag[b][a]                    # (H P Hᵀ)[a, b] = Σ_j coef_aj A[b, idx_aj]
+                s = ca[0] * g[0]
+                for j in range(1, k):
+                    s = s + ca[j] * g[j]
+                S[a][b] = S[b][a] = s + Rl[a][b]
+        s_diag = np.array([S[a][a] for a in range(m)])
         if gate_sigma > 0.0:
-            ratio = r * r / (gate_sigma * gate_sigma * s_diag)
+            g2 = gate_sigma * gate_sigma
+            rl = r.tolist()
+            ratios = [rl[a] * rl[a] / (g2 * S[a][a]) for a in range(m)]
+            ratio = np.array(ratios)
+            if max(ratios) > 1.0:
+                return UpdateResult(False, ratio, r, s_diag), x, P
         else:
             ratio = np.zeros_like(r)
-        if gate_sigma > 0.0 and float(np.max(ratio)) > 1.0:
-            return UpdateResult(False, ratio, r, s_diag), x, P
-        K = np.linalg.solve(S, PHt.T).T                               # P Hᵀ S⁻¹ (S symmetric)
-        dx = K @ r
-        IKH = np.eye(N) - K @ H
-        P = IKH @ P @ IKH.T + K @ R @ K.T                              # Joseph form
+        Si = small_inverse(S)
+        rl = r.tolist()
+        C = [Si[a][b] for b in range(m) for a in range(m)]  # K's rows b: Σ_a S⁻¹[a, b] A[a]
+        for a in range(m):                                  # δx: Σ_a (S⁻¹ r)_a A[a]
+            s = Si[a][0] * rl[0]
+            for b in range(1, m):
+                s = s + Si[a][b] * rl[b]
+            C.append(s)
+        Y = np.array(C).reshape(m + 1, m, 1) * A
+        KD = Y[:, 0]
+        for a in range(1, m):
+            KD = KD + Y[:, a]
+        K = KD[:m]                              # K = P Hᵀ S⁻¹, its m columns as rows
+        dx = KD[m]                              # δx = P Hᵀ (S⁻¹ r)
+        Y = np.array([s for row in S for s in row]).reshape(m, m, 1) * K   # [a, b] = S[b, a] K[b]
+        KS = Y[:, 0]
+        for b in range(1, m):
+            KS = KS + Y[:, b]                   # [a] = column a of K S
+        Z = A + (A - KS)
+        T = K[:, :, None] * Z[:, None, :]
+        L = T[0]                                # L = K Zᵀ
+        for a in range(1, m):
+            L = L + T[a]
+        L = L + L.T
+        L *= 0.5
+        P = P - L                               # the Joseph form, symmetrised (``joseph``)
         x = inject(x, dx)
-        G = np.eye(N)
-        G[TH, TH] = I3 - skew(0.5 * dx[TH])                          # reset Jacobian (§6.3)
-        P = G @ P @ G.T
-        return UpdateResult(True, ratio, r, s_diag), x, 0.5 * (P + P.T)
+        d = dx.tolist()
+        e0, e1, e2 = 0.5 * d[6], 0.5 * d[7], 0.5 * d[8]
+        G = ((1.0, e2, -e1), (-e2, 1.0, e0), (e1, -e0, 1.0))   # I − [½δθ]× (§6.3)
+        Y = np.array((1.0, e2, -e1, -e2, 1.0, e0, e1, -e0, 1.0)).reshape(3, 3, 1) * P[6:9]
+        # ^ the reset P ← G P Gᵀ: the rows G P[θ, :]
+        Rw = (Y[:, 0] + Y[:, 1]) + Y[:, 2]
+        P[6:9] = Rw
+        P[:, 6:9] = Rw.T                        # the columns, mirrored
+        B = Rw[:, 6:9].tolist()                 # the δθ block G P[θ, θ] Gᵀ: upper, mirrored
+        D = [[0.0] * 3 for _ in range(3)]
+        for i in range(3):
+            bi = B[i]
+            for j in range(i, 3):
+                gj = G[j]
+                D[i][j] = D[j][i] = (bi[0] * gj[0] + bi[1] * gj[1]) + bi[2] * gj[2]
+        P[6:9, 6:9] = D
+        return UpdateResult(True, ratio, r, s_diag), x, P
+
+    def _update_fast(self, x: np.ndarray, P: np.ndarray, r: np.ndarray, H: np.ndarray,
+                     R: np.ndarray, gate_sigma: float):
+        """``_update`` by the compiled kernel (``eskf_kernels.update``): the same floats."""
+        idx, coef = h_structure(H)
+        m = idx.shape[0]
+        ratio = np.empty(m)
+        s_diag = np.empty(m)
+        y = np.empty(NX)
+        P_out = np.empty((N, N))
+        ok = self._update_kernel(x, P, np.ascontiguousarray(r, dtype=float), idx, coef,
+                                 np.ascontiguousarray(R, dtype=float), float(gate_sigma), y,
+                                 P_out, ratio, s_diag)
+        if not ok:
+            return UpdateResult(False, ratio, r, s_diag), x, P
+        return UpdateResult(True, ratio, r, s_diag), y, P_out
 
     def _find(self, t_usec: int) -> int | None:
         """Index of the latest buffered step with time ≤ t (the newest if t is in the future);
@@ -451,10 +610,11 @@ class Eskf:
                 self._count(f"dropped_{m.kind}")
             return [None] * len(measurements)
         step = self.buffer[j]
+        update = self._update_fast if self.fast else self._update
         results: list[UpdateResult | None] = []
         for m in measurements:
             r, H = m.model(step.x)
-            res, x, P = self._update(step.x, step.P, r, H, m.R, m.gate_sigma)
+            res, x, P = update(step.x, step.P, r, H, m.R, m.gate_sigma)
             results.append(res)
             if not res.accepted:
                 self._count(f"rejected_{m.kind}")
@@ -463,7 +623,7 @@ class Eskf:
 
             def correct(x, P, m=m):
                 r, H = m.model(x)
-                return self._update(x, P, r, H, m.R, 0.0)[1:]
+                return update(x, P, r, H, m.R, 0.0)[1:]
 
             step.x, step.P = x, P
             step.corrections.append(correct)
@@ -548,10 +708,18 @@ def mag(field_body, field_ned, sigma_gauss: float, gate_sigma: float) -> Measure
     h = np.asarray(field_ned, dtype=float)
     R = sigma_gauss * sigma_gauss * np.eye(3)
 
+    h0, h1, h2 = h.tolist()
+
     def model(x):
-        pred = rot(tuple(x[X_Q])).T @ h
+        r0, r1, r2 = qt.rotation_matrix(tuple(x[X_Q].tolist()))
+        p0 = r0[0] * h0 + r1[0] * h1 + r2[0] * h2                  # R(q)ᵀ h, explicit sums
+        p1 = r0[1] * h0 + r1[1] * h1 + r2[1] * h2
+        p2 = r0[2] * h0 + r1[2] * h1 + r2[2] * h2
+        pred = np.array((p0, p1, p2))
+        S = ((0.0, -p2, p1), (p2, 0.0, -p0), (-p1, p0, 0.0))       # [R̂ᵀ h]×
         H = np.zeros((3, N))
-        H[:, TH] = skew(pred)
+        H[:, TH] = S
+        _remember(H, _MAG_IDX, np.array(((-p2, p1), (p2, -p0), (-p1, p0))))
         return z - pred, H
 
     return Measurement("mag", model, R, gate_sigma)

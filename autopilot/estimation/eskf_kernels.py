@@ -219,3 +219,174 @@ def propagate(x, P, wm0, wm1, wm2, fm0, fm1, fm2, dt, gravity, phi, Q, y, P_out)
     for i in range(N):
         for j in range(N):
             P_out[i, j] = (F[i, j] + F[j, i]) * 0.5             # P += P.T; P *= 0.5
+
+
+# ---- the update (Eskf._update) -----------------------------------------------------------------
+
+@njit
+def _small_inverse(S, m, Si):
+    """eskf.small_inverse into Si (m, m): 1×1, 2×2 or 3×3 by the adjugate over the determinant."""
+    if m == 1:
+        Si[0, 0] = 1.0 / S[0, 0]
+    elif m == 2:
+        a = S[0, 0]
+        b = S[0, 1]
+        c = S[1, 0]
+        d = S[1, 1]
+        det = a * d - b * c
+        Si[0, 0] = d / det
+        Si[0, 1] = -b / det
+        Si[1, 0] = -c / det
+        Si[1, 1] = a / det
+    else:
+        a = S[0, 0]
+        b = S[0, 1]
+        c = S[0, 2]
+        d = S[1, 0]
+        e = S[1, 1]
+        f = S[1, 2]
+        g = S[2, 0]
+        h = S[2, 1]
+        i = S[2, 2]
+        c00 = e * i - f * h
+        c01 = f * g - d * i
+        c02 = d * h - e * g
+        det = a * c00 + b * c01 + c * c02
+        Si[0, 0] = c00 / det
+        Si[0, 1] = (c * h - b * i) / det
+        Si[0, 2] = (b * f - c * e) / det
+        Si[1, 0] = c01 / det
+        Si[1, 1] = (a * i - c * g) / det
+        Si[1, 2] = (c * d - a * f) / det
+        Si[2, 0] = c02 / det
+        Si[2, 1] = (b * g - a * h) / det
+        Si[2, 2] = (a * e - b * d) / det
+
+
+@njit
+def update(x, P, r, idx, coef, R, gate_sigma, x_out, P_out, ratio, s_diag):
+    """One Kalman update (Eskf._update) of x (20,), P (19, 19, symmetric) with the residual r
+    (m,), H given by its non-zero entries (``eskf.h_structure``: idx (m, k) columns, coef
+    (m, k)), R (m, m), the gate (σ; 0 disables it). Writes ratio (m,) and s_diag (m,); returns
+    1 and writes x_out, P_out when accepted, else 0 (x_out, P_out not written). m is 1 to 3."""
+    m = idx.shape[0]
+    k = idx.shape[1]
+    A = np.empty((m, N))                     # rows of H P
+    for a in range(m):
+        for j in range(N):
+            s = P[idx[a, 0], j] * coef[a, 0]
+            for t in range(1, k):
+                s = s + P[idx[a, t], j] * coef[a, t]
+            A[a, j] = s
+    S = np.empty((m, m))
+    for a in range(m):
+        for b in range(a, m):
+            s = coef[a, 0] * A[b, idx[a, 0]]
+            for t in range(1, k):
+                s = s + coef[a, t] * A[b, idx[a, t]]
+            s = s + R[a, b]
+            S[a, b] = s
+            S[b, a] = s
+    for a in range(m):
+        s_diag[a] = S[a, a]
+    if gate_sigma > 0.0:
+        g2 = gate_sigma * gate_sigma
+        for a in range(m):
+            ratio[a] = r[a] * r[a] / (g2 * S[a, a])
+        mx = ratio[0]                        # Python's max: the first of the largest
+        for a in range(1, m):
+            if ratio[a] > mx:
+                mx = ratio[a]
+        if mx > 1.0:
+            return 0
+    else:
+        for a in range(m):
+            ratio[a] = 0.0
+    Si = np.empty((m, m))
+    _small_inverse(S, m, Si)
+    c = np.empty(m)
+    for a in range(m):
+        s = Si[a, 0] * r[0]
+        for b in range(1, m):
+            s = s + Si[a, b] * r[b]
+        c[a] = s
+    K = np.empty((m, N))
+    dx = np.empty(N)
+    for j in range(N):
+        for b in range(m):
+            s = Si[0, b] * A[0, j]
+            for a in range(1, m):
+                s = s + Si[a, b] * A[a, j]
+            K[b, j] = s
+        s = c[0] * A[0, j]
+        for a in range(1, m):
+            s = s + c[a] * A[a, j]
+        dx[j] = s
+    Z = np.empty((m, N))
+    for a in range(m):
+        for j in range(N):
+            s = S[a, 0] * K[0, j]
+            for b in range(1, m):
+                s = s + S[a, b] * K[b, j]
+            Z[a, j] = A[a, j] + (A[a, j] - s)
+    L = np.empty((N, N))
+    for i in range(N):
+        for j in range(N):
+            s = K[0, i] * Z[0, j]
+            for a in range(1, m):
+                s = s + K[a, i] * Z[a, j]
+            L[i, j] = s
+    for i in range(N):
+        for j in range(N):
+            P_out[i, j] = P[i, j] - (L[i, j] + L[j, i]) * 0.5
+    # inject (eskf.inject)
+    p0 = dx[6]
+    p1 = dx[7]
+    p2 = dx[8]
+    angle = math.sqrt(p0 * p0 + p1 * p1 + p2 * p2)
+    if angle < 1e-8:
+        kk = 0.5 - angle * angle / 48.0
+        hx, hy, hz, hw = kk * p0, kk * p1, kk * p2, 1.0 - angle * angle / 8.0
+    else:
+        kk = math.sin(0.5 * angle) / angle
+        hx, hy, hz, hw = kk * p0, kk * p1, kk * p2, math.cos(0.5 * angle)
+    nx, ny, nz, nw = _qmul(x[6], x[7], x[8], x[9], hx, hy, hz, hw)
+    n = math.sqrt(nx * nx + ny * ny + nz * nz + nw * nw)
+    if not n > 0.0 or not math.isfinite(n):
+        raise ValueError("cannot normalise quaternion")
+    for i in range(6):
+        x_out[i] = x[i] + dx[i]
+    x_out[6] = nx / n
+    x_out[7] = ny / n
+    x_out[8] = nz / n
+    x_out[9] = nw / n
+    for i in range(10, NX):
+        x_out[i] = x[i] + dx[i - 1]
+    # the reset G P Gᵀ, G = I − [½δθ]×: the δθ rows, mirrored to the columns, then the block
+    e0 = 0.5 * p0
+    e1 = 0.5 * p1
+    e2 = 0.5 * p2
+    G = np.empty((3, 3))
+    G[0, 0] = 1.0
+    G[0, 1] = e2
+    G[0, 2] = -e1
+    G[1, 0] = -e2
+    G[1, 1] = 1.0
+    G[1, 2] = e0
+    G[2, 0] = e1
+    G[2, 1] = -e0
+    G[2, 2] = 1.0
+    Rw = np.empty((3, N))
+    for i in range(3):
+        for j in range(N):
+            Rw[i, j] = (G[i, 0] * P_out[6, j] + G[i, 1] * P_out[7, j]) + G[i, 2] * P_out[8, j]
+    for i in range(3):
+        for j in range(N):
+            P_out[6 + i, j] = Rw[i, j]
+            P_out[j, 6 + i] = Rw[i, j]
+    for i in range(3):
+        for j in range(i, 3):
+            s = (Rw[i, 6] * G[j, 0] + Rw[i, 7] * G[j, 1]) + Rw[i, 8] * G[j, 2]
+            P_out[6 + i, 6 + j] = s
+            P_out[6 + j, 6 + i] = s
+    return 1
