@@ -92,30 +92,130 @@ def numba():
     return pytest.importorskip("numba")
 
 
-def test_every_predict_of_a_seed_gps_flight(numba, monkeypatch):
-    """A whole in-process seed_gps flight (GPS fusion replays included): every _propagate call's
-    inputs through the kernel too; every x and P equal."""
+def assert_same_update(ref, fast) -> None:
+    (r1, x1, P1), (r2, x2, P2) = ref, fast
+    assert r1.accepted == r2.accepted
+    for a, b in ((r1.test_ratio, r2.test_ratio), (r1.innovation_var, r2.innovation_var),
+                 (x1, x2), (P1, P2)):
+        assert np.array_equal(bits(a), bits(b)), np.argwhere(bits(a) != bits(b))[:3].tolist()
+
+
+def fly_through_both(monkeypatch, name: str) -> tuple[int, int]:
+    """A whole in-process flight of ``name`` (delayed fusions' replays included): every
+    _propagate and _update call's inputs through the kernels too; every output equal."""
     from sitl.runner import run_inprocess
     from sitl_plant.scenario import load_scenario
 
-    reference = E.Eskf._propagate
+    propagate, update = E.Eskf._propagate, E.Eskf._update
     kernels: dict[int, E.Eskf] = {}
-    count = [0]
+    count = {"predict": 0, "update": 0, "accepted": 0}
 
-    def both(self, x, P, imu):
-        out = reference(self, x, P, imu)
+    def fast_of(self):
         fast = kernels.get(id(self))
         if fast is None:
             fast = kernels[id(self)] = E.Eskf(self.noise, fast=True)
-        assert_same(out, fast._propagate_fast(x, P, imu))
-        count[0] += 1
+        return fast
+
+    def both_propagate(self, x, P, imu):
+        out = propagate(self, x, P, imu)
+        assert_same(out, fast_of(self)._propagate_fast(x, P, imu))
+        count["predict"] += 1
         return out
 
-    monkeypatch.setattr(E.Eskf, "_propagate", both)
-    scenario = load_scenario("seed_gps")
+    def both_update(self, x, P, r, H, R, gate_sigma):
+        out = update(x, P, r, H, R, gate_sigma)
+        assert_same_update(out, fast_of(self)._update_fast(x, P, r, H, R, gate_sigma))
+        count["update"] += 1
+        count["accepted"] += out[0].accepted
+        return out
+
+    monkeypatch.setattr(E.Eskf, "_propagate", both_propagate)
+    monkeypatch.setattr(E.Eskf, "_update", both_update)
+    scenario = load_scenario(name)
     run_inprocess(scenario)
-    # 500 Hz over the flight, plus the replays after each delayed fix
-    assert count[0] > int(scenario.duration_s * 500)
+    # 500 Hz over the flight, plus the replays after each delayed measurement
+    assert count["predict"] > int(scenario.duration_s * 500)
+    return count["update"], count["accepted"]
+
+
+def test_every_predict_and_update_of_a_seed_gps_flight(numba, monkeypatch):
+    updates, accepted = fly_through_both(monkeypatch, "seed_gps")
+    assert updates > 1000 and accepted > 1000
+
+
+def test_every_predict_and_update_of_a_seed_mocap_flight(numba, monkeypatch):
+    updates, accepted = fly_through_both(monkeypatch, "seed_mocap")
+    assert updates > 1000 and accepted > 1000
+
+
+def random_update_case(rng, kind: str):
+    x, P, _ = random_case(rng)
+    if kind == "gps":
+        m = E.gps_position(x[0:3] + rng.normal(0.0, 0.5, 3), (0.5, 0.5, 0.8), 5.0)
+    elif kind == "vel":
+        m = E.gps_velocity(x[3:6] + rng.normal(0.0, 0.1, 3), 0.1, 5.0)
+    elif kind == "baro":
+        m = E.baro(100.0 - x[2] + rng.normal(0.0, 0.5), 100.0, 0.5, 5.0)
+    elif kind == "mag":
+        m = E.mag(tuple(rng.normal(size=3)), (0.2, 0.0, 0.4), 0.01, 5.0)
+    elif kind == "mocap":
+        m = E.mocap_position(x[0:3] + rng.normal(0.0, 0.01, 3), 0.01, 5.0)
+    else:
+        m = E.mocap_attitude(qt.normalize(tuple(rng.normal(size=4))), 0.01, 0.0)
+    r, H = m.model(x)
+    return x, P, r, H, m.R, m.gate_sigma
+
+
+@pytest.mark.parametrize("kind", ["gps", "vel", "baro", "mag", "mocap", "att"])
+def test_update_kernel_equals_the_reference_on_random_inputs(numba, kind):
+    """Random states and covariances, every measurement model, accepted and gated alike."""
+    rng = np.random.default_rng(23)
+    fast = E.Eskf(fast=True)
+    seen = set()
+    for _ in range(100):
+        x, P, r, H, R, gate = random_update_case(rng, kind)
+        ref = E.Eskf._update(x, P, r, H, R, gate)
+        seen.add(ref[0].accepted)
+        assert_same_update(ref, fast._update_fast(x, P, r, H, R, gate))
+        assert ref[2].flags.c_contiguous and np.array_equal(ref[2], ref[2].T)
+
+
+def test_update_kernel_on_uneven_and_two_row_h(numba):
+    """An H whose rows have different counts of entries (padded) and a 2-row H (the 2×2
+    closed-form inverse), through both."""
+    rng = np.random.default_rng(29)
+    fast = E.Eskf(fast=True)
+    for rows in ([[0, 15], [4]], [[2], [6, 7, 8]], [[1, 5, 9]]):
+        x, P, _ = random_case(rng)
+        H = np.zeros((len(rows), E.N))
+        for i, cols in enumerate(rows):
+            H[i, cols] = rng.normal(size=len(cols))
+        r = rng.normal(0.0, 0.01, len(rows))
+        R = np.diag(rng.uniform(0.01, 0.1, len(rows)))
+        idx, coef = E.h_structure(H)
+        assert idx.shape == (len(rows), max(len(c) for c in rows))
+        for gate in (0.0, 3.0):
+            assert_same_update(E.Eskf._update(x, P, r, H, R, gate),
+                               fast._update_fast(x, P, r, H, R, gate))
+
+
+def test_reference_update_is_the_joseph_form():
+    """The BLAS-free update against the textbook one in numpy's linear algebra (to rounding)."""
+    rng = np.random.default_rng(31)
+    for kind in ("gps", "baro", "mag", "mocap", "att"):
+        x, P, r, H, R, _ = random_update_case(rng, kind)
+        res, y, P1 = E.Eskf._update(x, P, r, H, R, 0.0)
+        S = H @ P @ H.T + R
+        K = P @ H.T @ np.linalg.inv(S)
+        IKH = np.eye(E.N) - K @ H
+        Pj = IKH @ P @ IKH.T + K @ R @ K.T
+        dx = K @ r
+        G = np.eye(E.N)
+        G[E.TH, E.TH] = E.I3 - E.skew(0.5 * dx[E.TH])
+        want = G @ Pj @ G.T
+        assert np.allclose(res.innovation_var, np.diag(S), rtol=1e-12, atol=0.0)
+        assert np.allclose(y, E.inject(x, dx), rtol=1e-12, atol=1e-15)
+        assert np.allclose(P1, want, rtol=1e-9, atol=1e-12 * np.max(np.abs(want)))
 
 
 def test_a_flight_on_the_fast_estimator_is_the_same_flight(numba, monkeypatch):

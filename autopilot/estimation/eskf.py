@@ -171,11 +171,11 @@ def covariance_predict(P: np.ndarray, C: np.ndarray, phi: float) -> np.ndarray:
 # loops in exactly this order.
 
 
-_STRUCTURES: dict[int, tuple] = {}        # id(H) -> (H, idx, coef): the last few H seen
+_STRUCTURES: dict[int, tuple] = {}        # id(H) -> (H, idx, coef): the H seen lately (≤ 512)
 
 
 def _remember(H: np.ndarray, idx: np.ndarray, coef: np.ndarray) -> None:
-    if len(_STRUCTURES) >= 8:
+    if len(_STRUCTURES) >= 512:
         _STRUCTURES.clear()
     _STRUCTURES[id(H)] = (H, idx, coef)
 
@@ -494,8 +494,10 @@ class Eskf:
         m, k = idx.shape
         T = P[idx] * coef[:, :, None]          # (m, k, 19): coef_aj P[idx_aj]
         A = T[:, 0]                             # A[a] = row a of H P = column a of P Hᵀ
-        for j in range(1, k):
-            A = A + T[:, j]
+        if k > 1:
+            A = A + T[:, 1]
+            for j in range(2, k):
+                A += T[:, j]
         Ag = A[:, idx].tolist()                 # [b][a][j] = A[b, idx_aj]
         cl = coef.tolist()
         Rl = R.tolist()
@@ -528,19 +530,25 @@ class Eskf:
             C.append(s)
         Y = np.array(C).reshape(m + 1, m, 1) * A
         KD = Y[:, 0]
-        for a in range(1, m):
-            KD = KD + Y[:, a]
+        if m > 1:
+            KD = KD + Y[:, 1]
+            for a in range(2, m):
+                KD += Y[:, a]
         K = KD[:m]                              # K = P Hᵀ S⁻¹, its m columns as rows
         dx = KD[m]                              # δx = P Hᵀ (S⁻¹ r)
         Y = np.array([s for row in S for s in row]).reshape(m, m, 1) * K   # [a, b] = S[b, a] K[b]
-        KS = Y[:, 0]
-        for b in range(1, m):
-            KS = KS + Y[:, b]                   # [a] = column a of K S
+        KS = Y[:, 0]                            # [a] = column a of K S
+        if m > 1:
+            KS = KS + Y[:, 1]
+            for b in range(2, m):
+                KS += Y[:, b]
         Z = A + (A - KS)
         T = K[:, :, None] * Z[:, None, :]
         L = T[0]                                # L = K Zᵀ
-        for a in range(1, m):
-            L = L + T[a]
+        if m > 1:
+            L = L + T[1]
+            for a in range(2, m):
+                L += T[a]
         L = L + L.T
         L *= 0.5
         P = P - L                               # the Joseph form, symmetrised (``joseph``)
@@ -550,7 +558,8 @@ class Eskf:
         G = ((1.0, e2, -e1), (-e2, 1.0, e0), (e1, -e0, 1.0))   # I − [½δθ]× (§6.3)
         Y = np.array((1.0, e2, -e1, -e2, 1.0, e0, e1, -e0, 1.0)).reshape(3, 3, 1) * P[6:9]
         # ^ the reset P ← G P Gᵀ: the rows G P[θ, :]
-        Rw = (Y[:, 0] + Y[:, 1]) + Y[:, 2]
+        Rw = Y[:, 0] + Y[:, 1]
+        Rw += Y[:, 2]
         P[6:9] = Rw
         P[:, 6:9] = Rw.T                        # the columns, mirrored
         B = Rw[:, 6:9].tolist()                 # the δθ block G P[θ, θ] Gᵀ: upper, mirrored
