@@ -71,6 +71,9 @@ def record(name: str) -> list:
 
     E.Eskf._update = staticmethod(spy)
     E.Measurement.__init__ = wrap
+    # the models give their H's entries when they make H (at its first use in a flight): keep
+    # them all, as if each H were made just before its first timed update
+    E.STRUCTURES_MAX = 1 << 30
     try:
         run_inprocess(load_scenario(name))
     finally:

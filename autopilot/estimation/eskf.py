@@ -171,13 +171,28 @@ def covariance_predict(P: np.ndarray, C: np.ndarray, phi: float) -> np.ndarray:
 # loops in exactly this order.
 
 
-_STRUCTURES: dict[int, tuple] = {}        # id(H) -> (H, idx, coef): the H seen lately (≤ 512)
+_STRUCTURES: dict[int, tuple] = {}        # id(H) -> (H, idx, coef, w): the H seen lately
+STRUCTURES_MAX = 512                      # ... at most (then forgotten all at once)
 
 
-def _remember(H: np.ndarray, idx: np.ndarray, coef: np.ndarray) -> None:
-    if len(_STRUCTURES) >= 512:
+def _remember(H: np.ndarray, idx: np.ndarray, coef: np.ndarray, unit: bool | None = None
+              ) -> None:
+    if len(_STRUCTURES) >= STRUCTURES_MAX:
         _STRUCTURES.clear()
-    _STRUCTURES[id(H)] = (H, idx, coef)
+    # the weights of H P's rows, (m, k, 1), or None when all are 1.0 (y·1.0 is y: skipped)
+    if unit is None:
+        unit = bool((coef == 1.0).all())
+    w = None if unit else coef[:, :, None]
+    _STRUCTURES[id(H)] = (H, idx, coef, w)
+
+
+def _entries(H: np.ndarray) -> tuple:
+    """(idx, coef, w) of H: ``h_structure`` and the weights (None when all 1.0)."""
+    hit = _STRUCTURES.get(id(H))
+    if hit is None or hit[0] is not H:
+        h_structure(H)
+        hit = _STRUCTURES[id(H)]
+    return hit[1], hit[2], hit[3]
 
 
 def h_structure(H: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -212,7 +227,19 @@ def h_structure(H: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return idx, coef
 
 
-_MAG_IDX = np.array([[7, 8], [6, 8], [6, 7]], dtype=np.intp)   # [Rᵀh]×'s entries in H's δθ
+def _constant(a) -> np.ndarray:
+    a = np.array(a)
+    a.setflags(write=False)
+    return a
+
+
+# the models' H entries (``h_structure``), given when they make H
+_MAG_IDX = _constant(np.array([[7, 8], [6, 8], [6, 7]], dtype=np.intp))  # [Rᵀh]× in δθ
+_GPS_POS = (_constant(np.array([[0, 15], [1, 16], [2, 17]], dtype=np.intp)), _constant(np.ones((3, 2))))
+_GPS_VEL = (_constant(np.array([[3], [4], [5]], dtype=np.intp)), _constant(np.ones((3, 1))))
+_BARO = (_constant(np.array([[2, 18]], dtype=np.intp)), _constant([[-1.0, 1.0]]))
+_MOCAP_POS = (_constant(np.array([[0], [1], [2]], dtype=np.intp)), _constant(np.ones((3, 1))))
+_MOCAP_ATT = (_constant(np.array([[6], [7], [8]], dtype=np.intp)), _constant(np.ones((3, 1))))
 
 
 def small_inverse(S: list) -> list:
@@ -490,9 +517,9 @@ class Eskf:
         mirrored, S⁻¹ by ``small_inverse``), the 19-vectors and P with numpy's elementwise
         operations, the symmetrised Joseph form through its thin factors and the reset on the
         δθ rows, mirrored (see ``joseph``)."""
-        idx, coef = h_structure(H)
+        idx, coef, w = _entries(H)
         m, k = idx.shape
-        T = P[idx] * coef[:, :, None]          # (m, k, 19): coef_aj P[idx_aj]
+        T = P[idx] if w is None else P[idx] * w    # (m, k, 19): coef_aj P[idx_aj]
         A = T[:, 0]                             # A[a] = row a of H P = column a of P Hᵀ
         if k > 1:
             A = A + T[:, 1]
@@ -555,21 +582,20 @@ class Eskf:
         x = inject(x, dx)
         d = dx.tolist()
         e0, e1, e2 = 0.5 * d[6], 0.5 * d[7], 0.5 * d[8]
-        G = ((1.0, e2, -e1), (-e2, 1.0, e0), (e1, -e0, 1.0))   # I − [½δθ]× (§6.3)
-        Y = np.array((1.0, e2, -e1, -e2, 1.0, e0, e1, -e0, 1.0)).reshape(3, 3, 1) * P[6:9]
-        # ^ the reset P ← G P Gᵀ: the rows G P[θ, :]
+        Gm = np.array((1.0, e2, -e1, -e2, 1.0, e0, e1, -e0, 1.0)).reshape(3, 3, 1)
+        Y = Gm * P[6:9]                         # G = I − [½δθ]× (§6.3); the reset P ← G P Gᵀ:
+        # the rows G P[θ, :]
         Rw = Y[:, 0] + Y[:, 1]
         Rw += Y[:, 2]
         P[6:9] = Rw
         P[:, 6:9] = Rw.T                        # the columns, mirrored
-        B = Rw[:, 6:9].tolist()                 # the δθ block G P[θ, θ] Gᵀ: upper, mirrored
-        D = [[0.0] * 3 for _ in range(3)]
-        for i in range(3):
-            bi = B[i]
-            for j in range(i, 3):
-                gj = G[j]
-                D[i][j] = D[j][i] = (bi[0] * gj[0] + bi[1] * gj[1]) + bi[2] * gj[2]
+        Y = Rw[:, None, 6:9] * Gm[:, :, 0]     # the δθ block G P[θ, θ] Gᵀ: [i, j, k] =
+        D = Y[:, :, 0] + Y[:, :, 1]             # (G P)[θi, θk] G[j, k]
+        D += Y[:, :, 2]
         P[6:9, 6:9] = D
+        P[7, 6] = P[6, 7]                       # its upper triangle, mirrored
+        P[8, 6] = P[6, 8]
+        P[8, 7] = P[7, 8]
         return UpdateResult(True, ratio, r, s_diag), x, P
 
     def _update_fast(self, x: np.ndarray, P: np.ndarray, r: np.ndarray, H: np.ndarray,
@@ -685,6 +711,7 @@ def gps_position(pos_ned, sigma_m, gate_sigma: float) -> Measurement:
     H = np.zeros((3, N))
     H[:, P_] = I3
     H[:, BGPS] = I3
+    _remember(H, *_GPS_POS, unit=True)
     R = np.diag(np.square(np.broadcast_to(sigma_m, (3,)).astype(float)))
     return Measurement("gps_pos", lambda x: (z - x[X_P] - x[X_BGPS], H), R, gate_sigma)
 
@@ -694,6 +721,7 @@ def gps_velocity(vel_ned, sigma_m_s, gate_sigma: float) -> Measurement:
     z = np.asarray(vel_ned, dtype=float)
     H = np.zeros((3, N))
     H[:, V_] = I3
+    _remember(H, *_GPS_VEL, unit=True)
     R = np.diag(np.square(np.broadcast_to(sigma_m_s, (3,)).astype(float)))
     return Measurement("gps_vel", lambda x: (z - x[X_V], H), R, gate_sigma)
 
@@ -703,6 +731,7 @@ def baro(altitude_m: float, home_alt_m: float, sigma_m: float, gate_sigma: float
     H = np.zeros((1, N))
     H[0, 2] = -1.0
     H[0, BBARO] = 1.0
+    _remember(H, *_BARO, unit=False)
     R = np.array([[sigma_m * sigma_m]])
 
     def model(x):
@@ -728,7 +757,7 @@ def mag(field_body, field_ned, sigma_gauss: float, gate_sigma: float) -> Measure
         S = ((0.0, -p2, p1), (p2, 0.0, -p0), (-p1, p0, 0.0))       # [R̂ᵀ h]×
         H = np.zeros((3, N))
         H[:, TH] = S
-        _remember(H, _MAG_IDX, np.array(((-p2, p1), (p2, -p0), (-p1, p0))))
+        _remember(H, _MAG_IDX, np.array(((-p2, p1), (p2, -p0), (-p1, p0))), unit=False)
         return z - pred, H
 
     return Measurement("mag", model, R, gate_sigma)
@@ -739,6 +768,7 @@ def mocap_position(pos_ned, sigma_m: float, gate_sigma: float) -> Measurement:
     z = np.asarray(pos_ned, dtype=float)
     H = np.zeros((3, N))
     H[:, P_] = I3
+    _remember(H, *_MOCAP_POS, unit=True)
     R = sigma_m * sigma_m * np.eye(3)
     return Measurement("mocap_pos", lambda x: (z - x[X_P], H), R, gate_sigma)
 
@@ -748,6 +778,7 @@ def mocap_attitude(q_meas, sigma_rad: float, gate_sigma: float) -> Measurement:
     qm = tuple(float(c) for c in q_meas)
     H = np.zeros((3, N))
     H[:, TH] = I3
+    _remember(H, *_MOCAP_ATT, unit=True)
     R = sigma_rad * sigma_rad * np.eye(3)
 
     def model(x):
