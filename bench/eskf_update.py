@@ -1,6 +1,7 @@
-"""µs per ESKF update, its measurement model included (issue 17): the BLAS/LAPACK update main had (a copy, ``blas_update``)
-against the BLAS-free reference (``Eskf._update``) and its kernel (``Eskf._update_fast``), on
-every update of an in-process flight (recorded inputs), the three timed in alternation.
+"""µs per ESKF update, its measurement model included (issue 17): the BLAS/LAPACK update main
+had (a copy, ``blas_update``) against the BLAS-free reference (``Eskf._update``) and its kernel
+(``Eskf._update_fast``), on every update of an in-process flight (recorded inputs), the three
+timed in alternation (best of the rounds).
 
     python bench/eskf_update.py [--scenario seed_gps] [--rounds 5]
 """
@@ -98,12 +99,13 @@ def main() -> None:
     args = ap.parse_args()
     calls = record(args.scenario)
     fast = E.Eskf(fast=True)
-    paths = {"blas": blas_update, "reference": E.Eskf._update, **({"kernel": fast._update_fast} if hasattr(fast, "_update_fast") else {})}
+    paths = {"blas": blas_update, "reference": E.Eskf._update, "kernel": fast._update_fast}
     best = {k: float("inf") for k in paths}
     for _ in range(args.rounds):
         for key, fn in paths.items():
             best[key] = min(best[key], timed(fn, calls))
-    print(f"{args.scenario}: {len(calls)} updates, best of {args.rounds} rounds, µs per model + update:")
+    print(f"{args.scenario}: {len(calls)} updates, best of {args.rounds} rounds, "
+          "µs per model + update:")
     for key, us in best.items():
         print(f"  {key:10s} {us:7.2f}")
 

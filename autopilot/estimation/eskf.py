@@ -162,13 +162,16 @@ def covariance_predict(P: np.ndarray, C: np.ndarray, phi: float) -> np.ndarray:
 # ---- the update without BLAS/LAPACK -----------------------------------------------------------
 # H has few non-zero entries per row (the position, velocity, baro, mag and mocap models touch
 # one to six states), so the products with H are sums over those entries: ``h_structure`` lists
-# them per row, padded to the same count with coefficient 0.0 on state 0 (x + 0.0·y == x). The
-# innovation covariance S (1×1, 2×2 or 3×3) is inverted in closed form (the adjugate over the
-# determinant). The Joseph form is written through its thin factors (exact algebra, any K):
-#     (I − KH) P (I − KH)ᵀ + K R Kᵀ = P − K Aᵀ − (A − K S) Kᵀ,   A = P Hᵀ,
-# the 2m rank-one terms subtracted one after the other. All sums in a fixed order with numpy's
-# elementwise multiply and add (exact IEEE operations, never fused); ``eskf_kernels.update``
-# loops in exactly this order.
+# them per row, padded to the same count with coefficient 0.0 on state 0 (x + 0.0·y == x); the
+# models give them when they make H. The innovation covariance S (1×1, 2×2 or 3×3, its upper
+# triangle mirrored) is inverted in closed form (``small_inverse``: the adjugate over the
+# determinant). The Joseph form, symmetrised, is written through its thin factors (exact
+# algebra, any K; A = P Hᵀ):
+#     (I − KH) P (I − KH)ᵀ + K R Kᵀ = P − K Aᵀ − (A − K S) Kᵀ,
+#     symmetrised: P − ½(K Zᵀ + Z Kᵀ),  Z = A + (A − K S),
+# and the reset G P Gᵀ on the δθ rows, mirrored to the columns (P stays exactly symmetric). Every
+# sum in a fixed order, with numpy's elementwise multiply and add (exact IEEE operations, never
+# fused) or Python floats; ``eskf_kernels.update`` loops in exactly this order.
 
 
 _STRUCTURES: dict[int, tuple] = {}        # id(H) -> (H, idx, coef, w): the H seen lately
@@ -235,7 +238,8 @@ def _constant(a) -> np.ndarray:
 
 # the models' H entries (``h_structure``), given when they make H
 _MAG_IDX = _constant(np.array([[7, 8], [6, 8], [6, 7]], dtype=np.intp))  # [Rᵀh]× in δθ
-_GPS_POS = (_constant(np.array([[0, 15], [1, 16], [2, 17]], dtype=np.intp)), _constant(np.ones((3, 2))))
+_GPS_POS = (_constant(np.array([[0, 15], [1, 16], [2, 17]], dtype=np.intp)),
+            _constant(np.ones((3, 2))))
 _GPS_VEL = (_constant(np.array([[3], [4], [5]], dtype=np.intp)), _constant(np.ones((3, 1))))
 _BARO = (_constant(np.array([[2, 18]], dtype=np.intp)), _constant([[-1.0, 1.0]]))
 _MOCAP_POS = (_constant(np.array([[0], [1], [2]], dtype=np.intp)), _constant(np.ones((3, 1))))
@@ -314,7 +318,8 @@ def inject(x: np.ndarray, dx: np.ndarray) -> np.ndarray:
     """x ⊕ δx (§6.2): additive except q ← q ⊗ Exp(δθ)."""
     a = x.tolist()
     d = dx.tolist()
-    q = qt.normalize(qt.multiply((a[6], a[7], a[8], a[9]), qt.from_rotation_vector((d[6], d[7], d[8]))))
+    q = qt.normalize(qt.multiply((a[6], a[7], a[8], a[9]),
+                                 qt.from_rotation_vector((d[6], d[7], d[8]))))
     return np.array((a[0] + d[0], a[1] + d[1], a[2] + d[2], a[3] + d[3], a[4] + d[4], a[5] + d[5],
                      q[0], q[1], q[2], q[3], a[10] + d[9], a[11] + d[10], a[12] + d[11],
                      a[13] + d[12], a[14] + d[13], a[15] + d[14], a[16] + d[15], a[17] + d[16],
@@ -516,7 +521,7 @@ class Eskf:
         non-zero entries (``h_structure``), the m×m algebra in floats (S's upper triangle
         mirrored, S⁻¹ by ``small_inverse``), the 19-vectors and P with numpy's elementwise
         operations, the symmetrised Joseph form through its thin factors and the reset on the
-        δθ rows, mirrored (see ``joseph``)."""
+        δθ rows, mirrored (see the note above ``h_structure``)."""
         idx, coef, w = _entries(H)
         m, k = idx.shape
         T = P[idx] if w is None else P[idx] * w    # (m, k, 19): coef_aj P[idx_aj]
@@ -578,7 +583,7 @@ class Eskf:
                 L += T[a]
         L = L + L.T
         L *= 0.5
-        P = P - L                               # the Joseph form, symmetrised (``joseph``)
+        P = P - L                               # the Joseph form, symmetrised
         x = inject(x, dx)
         d = dx.tolist()
         e0, e1, e2 = 0.5 * d[6], 0.5 * d[7], 0.5 * d[8]

@@ -1,5 +1,7 @@
-"""The ESKF's prediction step as a compiled kernel (issue 17): ``Eskf._propagate``'s floats, bit
-for bit, without Python objects.
+"""The ESKF's prediction and update steps as compiled kernels (issue 17): ``Eskf._propagate``'s
+and ``Eskf._update``'s floats, bit for bit, without Python objects. ``update`` is ``_update``
+copied sum by sum (H by its entries from ``eskf.h_structure``, S⁻¹ in closed form, the
+symmetrised Joseph form through its thin factors, the inject, the reset on the δθ rows).
 
 ``propagate`` is ``autopilot.estimation.eskf.Eskf._propagate`` (the reference) copied operation
 by operation: the nominal state through the same quaternion formulas (``autopilot.quaternion``'s
