@@ -186,16 +186,16 @@ def _remember(H: np.ndarray, idx: np.ndarray, coef: np.ndarray, unit: bool | Non
     if unit is None:
         unit = bool((coef == 1.0).all())
     w = None if unit else coef[:, :, None]
-    _STRUCTURES[id(H)] = (H, idx, coef, w)
+    _STRUCTURES[id(H)] = (H, idx, coef, w, coef.tolist())
 
 
 def _entries(H: np.ndarray) -> tuple:
-    """(idx, coef, w) of H: ``h_structure`` and the weights (None when all 1.0)."""
+    """(idx, coef, w, coef as lists) of H: ``h_structure``, the weights (None when all 1.0)."""
     hit = _STRUCTURES.get(id(H))
     if hit is None or hit[0] is not H:
         h_structure(H)
         hit = _STRUCTURES[id(H)]
-    return hit[1], hit[2], hit[3]
+    return hit[1:]
 
 
 def h_structure(H: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -522,7 +522,7 @@ class Eskf:
         mirrored, S⁻¹ by ``small_inverse``), the 19-vectors and P with numpy's elementwise
         operations, the symmetrised Joseph form through its thin factors and the reset on the
         δθ rows, mirrored (see the note above ``h_structure``)."""
-        idx, coef, w = _entries(H)
+        idx, coef, w, cl = _entries(H)
         m, k = idx.shape
         T = P[idx] if w is None else P[idx] * w    # (m, k, 19): coef_aj P[idx_aj]
         A = T[:, 0]                             # A[a] = row a of H P = column a of P Hᵀ
@@ -531,7 +531,6 @@ class Eskf:
             for j in range(2, k):
                 A += T[:, j]
         Ag = A[:, idx].tolist()                 # [b][a][j] = A[b, idx_aj]
-        cl = coef.tolist()
         Rl = R.tolist()
         S = [[0.0] * m for _ in range(m)]       # S = H P Hᵀ + R: the upper triangle, mirrored
         for a in range(m):
