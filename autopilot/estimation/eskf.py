@@ -559,7 +559,9 @@ class Eskf:
             for b in range(1, m):
                 s = s + Si[a][b] * rl[b]
             C.append(s)
-        Y = np.array(C).reshape(m + 1, m, 1) * A
+        n1 = (m + 1) * m
+        CS = np.array(C + [s for row in S for s in row])   # ... and S, flat
+        Y = CS[:n1].reshape(m + 1, m, 1) * A
         KD = Y[:, 0]
         if m > 1:
             KD = KD + Y[:, 1]
@@ -567,7 +569,7 @@ class Eskf:
                 KD += Y[:, a]
         K = KD[:m]                              # K = P Hᵀ S⁻¹, its m columns as rows
         dx = KD[m]                              # δx = P Hᵀ (S⁻¹ r)
-        Y = np.array([s for row in S for s in row]).reshape(m, m, 1) * K   # [a, b] = S[b, a] K[b]
+        Y = CS[n1:].reshape(m, m, 1) * K       # [a, b] = S[a, b] K[b]
         KS = Y[:, 0]                            # [a] = column a of K S
         if m > 1:
             KS = KS + Y[:, 1]
