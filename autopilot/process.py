@@ -350,7 +350,10 @@ class AutopilotProcess:
         else:
             if not self.was_flying:
                 self.cascade.reset(state)
-            out = self.cascade.step(tick, state, setpoint)
+            cascade = self.cascade
+            # the compiled cascade's step_lean: the same values, its tuples built only when
+            # telemetry or --samples reads them
+            out = getattr(cascade, "step_lean", cascade.step)(tick, state, setpoint)
             scale = 1.0 / self.thrust_scale_N
             r = out.rotor_thrust_N
             controls = (r[0] * scale, r[1] * scale, r[2] * scale, r[3] * scale)

@@ -28,6 +28,9 @@ the JSON; what each one measures and models is in ``bench/README.md``):
   processes stamping every step (``--timing``): each loop's period p50/p99/max, missed
   deadlines, state-to-actuator latency;
 - ``instances_speed_factor_N``: N pairs (onboard trajectory) side by side, aggregate.
+- ``host_python_ns``: ns per turn of a fixed pure-Python loop (none of this project's code), at
+  the start and at the end of the run: how fast the host runs Python, to set figures from
+  different machines side by side.
 
 Progress goes to stderr; the table to stdout. Exit status 1 when a measurement failed (its
 error is in the JSON's ``errors``), 0 otherwise (targets missed are reported, not an error).
@@ -103,6 +106,29 @@ def machine_info() -> dict:
             "loadavg_1min_at_start": load, "git_commit": commit, "git_dirty": dirty,
             "measured_at_utc": datetime.datetime.now(datetime.timezone.utc)
             .strftime("%Y-%m-%dT%H:%M:%SZ")}
+
+
+def host_python_ns() -> float:
+    """ns per turn of a fixed pure-Python loop (a float multiply-add, a dict store, a method
+    call; none of this project's code), best of 5: how fast this host runs Python today, so
+    figures from different machines (or one shared machine on different days) can be set side
+    by side. Measured at the start and at the end of a run (the spread shows a host whose speed
+    drifts while the bench runs)."""
+    def turn(n: int) -> float:
+        d: dict[int, float] = {}
+        acc = 0.0
+        append = [].append
+        for i in range(n):
+            acc = acc * 0.5 + i
+            d[i & 15] = acc
+            append(acc)
+        return acc
+    best = float("inf")
+    for _ in range(5):
+        t = time.perf_counter_ns()
+        turn(200_000)
+        best = min(best, (time.perf_counter_ns() - t) / 200_000)
+    return best
 
 
 def cpu_steal_s() -> float:
@@ -785,6 +811,8 @@ def main(argv: list[str] | None = None) -> int:
             log(f"{label} FAILED: {exc!r}")
             traceback.print_exc(file=sys.stderr)
 
+    add("host_python_ns", host_python_ns())
+    log(f"host: {samples['host_python_ns'][0]:.1f} ns per turn of the fixed Python loop")
     traffic = measure_traffic("seed")
     tele = [n for n in traffic["telemetry"] if n]
     log(f"datagrams: state {sorted(set(traffic['state']))} B, actuator "
@@ -928,6 +956,7 @@ def main(argv: list[str] | None = None) -> int:
                     f"{shared:.2f}x aggregate; 2 bare pairs on one CPU: {bare:.2f}x")
         guarded("instances", instances)
 
+    add("host_python_ns", host_python_ns())  # and at the end: did the host's speed drift?
     fig = summarize(samples)
     fig.update(ceilings(fig))
     checks = _target_checks(fig)

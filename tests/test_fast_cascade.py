@@ -65,6 +65,16 @@ def assert_same(want, got, where="") -> None:
     assert _bits(_fields(want)) == _bits(_fields(got)), f"{where}: signed zeros differ"
 
 
+def assert_same_lean(want, lean, where="") -> None:
+    """``FastCascade.step_lean``'s output reads as the reference's ``CascadeOutput``: every
+    attribute equal, bit for bit, its attitude output built once."""
+    for f in dataclasses.fields(want):
+        assert getattr(lean, f.name) == getattr(want, f.name), f"{where}: {f.name} differs"
+    assert lean.attitude is lean.attitude
+    assert _bits(_fields(want)) == _bits(_fields(lean)), f"{where}: signed zeros differ"
+    assert_same(want, lean.full(), where)
+
+
 def _config(**changes) -> ControllerConfig:
     from sitl_plant.scenario import load_scenario
     base = load_scenario(changes.pop("scenario", "quad_x")).controller
@@ -126,6 +136,7 @@ def test_random_states_and_setpoints_are_bit_identical(name):
     the lock: the next test) and the allocator gives things up; ticks that skip and repeat."""
     config = _config(**CONFIGS[name])
     ref, fast = Cascade(config), ck.FastCascade(config)
+    lean = ck.FastCascade(config)  # stepped with step_lean (the autopilot process's path)
     rng = random.Random(zlib.crc32(name.encode()))
     modes, saturated = set(), 0
     tick = 0
@@ -134,6 +145,7 @@ def test_random_states_and_setpoints_are_bit_identical(name):
         state = _random_state(rng, scale)
         ref.reset(state)
         fast.reset(state)
+        lean.reset(state)
         setpoint = _random_setpoint(rng, scale)
         for k in range(60):
             if k % 15 == 14:
@@ -151,6 +163,8 @@ def test_random_states_and_setpoints_are_bit_identical(name):
             want = ref.step(tick, state, setpoint)
             got = fast.step(tick, state, setpoint)
             assert_same(want, got, f"{name} episode {episode} step {k}")
+            lean_out = lean.step_lean(tick, state, setpoint)
+            assert_same_lean(want, lean_out, f"{name} episode {episode} step {k}")
             if ref.governor is not None:
                 modes.add(ref.governor.mode)
                 assert fast.governor.mode is ref.governor.mode

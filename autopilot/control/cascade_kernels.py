@@ -1167,7 +1167,14 @@ class FastCascade:
         self._reference = None
         self._position_out = None
 
-    def step(self, tick: int, state, setpoint):
+    def step(self, tick: int, state, setpoint) -> CascadeOutput:
+        """``Cascade.step``: the reference's ``CascadeOutput``, equal field by field."""
+        return self.step_lean(tick, state, setpoint).full()
+
+    def step_lean(self, tick: int, state, setpoint) -> "FastCascadeOutput":
+        """``step``'s output with its per-step tuples and objects built only when read (a
+        ``FastCascadeOutput``: the same attributes, the same values): the autopilot's path at
+        every tick, where most steps read only the rotor commands and u1."""
         out = self._out
         vs = self._vs
         try:   # tuples (VehicleState's): one concatenation, one copy
@@ -1200,14 +1207,61 @@ class FastCascade:
                         velocity_m_s=tuple(o[O_SETPOINT + 3:O_SETPOINT + 6]),
                         acceleration_m_s2=tuple(o[O_SETPOINT + 6:O_SETPOINT + 9]),
                         yaw_rad=o[O_SETPOINT + 9])
-        torque = (o[O_TORQUE], o[O_TORQUE + 1], o[O_TORQUE + 2])
-        att = AttitudeSMCOutput(torque_Nm=torque,
-                                sliding_rad_s=tuple(o[O_ATT_SLIDING:O_ATT_SLIDING + 3]),
-                                error=tuple(o[O_ERROR:O_ERROR + 4]),
-                                rate_error_rad_s=tuple(o[O_ATT_RATE_ERROR:O_ATT_RATE_ERROR + 3]))
-        return CascadeOutput(rotor_thrust_N=tuple(o[O_ROTORS:O_ROTORS + 4]),
-                             thrust_N=o[O_THRUST], torque_Nm=torque, reference=self._reference,
-                             desired_attitude=tuple(o[O_DESIRED:O_DESIRED + 4]),
-                             position=self._position_out, attitude=att,
-                             position_updated=updated, setpoint=self._setpoint,
-                             saturated=o[O_SATURATED] != 0.0)
+        return FastCascadeOutput(o, self._reference, self._position_out, updated,
+                                 self._setpoint)
+
+
+class FastCascadeOutput:
+    """``CascadeOutput``'s attributes over one step's out row (``o``, the kernel's ``out`` as a
+    list): ``thrust_N``, ``reference``, ``position``, ``position_updated`` and ``setpoint`` as
+    stored; ``rotor_thrust_N``, ``torque_Nm``, ``desired_attitude``, ``attitude`` (an
+    ``AttitudeSMCOutput``, built once) and ``saturated`` from ``o`` when read. ``full()`` is
+    the ``CascadeOutput`` (``FastCascade.step``'s)."""
+
+    __slots__ = ("_o", "thrust_N", "reference", "position", "position_updated", "setpoint",
+                 "_attitude")
+
+    def __init__(self, o: list, reference, position, updated: bool, setpoint) -> None:
+        self._o = o
+        self.thrust_N = o[O_THRUST]
+        self.reference = reference
+        self.position = position
+        self.position_updated = updated
+        self.setpoint = setpoint
+        self._attitude = None
+
+    @property
+    def rotor_thrust_N(self) -> tuple:
+        return tuple(self._o[O_ROTORS:O_ROTORS + 4])
+
+    @property
+    def torque_Nm(self) -> tuple:
+        o = self._o
+        return (o[O_TORQUE], o[O_TORQUE + 1], o[O_TORQUE + 2])
+
+    @property
+    def desired_attitude(self) -> tuple:
+        return tuple(self._o[O_DESIRED:O_DESIRED + 4])
+
+    @property
+    def saturated(self) -> bool:
+        return self._o[O_SATURATED] != 0.0
+
+    @property
+    def attitude(self) -> AttitudeSMCOutput:
+        if self._attitude is None:
+            o = self._o
+            self._attitude = AttitudeSMCOutput(
+                torque_Nm=self.torque_Nm,
+                sliding_rad_s=tuple(o[O_ATT_SLIDING:O_ATT_SLIDING + 3]),
+                error=tuple(o[O_ERROR:O_ERROR + 4]),
+                rate_error_rad_s=tuple(o[O_ATT_RATE_ERROR:O_ATT_RATE_ERROR + 3]))
+        return self._attitude
+
+    def full(self) -> CascadeOutput:
+        att = self.attitude
+        return CascadeOutput(rotor_thrust_N=self.rotor_thrust_N, thrust_N=self.thrust_N,
+                             torque_Nm=att.torque_Nm, reference=self.reference,
+                             desired_attitude=self.desired_attitude, position=self.position,
+                             attitude=att, position_updated=self.position_updated,
+                             setpoint=self.setpoint, saturated=self.saturated)
