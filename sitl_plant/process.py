@@ -145,6 +145,20 @@ class PlantProcess:
         self.stop_requested = False
         # --samples: the true state per step (None when not asked: a long run must not grow)
         self.samples: list[tuple] | None = [] if keep_samples else None
+        # --fast in the truth world: the state datagram filled in by a kernel straight from
+        # the plant kernel's arrays (autopilot.codec_kernels; the same bytes), no PlantState
+        # built between steps
+        self.state_kernel = None
+        if fast and self.sensors is None and \
+                type(self).state_datagram is PlantProcess.state_datagram:
+            from autopilot.codec_kernels import StateDatagramKernel
+            from sitl_plant import dynamics_kernels as dk
+            self.state_kernel = StateDatagramKernel(self.codec, (
+                dk.S_POS, dk.S_POS + 1, dk.S_POS + 2, dk.S_ATT + 3, dk.S_ATT, dk.S_ATT + 1,
+                dk.S_ATT + 2, dk.S_VEL, dk.S_VEL + 1, dk.S_VEL + 2, dk.S_RATE, dk.S_RATE + 1,
+                dk.S_RATE + 2, dk.S_SPECIFIC, dk.S_SPECIFIC + 1, dk.S_SPECIFIC + 2))
+            # record's row from the same arrays: position, attitude, u1, τ, on the ground
+            self._row_index = (dk.S_POS, dk.S_ATT, dk.S_THRUST, dk.S_TORQUE, dk.S_ON_GROUND)
         self.wall_start = 0.0
         self.speed_start = 0.0  # monotonic s of the first step's answer: the speed clock's origin
         # --timing: wall-clock stamps per step (autopilot.timing); None when off
@@ -171,14 +185,19 @@ class PlantProcess:
         return tick * 1_000_000 // self.attitude_hz
 
     def state_datagram(self) -> bytes:
-        st = self.plant.state
         t = self.time_usec(self.tick)
+        st = None if self.state_kernel is not None else self.plant.state
         if self.sensors is not None:  # once per tick: a resend repeats this datagram
             frame = self.sensors.sample(self.tick, st)
             # the true ODOMETRY (encode_odometry's bytes), then the samples
             return (encode_true_odometry(self.codec, t, st)
                     + self.codec.encode_sensor_frame(t, frame))
         # ODOMETRY + HIL_SENSOR, as encode_odometry and encode_hil_sensor give them
+        if self.state_kernel is not None:
+            data = self.state_kernel.encode(t, self.plant.arrays_state)
+            if data is not None:
+                return data
+            st = self.plant.state  # a float beyond float32: the reference says why
         return encode_state_datagram(self.codec, t, st)
 
     def wait_for_controller(self) -> bool:
@@ -310,6 +329,13 @@ class PlantProcess:
 
     def record(self) -> None:
         if self.samples is None:
+            return
+        if self.state_kernel is not None:  # the kernel's arrays, not a PlantState: the same row
+            v = self.plant.arrays_state.tolist()
+            p, a, th, tq, g = self._row_index
+            self.samples.append((self.time_usec(self.tick), v[p], v[p + 1], v[p + 2], v[a],
+                                 v[a + 1], v[a + 2], v[a + 3], v[th], v[tq], v[tq + 1],
+                                 v[tq + 2], 1.0 if v[g] != 0.0 else 0.0))
             return
         st = self.plant.state
         self.samples.append((self.time_usec(self.tick), *st.position_m, *st.attitude,

@@ -1,0 +1,141 @@
+"""The truth world's state datagram as a compiled kernel, byte for byte: ``autopilot.codec``'s
+``encode_state_datagram`` (ODOMETRY #331 then HIL_SENSOR #107, MAVLink 2, unsigned) for
+``sitl-plant --fast``, which sends one at every attitude step.
+
+Both frames have a fixed length whatever the state: MAVLink 2 trims a payload's trailing zero
+bytes, and each payload ends in constants after its last float (ODOMETRY: quality 100, never
+zero, so nothing is trimmed; HIL_SENSOR: the zero mag, pressure and temperature fields, then
+``fields_updated`` = accel and gyro, non-zero, then the zero sensor id, trimmed). So a template
+(the reference encoder's own bytes for one state) is filled in place: the two sequence numbers,
+``time_usec`` (u64, both frames), the sixteen floats as float32 (ODOMETRY x y z, q w x y z,
+vx vy vz, roll/pitch/yaw speed; HIL_SENSOR accel x y z, gyro x y z = the same body rates), and
+the two CRCs (CRC-16/MCRF4XX with each message's CRC_EXTRA).
+
+float32: a store of the float64 into a float32 array is the C cast CPython's ``struct`` uses
+(round to nearest even). Where CPython's ``struct`` raises OverflowError (a finite value that
+rounds to infinity), the kernel gives up and the caller takes the reference encoder, which
+raises it. ``tests/test_codec_kernels.py`` compares the bytes with the reference's.
+
+This module imports numba (through ``autopilot.jit``): only ``--fast`` processes load it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from autopilot import codec as _codec
+from autopilot.jit import njit
+
+VALUES = ("x", "y", "z", "qw", "qx", "qy", "qz", "vx", "vy", "vz", "rollspeed", "pitchspeed",
+          "yawspeed", "xacc", "yacc", "zacc")
+"""The sixteen values ``encode`` takes, in this order (gyro = the three body rates)."""
+
+_TABLE = np.array(_codec._MCRF4XX_TABLE, dtype=np.int64)
+
+
+@njit
+def _crc(buf, start, stop, extra, table):
+    """CRC-16/MCRF4XX of buf[start:stop] then the byte ``extra`` (MAVLink's frame checksum)."""
+    crc = 0xFFFF
+    for i in range(start, stop):
+        crc = (crc >> 8) ^ table[(crc ^ buf[i]) & 0xFF]
+    return (crc >> 8) ^ table[(crc ^ extra) & 0xFF]
+
+
+@njit
+def _put_u64(buf, at, value):
+    for j in range(8):
+        buf[at + j] = (value >> (8 * j)) & 0xFF
+
+
+@njit
+def _put_f32(buf, at, x, f32, f32_bytes):
+    """buf[at:at + 4] = x as float32, little-endian; False where ``struct`` would raise."""
+    f32[0] = x
+    if np.isinf(f32[0]) and not np.isinf(x):
+        return False
+    for j in range(4):
+        buf[at + j] = f32_bytes[j]
+    return True
+
+
+@njit
+def fill_state_datagram(buf, layout, time_usec, seq, values, index, f32, f32_bytes, table):
+    """Write one state datagram into the template ``buf`` (uint8) in place.
+
+    layout : int64[8] = ODOMETRY frame start, its payload start, its CRC position, its
+    CRC_EXTRA; the same four for HIL_SENSOR. values[index[k]] is ``VALUES[k]``. seq : the first
+    frame's sequence number (the second's is seq + 1 mod 256). False (buf unusable) where a
+    float does not fit a float32."""
+    o0, op, oc, ox, h0, hp, hc, hx = (layout[0], layout[1], layout[2], layout[3], layout[4],
+                                      layout[5], layout[6], layout[7])
+    buf[o0 + 4] = seq & 0xFF
+    buf[h0 + 4] = (seq + 1) & 0xFF
+    _put_u64(buf, op, time_usec)
+    _put_u64(buf, hp, time_usec)
+    for k in range(13):   # ODOMETRY's floats, after time_usec
+        if not _put_f32(buf, op + 8 + 4 * k, values[index[k]], f32, f32_bytes):
+            return False
+    for k in range(3):    # HIL_SENSOR: accel, then gyro (the body rates)
+        if not _put_f32(buf, hp + 8 + 4 * k, values[index[13 + k]], f32, f32_bytes):
+            return False
+        if not _put_f32(buf, hp + 20 + 4 * k, values[index[10 + k]], f32, f32_bytes):
+            return False
+    crc = _crc(buf, o0 + 1, oc, ox, table)
+    buf[oc] = crc & 0xFF
+    buf[oc + 1] = crc >> 8
+    crc = _crc(buf, h0 + 1, hc, hx, table)
+    buf[hc] = crc & 0xFF
+    buf[hc + 1] = crc >> 8
+    return True
+
+
+class _Zero:
+    """A state of zeros (the template's; its floats are all overwritten)."""
+    position_m = velocity_m_s = body_rate_rad_s = specific_force_m_s2 = (0.0, 0.0, 0.0)
+    attitude = (0.0, 0.0, 0.0, 1.0)
+
+
+class StateDatagramKernel:
+    """``encode_state_datagram(codec, time_usec, state)`` from an array of floats.
+
+    codec : the sender's Codec (unsigned; its sequence number advances by two per datagram, as
+    the reference's does). index : int[16], where each of ``VALUES`` lies in the array
+    ``encode`` gets (e.g. the plant kernel's state array)."""
+
+    def __init__(self, codec: _codec.Codec, index) -> None:
+        if not codec._plain():
+            raise ValueError("the state datagram kernel frames unsigned messages only")
+        self.codec = codec
+        self.index = np.asarray(index, dtype=np.int64)
+        if self.index.shape != (len(VALUES),):
+            raise ValueError(f"index: {len(VALUES)} positions, one per value of VALUES")
+        # the template: the reference's bytes for a zero state, on a scratch codec with the
+        # same ids (the sender's sequence number is left alone)
+        scratch = _codec.Codec(codec._mav.srcSystem, codec._mav.srcComponent)
+        template = _codec.encode_state_datagram(scratch, 0, _Zero())
+        self.buf = np.frombuffer(bytearray(template), dtype=np.uint8).copy()
+        plen = template[1]
+        h0 = 10 + plen + 2
+        hlen = template[h0 + 1]
+        if template[h0] != 253 or h0 + 10 + hlen + 2 != len(template):
+            raise AssertionError("the state datagram's layout is not ODOMETRY + HIL_SENSOR")
+        self.layout = np.array([0, 10, 10 + plen, _codec._ODOMETRY_CRC_EXTRA[0],
+                                h0, h0 + 10, h0 + 10 + hlen, _codec._HIL_SENSOR_CRC_EXTRA[0]],
+                               dtype=np.int64)
+        self.f32 = np.zeros(1, dtype=np.float32)
+        self.f32_bytes = self.f32.view(np.uint8)
+        # the first call compiles the kernel or loads its machine code: here, on a copy
+        fill_state_datagram(self.buf.copy(), self.layout, 0, 0, np.zeros(int(self.index.max()) + 1),
+                            self.index, self.f32, self.f32_bytes, _TABLE)
+
+    def encode(self, time_usec: int, values) -> bytes | None:
+        """The datagram for ``values`` (float64 array, ``index``'s layout) at ``time_usec``
+        (µs), or None where the reference must encode it (a float beyond float32: it raises)."""
+        mav = self.codec._mav
+        seq = mav.seq
+        if not fill_state_datagram(self.buf, self.layout, int(time_usec), seq, values,
+                                   self.index, self.f32, self.f32_bytes, _TABLE):
+            return None
+        mav.seq = (seq + 2) % 256
+        return self.buf.tobytes()
