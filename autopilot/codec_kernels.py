@@ -139,3 +139,117 @@ class StateDatagramKernel:
             return None
         mav.seq = (seq + 2) % 256
         return self.buf.tobytes()
+
+
+# --- the autopilot's side: the state datagram decoded ---------------------------------------
+
+_ODOMETRY_ID = _codec._ODOMETRY.id
+_HIL_SENSOR_ID = _codec._HIL_SENSOR.id
+_ODOMETRY_CRC = _codec._ODOMETRY.crc_extra
+_HIL_SENSOR_CRC = _codec._HIL_SENSOR.crc_extra
+_ODOMETRY_SIZE = _codec._ODOMETRY_SIZE
+_HIL_SENSOR_SIZE = _codec._HIL_SENSOR_SIZE
+_MAGIC = _codec._MAGIC_V2
+_LOCAL_NED = _codec._FRAME_LOCAL_NED
+_ACCEL_GYRO = _codec.HIL_SENSOR_ACCEL_GYRO
+_MIN = _codec._FRAME_MIN
+
+
+@njit
+def _crc_bytes(data, start, stop, extra, table):
+    crc = 0xFFFF
+    for i in range(start, stop):
+        crc = (crc >> 8) ^ table[(crc ^ data[i]) & 0xFF]
+    return (crc >> 8) ^ table[(crc ^ extra) & 0xFF]
+
+
+@njit
+def _byte(data, start, stop, i):
+    """Payload byte i of a frame whose payload is data[start:stop] (trimmed: zeros beyond)."""
+    return data[start + i] if start + i < stop else 0
+
+
+@njit
+def _f32_at(data, start, stop, i, f32, f32_bytes):
+    for j in range(4):
+        f32_bytes[j] = _byte(data, start, stop, i + j)
+    return np.float64(f32[0])
+
+
+@njit
+def decode_state_datagram(data, out, f32, f32_bytes, table):
+    """``Codec.decode_state_datagram(data)`` for its one flown case (an intact ODOMETRY in
+    MAV_FRAME_LOCAL_NED with child frame LOCAL_NED, alone or followed by an intact IMU-only
+    HIL_SENSOR ending the datagram): True and out[0:13] = position (3), velocity (3), attitude
+    normalised (x y z w), body rate (3), out_time (returned) = time_usec. False where the
+    reference's answer is anything else (None, a body-frame velocity to rotate, a time beyond
+    int64): the caller asks the reference. data : bytes."""
+    n = len(data)
+    if n < _MIN or data[0] != _MAGIC or data[2] != 0 or data[7] != (_ODOMETRY_ID & 0xFF) or \
+            data[8] != ((_ODOMETRY_ID >> 8) & 0xFF) or data[9] != (_ODOMETRY_ID >> 16):
+        return False, 0
+    end = _MIN + data[1]
+    if end > n or _crc_bytes(data, 1, end - 2, _ODOMETRY_CRC, table) != (
+            data[end - 2] | data[end - 1] << 8):
+        return False, 0
+    if end != n:  # the IMU-only HIL_SENSOR, the datagram's last frame
+        if n - end < _MIN or data[end] != _MAGIC or data[end + 2] != 0 or \
+                data[end + 7] != (_HIL_SENSOR_ID & 0xFF) or \
+                data[end + 8] != ((_HIL_SENSOR_ID >> 8) & 0xFF) or \
+                data[end + 9] != (_HIL_SENSOR_ID >> 16) or _MIN + data[end + 1] != n - end or \
+                _crc_bytes(data, end + 1, n - 2, _HIL_SENSOR_CRC, table) != (
+                    data[n - 2] | data[n - 1] << 8):
+            return False, 0
+        s0, s1 = end + 10, n - 2
+        flags = 0
+        for j in range(4):
+            flags |= _byte(data, s0, s1, 60 + j) << (8 * j)
+        if flags & ~_ACCEL_GYRO:
+            return False, 0
+    p0, p1 = 10, end - 2
+    if _byte(data, p0, p1, 228) != _LOCAL_NED or _byte(data, p0, p1, 229) != _LOCAL_NED:
+        return False, 0
+    if _byte(data, p0, p1, 7) >= 0x80:
+        return False, 0
+    t = 0
+    for j in range(8):
+        t |= _byte(data, p0, p1, j) << (8 * j)
+    # wire order: x y z, q (w x y z), vx vy vz, rollspeed pitchspeed yawspeed
+    x = _f32_at(data, p0, p1, 8, f32, f32_bytes)
+    y = _f32_at(data, p0, p1, 12, f32, f32_bytes)
+    z = _f32_at(data, p0, p1, 16, f32, f32_bytes)
+    qw = _f32_at(data, p0, p1, 20, f32, f32_bytes)
+    qx = _f32_at(data, p0, p1, 24, f32, f32_bytes)
+    qy = _f32_at(data, p0, p1, 28, f32, f32_bytes)
+    qz = _f32_at(data, p0, p1, 32, f32, f32_bytes)
+    norm = np.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
+    if not norm > 0.0 or not np.isfinite(norm):
+        return False, 0
+    out[0], out[1], out[2] = x, y, z
+    for k in range(3):
+        out[3 + k] = _f32_at(data, p0, p1, 36 + 4 * k, f32, f32_bytes)
+        out[10 + k] = _f32_at(data, p0, p1, 48 + 4 * k, f32, f32_bytes)
+    out[6], out[7], out[8], out[9] = qx / norm, qy / norm, qz / norm, qw / norm
+    return True, t
+
+
+class StateDecodeKernel:
+    """``Codec.decode_state_datagram`` through the kernel: the same (time_usec, VehicleState)
+    or None, the reference answering every datagram the kernel leaves to it."""
+
+    def __init__(self) -> None:
+        from autopilot.control.types import VehicleState
+        self._state = VehicleState
+        self.out = np.zeros(13)
+        self.f32 = np.zeros(1, dtype=np.float32)
+        self.f32_bytes = self.f32.view(np.uint8)
+        # the first call compiles the kernel or loads its machine code: here
+        decode_state_datagram(b"", self.out, self.f32, self.f32_bytes, _TABLE)
+
+    def decode(self, data: bytes):
+        ok, t = decode_state_datagram(data, self.out, self.f32, self.f32_bytes, _TABLE)
+        if not ok:
+            return _codec.Codec.decode_state_datagram(data)
+        v = self.out.tolist()
+        return t, self._state((v[0], v[1], v[2]), (v[3], v[4], v[5]), (v[6], v[7], v[8], v[9]),
+                              (v[10], v[11], v[12]))

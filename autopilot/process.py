@@ -138,8 +138,11 @@ class AutopilotProcess:
             if reason is not None:
                 raise ValueError(f"--fast: {reason}")
             self.cascade = cascade_kernels.FastCascade(config)
+            from autopilot.codec_kernels import StateDecodeKernel
+            self.decode_state = StateDecodeKernel().decode  # the same answers, compiled
         else:
             self.cascade = Cascade(config)
+            self.decode_state = Codec.decode_state_datagram
         trajectory = airframe.trajectory() if onboard_trajectory else None
         self.commander = Commander(self.params, self.base_config.mass_kg *
                                    self.base_config.gravity_m_s2,
@@ -362,8 +365,8 @@ class AutopilotProcess:
             telemetry_setpoint = (setpoint if self.cascade.governor is None
                                   else out.setpoint or setpoint)
             if self.samples is not None:
-                err = out.attitude.error
-                row = (stamp, *err, out.thrust_N, *out.torque_Nm, *setpoint.position_m)
+                row = (stamp, *out.attitude_error, out.thrust_N, *out.torque_Nm,
+                       *setpoint.position_m)
                 if self.estimator is not None:  # the estimate against the truth, for metrics
                     dp, dtheta, nees_p, nees_a = estimation_error(self.estimator, truth, state)
                     row += (*state.position_m, *state.attitude, *dp, *dtheta, nees_p, nees_a)
@@ -655,7 +658,7 @@ class AutopilotProcess:
         if self.timing is not None:  # --timing
             self._rx_ns = timing.now_ns()
         if self.estimator is None:
-            fast = Codec.decode_state_datagram(got[0])
+            fast = self.decode_state(got[0])
             if fast is not None:  # the plain case, without message objects
                 self.on_state(*fast)
                 return

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import math
 import random
+import struct
 
 import numpy as np
 import pytest
@@ -71,3 +72,83 @@ def test_the_kernel_refuses_a_signing_codec_and_a_wrong_index():
         StateDatagramKernel(Codec(1, 1, signing_key=b"k" * 32), INDEX)
     with pytest.raises(ValueError):
         StateDatagramKernel(Codec(1, 1), INDEX[:15])
+
+
+def _odometry(codec: Codec, t: int, v: list[float], frame: int, child: int,
+              covariance: float, quality: int) -> bytes:
+    """An ODOMETRY frame of our own making (zero covariances and quality 0: a payload MAVLink 2
+    trims deep into its floats)."""
+    from autopilot.codec import _ODOMETRY
+    payload = _ODOMETRY.unpacker.pack(t, v[0], v[1], v[2], v[3], v[4], v[5], v[6], v[7], v[8],
+                                      v[9], v[10], v[11], v[12], *([covariance] * 21),
+                                      *([covariance] * 21), frame, child, 0, 0, quality)
+    return codec._pack_payload(_ODOMETRY, payload)
+
+
+def _datagrams(rng: random.Random):
+    """State datagrams of every kind the autopilot's receive path meets, and broken ones."""
+    from pymavlink.dialects.v20 import common as m
+    from autopilot.estimation.samples import ImuSample, MagSample, SensorFrame
+    codec = Codec(1, 1)
+    for k in range(1500):
+        v = _values(rng)
+        if rng.random() < 0.5:  # a plausible, unit-ish attitude
+            v[3:7] = [rng.gauss(0.0, 1.0) for _ in range(4)]
+        if rng.random() < 0.05:
+            v[3:7] = [0.0, 0.0, 0.0, 0.0]   # no attitude: the reference refuses it
+        t = rng.choice((k * 2000, rng.getrandbits(64)))
+        kind = rng.random()
+        if kind < 0.3:
+            data = encode_state_datagram(codec, t, State(v))
+        elif kind < 0.45:
+            data = codec.encode_odometry(t, State(v))
+        elif kind < 0.75:
+            frame = rng.choice((m.MAV_FRAME_LOCAL_NED, m.MAV_FRAME_LOCAL_NED,
+                                m.MAV_FRAME_LOCAL_FRD))
+            child = rng.choice((m.MAV_FRAME_LOCAL_NED, m.MAV_FRAME_BODY_FRD,
+                                m.MAV_FRAME_LOCAL_FRD))
+            data = _odometry(codec, t % 2**64, v, frame, child, rng.choice((0.0, math.nan)),
+                             rng.choice((0, 100)))
+        else:
+            imu = ImuSample(t, tuple(v[13:16]), tuple(v[10:13]), 0.002)
+            mag = MagSample(t, (0.2, 0.0, 0.4)) if rng.random() < 0.3 else None
+            data = codec.encode_odometry(t, State(v)) + codec.encode_sensor_frame(
+                t, SensorFrame(imu=imu, mag=mag))   # the sensor world's HIL_SENSOR
+        if rng.random() < 0.15 and data:   # damaged: a flipped bit, a cut, a byte more
+            b = bytearray(data)
+            what = rng.random()
+            if what < 0.5:
+                b[rng.randrange(len(b))] ^= 1 << rng.randrange(8)
+            elif what < 0.8:
+                del b[rng.randrange(len(b)):]
+            else:
+                b.append(rng.randrange(256))
+            data = bytes(b)
+        yield data
+
+
+def _same(want, got) -> bool:
+    if want is None or got is None:
+        return want is got
+    (t0, s0), (t1, s1) = want, got
+    if t0 != t1:
+        return False
+    a = s0.position_m + s0.velocity_m_s + s0.attitude + s0.body_rate_rad_s
+    b = s1.position_m + s1.velocity_m_s + s1.attitude + s1.body_rate_rad_s
+    return [struct.pack("<d", x) for x in a] == [struct.pack("<d", x) for x in b]
+
+
+def test_the_decode_kernel_reads_what_the_reference_reads():
+    """Every datagram: the same (time_usec, VehicleState) to the bit, or None for both."""
+    from autopilot.codec_kernels import _TABLE, StateDecodeKernel, decode_state_datagram
+    kernel = StateDecodeKernel()
+    rng = random.Random(29)
+    answered = refused = 0
+    for data in _datagrams(rng):
+        want = Codec.decode_state_datagram(data)
+        assert _same(want, kernel.decode(data)), data.hex()
+        ok, _ = decode_state_datagram(data, kernel.out, kernel.f32, kernel.f32_bytes, _TABLE)
+        answered += ok
+        refused += want is None
+    print(f"{answered} answered by the kernel, {refused} refused by the reference")
+    assert answered > 400 and refused > 200   # both cases met, most by the kernel itself

@@ -71,6 +71,7 @@ def assert_same_lean(want, lean, where="") -> None:
     for f in dataclasses.fields(want):
         assert getattr(lean, f.name) == getattr(want, f.name), f"{where}: {f.name} differs"
     assert lean.attitude is lean.attitude
+    assert lean.attitude_error == want.attitude_error == want.attitude.error
     assert _bits(_fields(want)) == _bits(_fields(lean)), f"{where}: signed zeros differ"
     assert_same(want, lean.full(), where)
 

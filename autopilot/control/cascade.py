@@ -126,6 +126,11 @@ class CascadeOutput:
     saturated: bool = False
     """The allocation gave something up this step (a rotor command at a limit)."""
 
+    @property
+    def attitude_error(self) -> tuple[float, float, float, float]:
+        """Q̃ = (η_e, q_e), the attitude stage's error: ``attitude.error``."""
+        return self.attitude.error
+
 
 @dataclass(frozen=True)
 class ControllerKind:

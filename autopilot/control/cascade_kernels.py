@@ -1244,6 +1244,11 @@ class FastCascadeOutput:
         return tuple(self._o[O_DESIRED:O_DESIRED + 4])
 
     @property
+    def attitude_error(self) -> tuple:
+        """``attitude.error`` without building ``attitude``."""
+        return tuple(self._o[O_ERROR:O_ERROR + 4])
+
+    @property
     def saturated(self) -> bool:
         return self._o[O_SATURATED] != 0.0
 
