@@ -1,13 +1,14 @@
 """Before and after: `sitl demo`'s speed at two commits, interleaved on this machine.
 
-    python bench/compare.py BASE [HEAD] [--runs N] [--cpu auto|none]
+    python bench/compare.py BASE [HEAD] [--runs N] [--cpu auto|none] [--fast] [--scenario S]
 
 Each commit is checked out into a temporary directory (``git archive``: the working tree is not
 touched); then, ``--runs`` times, the seed's `sitl demo` flight (``sitl.demo.run_demo``,
 the path of ``lockstep_speed_factor``) is flown once from each, alternating, so a machine that
 slows down or speeds up during the comparison affects both alike. ``HEAD`` defaults to the
 working tree itself (uncommitted changes included). Prints each run's speed factor (simulated
-s per wall s) and the medians; exits 1 when a flight fails. The current environment's Python
+s per wall s) and the medians; exits 1 when a flight fails. ``--fast`` flies `sitl demo --fast`
+(both commits must have it), ``--scenario`` another scenario than the seed. The current environment's Python
 and packages run both; the commits' own code comes first on ``PYTHONPATH``.
 """
 
@@ -39,7 +40,8 @@ class Quiet:
         pass
 
 
-metrics, _ = run_demo("seed", echo=Quiet(), cpu=pick_cpu(sys.argv[1]))
+extra = {"fast": True} if sys.argv[3] == "fast" else {}
+metrics, _ = run_demo(sys.argv[2], echo=Quiet(), cpu=pick_cpu(sys.argv[1]), **extra)
 print(metrics["speed_factor"])
 """
 
@@ -54,11 +56,12 @@ def export(rev: str, into: Path) -> Path:
     return into
 
 
-def fly(tree: Path, cpu: str) -> float:
+def fly(tree: Path, cpu: str, scenario: str = "seed", fast: bool = False) -> float:
     """One `sitl demo` flight from ``tree``; its speed factor."""
     env = {**os.environ, "PYTHONPATH": str(tree)}
     with tempfile.TemporaryDirectory(prefix="bench-compare-") as cwd:
-        out = subprocess.run([sys.executable, "-c", FLY, cpu], capture_output=True, text=True,
+        out = subprocess.run([sys.executable, "-c", FLY, cpu, scenario,
+                              "fast" if fast else "reference"], capture_output=True, text=True,
                              cwd=cwd, env=env, timeout=FLIGHT_TIMEOUT_S)
     if out.returncode != 0:
         raise RuntimeError(f"the flight from {tree} failed: {out.stderr.strip()[-500:]}")
@@ -73,6 +76,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="the commit after (default: the working tree)")
     p.add_argument("--runs", type=int, default=5, help="flights from each (default 5)")
     p.add_argument("--cpu", default="auto", help="as `sitl demo --cpu` (default auto)")
+    p.add_argument("--fast", action="store_true", help="fly `sitl demo --fast`")
+    p.add_argument("--scenario", default="seed", help="the scenario (default seed)")
     args = p.parse_args(argv)
     with tempfile.TemporaryDirectory(prefix="bench-compare-trees-") as tmp:
         trees = {args.base: export(args.base, Path(tmp) / "base")}
@@ -82,7 +87,7 @@ def main(argv: list[str] | None = None) -> int:
         try:
             for i in range(args.runs):
                 for name, tree in trees.items():
-                    speeds[name].append(fly(tree, args.cpu))
+                    speeds[name].append(fly(tree, args.cpu, args.scenario, args.fast))
                 print(f"run {i + 1}/{args.runs}: " + ", ".join(
                     f"{name} {v[-1]:.2f}x" for name, v in speeds.items()), flush=True)
         except (RuntimeError, subprocess.TimeoutExpired) as exc:
