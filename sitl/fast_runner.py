@@ -186,4 +186,10 @@ def warm_up() -> float:
     # the drop-ins and the estimator's predict: a flight on sensors with its kernels
     from sitl.runner import run_inprocess
     run_inprocess(load_scenario("seed_gps", {"duration_s": 0.05}), fast=True)
+    # the lockstep pair's message kernels (sitl-plant --fast, autopilot --fast): their
+    # constructors call them once
+    from autopilot.codec import Codec
+    from autopilot.codec_kernels import StateDatagramKernel, StateDecodeKernel
+    StateDatagramKernel(Codec(1, 1), range(16))
+    StateDecodeKernel()
     return time.perf_counter() - start

@@ -330,6 +330,14 @@ def check_the_sitl_line(text: str, w: Walkthrough) -> None:
     assert re.search(pattern, sitl.text), (readme_line, sitl.text)
 
 
+WALKTHROUGH_GUARD_S = 300.0
+"""The hang guard of one walkthrough (pytest-timeout; the suite's is 120 s). The walkthrough is
+a paced flight (``--speed 4``) with up to five processes beside it on two CPUs: 73 s alone and
+112 s beside MAVProxy in a suite run on the 2-vCPU EPYC host of 2026-12-21, where a clean-clone
+CI run went past 120 s. Each of its waits keeps its own bound (COMMAND_TIMEOUT_S)."""
+
+
+@pytest.mark.timeout(WALKTHROUGH_GUARD_S)
 @pytest.mark.parametrize("beside", ["alone", "mavproxy"])
 def test_readme_walkthrough_flies_as_written(tmp_path, beside):
     text = README.read_text(encoding="utf-8")

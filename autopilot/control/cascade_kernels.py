@@ -22,7 +22,8 @@ Interface (the compiled flight loop, sitl/fast_runner.py, codes against these na
   ``sp`` float64[10] = position (3), velocity (3), acceleration (3), yaw_rad (``SP_*``);
   ``out`` float64[N_OUT] (``O_*``, below).
 - ``FastCascade(config)``: a drop-in for ``Cascade`` (``step`` returns a ``CascadeOutput`` equal
-  field by field to the reference's; ``reset``, ``configure``, ``position_divider``, ``config``,
+  field by field to the reference's, ``step_lean`` the same values as a ``FastCascadeOutput``
+  whose tuples are built when read: the autopilot process's step; ``reset``, ``configure``, ``position_divider``, ``config``,
   ``governor`` (None without an envelope), ``position`` and ``attitude`` (the reference stages,
   for their loop gains)).
 
