@@ -126,8 +126,9 @@ class StateDatagramKernel:
         self.f32 = np.zeros(1, dtype=np.float32)
         self.f32_bytes = self.f32.view(np.uint8)
         # the first call compiles the kernel or loads its machine code: here, on a copy
-        fill_state_datagram(self.buf.copy(), self.layout, 0, 0, np.zeros(int(self.index.max()) + 1),
-                            self.index, self.f32, self.f32_bytes, _TABLE)
+        fill_state_datagram(self.buf.copy(), self.layout, 0, 0,
+                            np.zeros(int(self.index.max()) + 1), self.index, self.f32,
+                            self.f32_bytes, _TABLE)
 
     def encode(self, time_usec: int, values) -> bytes | None:
         """The datagram for ``values`` (float64 array, ``index``'s layout) at ``time_usec``

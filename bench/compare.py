@@ -8,8 +8,9 @@ the path of ``lockstep_speed_factor``) is flown once from each, alternating, so 
 slows down or speeds up during the comparison affects both alike. ``HEAD`` defaults to the
 working tree itself (uncommitted changes included). Prints each run's speed factor (simulated
 s per wall s) and the medians; exits 1 when a flight fails. ``--fast`` flies `sitl demo --fast`
-(both commits must have it), ``--scenario`` another scenario than the seed. The current environment's Python
-and packages run both; the commits' own code comes first on ``PYTHONPATH``.
+(both commits must have it), ``--scenario`` another scenario than the seed. The current
+environment's Python and packages run both; the commits' own code comes first on
+``PYTHONPATH``.
 """
 
 from __future__ import annotations

@@ -23,9 +23,9 @@ Interface (the compiled flight loop, sitl/fast_runner.py, codes against these na
   ``out`` float64[N_OUT] (``O_*``, below).
 - ``FastCascade(config)``: a drop-in for ``Cascade`` (``step`` returns a ``CascadeOutput`` equal
   field by field to the reference's, ``step_lean`` the same values as a ``FastCascadeOutput``
-  whose tuples are built when read: the autopilot process's step; ``reset``, ``configure``, ``position_divider``, ``config``,
-  ``governor`` (None without an envelope), ``position`` and ``attitude`` (the reference stages,
-  for their loop gains)).
+  whose tuples are built when read: the autopilot process's step; ``reset``, ``configure``,
+  ``position_divider``, ``config``, ``governor`` (None without an envelope), ``position`` and
+  ``attitude`` (the reference stages, for their loop gains)).
 
 Out array (``out``), indices:
     O_ROTORS (4) rotor commands N, PX4 order; O_THRUST u1 N; O_TORQUE (3) τ N·m FRD;
