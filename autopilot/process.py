@@ -37,6 +37,11 @@ until a new target arrives: a stream that ended does not slow the rest of the fl
 starts with the stream and never outruns it — ``sitl demo`` uses it, and its runs repeat bit for
 bit however loaded the machine is.
 
+``--busy-wait``: the main loop polls its links instead of sleeping on them
+(``autopilot.udp.Readiness``): a CPU kept busy, each state seen within microseconds of its
+arrival. For a lockstep pair at full speed with a CPU for each process (``sitl demo
+--busy-wait``); the same flight, bit for bit.
+
 MAVLink system id: instance + 1 (PX4's convention), component 1 (autopilot).
 """
 
@@ -110,8 +115,10 @@ class AutopilotProcess:
                  data_dir: Path, log_path: Path | None, timing_enabled: bool = False,
                  keep_samples: bool = False, signing_key: bytes | None = None,
                  simulator: tuple[str, int] | None = None,
-                 simulator_timeout_s: float | None = None, fast: bool = False) -> None:
+                 simulator_timeout_s: float | None = None, fast: bool = False,
+                 busy_wait: bool = False) -> None:
         self.airframe = airframe
+        self.busy_wait = busy_wait
         self.system_id = instance + 1
         self.codec = Codec(self.system_id, COMPONENT_ID)
         # the ground-station links' codec: the same one unsigned; signed, one of their own (the
@@ -395,6 +402,8 @@ class AutopilotProcess:
     def px4_setup(self, simulator: tuple[str, int], timeout_s: float | None) -> None:
         if self.hold_for_target:
             raise ValueError("--hold-for-target works on this project's own simulator link only")
+        if self.busy_wait:
+            raise ValueError("--busy-wait works on this project's own simulator link only")
         config = self.airframe.simulator
         self.px4 = px4_simulator.SimulatorConnection(*simulator)
         self.px4_timeout_s = timeout_s
@@ -584,6 +593,9 @@ class AutopilotProcess:
                   + ")", flush=True)
         if self.px4 is not None:
             return self.run_px4()
+        if self.busy_wait:
+            print("autopilot: busy-waiting for the plant's states (--busy-wait: this process "
+                  "keeps its CPU busy)", flush=True)
         gcs, api = (link.endpoint.address for link in self.links)
         sends = ", ".join(f"{link.name} -> {link.peers[0][0]}:{link.peers[0][1]}"
                           for link in self.links if link.peers)
@@ -604,7 +616,8 @@ class AutopilotProcess:
         next_hello = 0.0
         # one wait per turn of the loop (a step, at most): the simulator link first, then the
         # ground-station links in order, each when a datagram waits on it
-        readiness = Readiness([self.sim] + [link.endpoint for link in self.links])
+        readiness = Readiness([self.sim] + [link.endpoint for link in self.links],
+                              busy=self.busy_wait)  # --busy-wait: poll, do not sleep
         sim_fd = self.sim.fileno()
         link_fds = [(link, link.endpoint.fileno()) for link in self.links]
         try:
@@ -807,6 +820,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the compiled cascade (numba, the fast extra): the same commands bit for "
                         "bit as the reference, less CPU a step; the SMC only (another "
                         "CTRL_KIND set in flight goes to the reference cascade)")
+    p.add_argument("--busy-wait", action="store_true",
+                   help="wait for the plant's state (and the ground stations) without sleeping "
+                        "(polling): a CPU kept busy at 100 %%, each state seen within "
+                        "microseconds; for a lockstep pair at full speed with a CPU for each "
+                        "process (sitl demo --busy-wait). The same flight, bit for bit; this "
+                        "project's simulator link only (not --simulator)")
     p.add_argument("--list-params", action="store_true",
                    help="print the parameter table (name, type, default, range, unit, "
                         "description) for the scenario as Markdown, and exit")
@@ -861,7 +880,8 @@ def main(argv: list[str] | None = None) -> int:
                                 data_dir, log_path, timing_enabled=bool(args.timing),
                                 keep_samples=bool(args.samples), signing_key=signing_key,
                                 simulator=simulator,
-                                simulator_timeout_s=args.simulator_timeout, fast=args.fast)
+                                simulator_timeout_s=args.simulator_timeout, fast=args.fast,
+                                busy_wait=args.busy_wait)
     except (ValueError, FileNotFoundError, OSError, RuntimeError) as exc:
         print(f"autopilot: error: {exc}", file=sys.stderr)
         return 2

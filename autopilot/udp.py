@@ -8,8 +8,10 @@ process of the pair and the ground-station tools share. No MAVLink here: bytes o
 
 from __future__ import annotations
 
+import os
 import select
 import socket
+import time
 
 MAX_DATAGRAM_BYTES = 65535
 
@@ -91,10 +93,22 @@ def parse_address(text: str, default_host: str = "127.0.0.1") -> Address:
 class Readiness:
     """Which of a fixed set of endpoints have a datagram waiting: ``wait_readable`` for a loop
     that asks about the same endpoints at every turn, on epoll where the system has it
-    (registered once: no descriptor sets built per call), else on ``select``."""
+    (registered once: no descriptor sets built per call), else on ``select``.
 
-    def __init__(self, endpoints) -> None:
+    busy : wait without sleeping (``--busy-wait``): poll the endpoints with a zero timeout until
+    one is readable or the timeout has passed, yielding the CPU between polls to any other
+    process that wants it (``os.sched_yield``: on an idle CPU it returns at once). The process
+    then keeps its CPU at 100 %, and a datagram is seen within a poll's few microseconds of its
+    arrival instead of after the scheduler has woken the process (tens of microseconds on a VM,
+    more when the CPU has gone idle), with its code and data still in that CPU's caches. For a
+    lockstep pair at full speed with a CPU for each process (``sitl demo --busy-wait``); on a
+    CPU shared with the peer it is slower than sleeping (each waits for the other's time
+    slice).
+    """
+
+    def __init__(self, endpoints, busy: bool = False) -> None:
         self.endpoints = list(endpoints)
+        self.busy = busy
         self._epoll = None
         if hasattr(select, "epoll"):
             self._epoll = select.epoll()
@@ -104,6 +118,11 @@ class Readiness:
     def wait(self, timeout_s: float) -> set[int] | list:
         """The file descriptors (``fileno()``) of the endpoints with a datagram waiting, after
         at most ``timeout_s`` seconds (a container: test with ``in``)."""
+        if self.busy:
+            return self._wait_busy(timeout_s)
+        return self._poll(timeout_s)
+
+    def _poll(self, timeout_s: float) -> set[int] | tuple:
         if self._epoll is None:
             return {e.fileno() for e in wait_readable(self.endpoints, timeout_s)}
         try:
@@ -113,6 +132,20 @@ class Readiness:
         if len(events) == 1:
             return (events[0][0],)
         return {fd for fd, _ in events}
+
+    def _wait_busy(self, timeout_s: float) -> set[int] | tuple:
+        poll = self._poll
+        ready = poll(0.0)
+        if ready or timeout_s <= 0.0:
+            return ready
+        clock = time.monotonic
+        deadline = clock() + timeout_s
+        relax = os.sched_yield
+        while True:
+            relax()
+            ready = poll(0.0)
+            if ready or clock() >= deadline:
+                return ready
 
     def close(self) -> None:
         if self._epoll is not None:

@@ -21,9 +21,15 @@ the JSON; what each one measures and models is in ``bench/README.md``):
 - ``campaign_flights_per_min``, ``campaign_fast_flights_per_min``: the robustness campaign's
   flights per minute on a local pool of every usable CPU, reference and compiled;
 - ``lockstep_fast_speed_factor``: ``sitl demo --fast`` (the same flight, compiled kernels);
+- ``lockstep_busy_speed_factor``, ``lockstep_fast_busy_speed_factor``: ``sitl demo
+  --busy-wait`` (and ``--fast``): plant and autopilot each on its own CPU, polling for each
+  other instead of sleeping (``--cpu auto``'s two CPUs; on a machine of one CPU, not measured);
+  ``socket_floor_busy_speed_factor`` the floor placed and polling so, ``floor_fraction_busy``
+  = ``lockstep_busy_speed_factor`` / it;
 - ``lockstep_speed_factor_seed_gps``, ``inprocess_speed_factor_seed_gps``: the same two on
   ``seed_gps``, flown on its sensors and the onboard estimator; ``lockstep_fast_…`` and
-  ``inprocess_fast_…_seed_gps`` with the kernels;
+  ``inprocess_fast_…_seed_gps`` with the kernels, ``lockstep_fast_busy_…_seed_gps`` with the
+  kernels and ``--busy-wait``;
 - ``realtime_*``: a seed pair at ``--speed 1`` with ``gcs lissajous`` streaming, both
   processes stamping every step (``--timing``): each loop's period p50/p99/max, missed
   deadlines, state-to-actuator latency;
@@ -63,6 +69,7 @@ if str(ROOT) not in sys.path:
 
 from autopilot import timing  # noqa: E402
 from autopilot.codec import Codec  # noqa: E402
+from sitl.supervisor import busy_cpus  # noqa: E402
 
 RECV_TIMEOUT_S = 5           # every blocking receive of the floor gives up after this
 FLOOR_WALL_TIMEOUT_S = 60.0
@@ -228,10 +235,29 @@ def _blocking(s: socket.socket, peer, cpu: int | None) -> None:
     s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO, struct.pack("ll", RECV_TIMEOUT_S, 0))
 
 
-def _floor_plant(sock, peer, states, warmup, n, cpu, conn) -> None:
+def _busy_recv(sock: socket.socket):
+    """``sock.recv`` that polls instead of blocking (``--busy-wait``'s way: a zero-timeout try,
+    ``os.sched_yield`` between tries), giving up with BlockingIOError after RECV_TIMEOUT_S."""
+    recv, dontwait, clock, relax = sock.recv, socket.MSG_DONTWAIT, time.monotonic, os.sched_yield
+
+    def busy(size: int) -> bytes:
+        deadline = None
+        while True:
+            try:
+                return recv(size, dontwait)
+            except BlockingIOError:
+                if deadline is None:
+                    deadline = clock() + RECV_TIMEOUT_S
+                elif clock() > deadline:
+                    raise
+                relax()
+    return busy
+
+
+def _floor_plant(sock, peer, states, warmup, n, cpu, busy, conn) -> None:
     try:
         _blocking(sock, peer, cpu)
-        send, recv, k = sock.send, sock.recv, len(states)
+        send, recv, k = sock.send, _busy_recv(sock) if busy else sock.recv, len(states)
         for i in range(warmup):
             send(states[i % k])
             recv(65535)
@@ -244,11 +270,11 @@ def _floor_plant(sock, peer, states, warmup, n, cpu, conn) -> None:
         conn.send(("error", repr(exc)))
 
 
-def _floor_autopilot(sock, peer, gcs_sock, gcs_peer, actuators, telemetry, total, cpu,
+def _floor_autopilot(sock, peer, gcs_sock, gcs_peer, actuators, telemetry, total, cpu, busy,
                      conn) -> None:
     try:
         _blocking(sock, peer, cpu)
-        send, recv, k = sock.send, sock.recv, len(actuators)
+        send, recv, k = sock.send, _busy_recv(sock) if busy else sock.recv, len(actuators)
         if gcs_sock is None:
             for i in range(total):
                 recv(65535)
@@ -318,15 +344,16 @@ def _forked(jobs, timeout_s: float, label: str) -> list:
 
 def socket_floor(traffic: dict, round_trips: int, with_gcs: bool = True,
                  cpus: tuple[int | None, int | None, int | None] = (None, None, None),
-                 warmup: int = 500) -> dict:
+                 warmup: int = 500, busy: bool = False) -> dict:
     """The bare ping-pong: a "plant" process sends a datagram of the state's size and blocks
     for one of the actuator message's size from an "autopilot" process, ``round_trips`` times
     (after ``warmup``); with ``with_gcs`` the autopilot also sends the telemetry datagrams of
     the measured schedule to a third, "ground station" process, which answers each with one
     target datagram, drained by the autopilot. No encoding, no decoding, no Python work
     beyond the socket calls. ``cpus``: the CPU of the plant, autopilot and ground-station
-    process (None: wherever the scheduler puts it, as the pair runs). Returns round trips per
-    wall second and the speed factor."""
+    process (None: wherever the scheduler puts it, as the pair runs). ``busy``: the plant and
+    the autopilot poll for each other's datagram instead of blocking (``--busy-wait``'s floor;
+    give them a CPU each). Returns round trips per wall second and the speed factor."""
     k = len(traffic["state"])
     states = [b"s" * n for n in traffic["state"]]
     actuators = [b"a" * n for n in traffic["actuator"]]
@@ -339,12 +366,12 @@ def socket_floor(traffic: dict, round_trips: int, with_gcs: bool = True,
         gcs_sock, ap_gcs_sock = _udp(), _udp()
     jobs = [(_floor_autopilot, (ap_sock, plant_sock.getsockname(), ap_gcs_sock,
                                 gcs_sock.getsockname() if with_gcs else None, actuators, tele,
-                                total, cpus[1]))]
+                                total, cpus[1], busy))]
     if with_gcs:
         jobs.append((_floor_gcs, (gcs_sock, ap_gcs_sock.getsockname(), b"g" * traffic["target"],
                                   n_tele, cpus[2])))
     jobs.append((_floor_plant, (plant_sock, ap_sock.getsockname(), states, warmup, round_trips,
-                                cpus[0])))
+                                cpus[0], busy)))
     try:
         wall_ns = _forked(jobs, FLOOR_WALL_TIMEOUT_S, "socket floor")[-1]
     finally:
@@ -457,26 +484,29 @@ class _Tail:
         pass
 
 
-def lockstep_run(cpu: int | None, scenario: str = "seed", fast: bool = False) -> dict:
+def lockstep_run(cpu, scenario: str = "seed", fast: bool = False,
+                 busy_wait: bool = False) -> dict:
     """`sitl demo`'s flight of ``scenario``; ``cpu``: its processes pinned there (``sitl demo``'s
     default ``--cpu auto``), or None (unpinned, ``--cpu none``); ``fast``: ``sitl demo --fast``
-    (the plant's physics and the autopilot's cascade and predict compiled). Its figures:
-    ``speed_factor`` (from the first target on) and ``held_start_s`` (t = 0 held while gcs
-    lissajous starts)."""
+    (the plant's physics and the autopilot's cascade and predict compiled); ``busy_wait``:
+    ``sitl demo --busy-wait``, ``cpu`` then (the plant's CPU, the autopilot's) or None. Its
+    figures: ``speed_factor`` (from the first target on) and ``held_start_s`` (t = 0 held while
+    gcs lissajous starts)."""
     from sitl.demo import run_demo
     tail = _Tail()
     try:
         # as `sitl demo` runs it: gcs lissajous off the pair's CPU when another is idle
-        metrics, _ = run_demo(scenario, echo=tail, cpu=cpu, fast=fast,
+        metrics, _ = run_demo(scenario, echo=tail, cpu=cpu, fast=fast, busy_wait=busy_wait,
                               gcs_cpu="auto" if cpu is not None else None)
     except Exception as exc:
         raise RuntimeError(f"{exc}; last output: " + " | ".join(tail.lines)) from exc
     return metrics
 
 
-def lockstep_speed_factor(cpu: int | None, scenario: str = "seed", fast: bool = False) -> float:
+def lockstep_speed_factor(cpu, scenario: str = "seed", fast: bool = False,
+                          busy_wait: bool = False) -> float:
     """``lockstep_run``'s speed factor."""
-    return float(lockstep_run(cpu, scenario, fast)["speed_factor"])
+    return float(lockstep_run(cpu, scenario, fast, busy_wait)["speed_factor"])
 
 
 def inprocess_speed_factor(name: str = "seed", fast: bool = False) -> float:
@@ -711,6 +741,9 @@ def _target_checks(fig: dict) -> list[tuple[str, str, bool | None]]:
     check("lockstep_speed_factor_seed_gps", ">= 20", lambda v: v >= 20)
     check("lockstep_fast_speed_factor", ">= 30", lambda v: v >= 30)
     check("lockstep_fast_speed_factor_seed_gps", ">= 20", lambda v: v >= 20)
+    check("lockstep_busy_speed_factor", ">= 30", lambda v: v >= 30)
+    check("lockstep_fast_busy_speed_factor", ">= 30", lambda v: v >= 30)
+    check("lockstep_fast_busy_speed_factor_seed_gps", ">= 20", lambda v: v >= 20)
     nominal = fig.get("realtime_nominal_period_ms")
     for loop, period in (("plant", nominal), ("attitude", nominal),
                          ("position", None if nominal is None else 5 * nominal)):
@@ -822,6 +855,7 @@ def main(argv: list[str] | None = None) -> int:
     floor_trips = 10 * traffic["attitude_hz"] * (2 if quick else 4)
     usable = sorted(os.sched_getaffinity(0))
     cpu0, cpu1 = usable[0], (usable[1] if len(usable) > 1 else None)
+    busy_pair = None if cpu1 is None else busy_cpus("auto")  # --busy-wait: a CPU each
 
     if "lockstep" in sections:
         def lockstep():
@@ -831,6 +865,10 @@ def main(argv: list[str] | None = None) -> int:
                     lock = float(run["speed_factor"])
                     fast = lockstep_speed_factor(cpu0, fast=True)  # `sitl demo --fast`
                     loose = lockstep_speed_factor(None)        # `sitl demo --cpu none`
+                    busy = busy_fast = None
+                    if busy_pair is not None:                  # `sitl demo --busy-wait`
+                        busy = lockstep_speed_factor(busy_pair, busy_wait=True)
+                        busy_fast = lockstep_speed_factor(busy_pair, fast=True, busy_wait=True)
                 except RuntimeError as exc:  # one failed flight: note it, fly the next
                     errors.append(f"lockstep {i + 1}: {exc}")
                     log(f"lockstep {i + 1}/{repeats['lockstep']} FAILED: {exc}")
@@ -839,6 +877,13 @@ def main(argv: list[str] | None = None) -> int:
                 floor = socket_floor(traffic, floor_trips, with_gcs=True, cpus=(cpu0,) * 3)
                 add("lockstep_speed_factor", lock)
                 add("lockstep_fast_speed_factor", fast)
+                if busy is not None:
+                    add("lockstep_busy_speed_factor", busy)
+                    add("lockstep_fast_busy_speed_factor", busy_fast)
+                    busy_floor = socket_floor(traffic, floor_trips, with_gcs=True,
+                                              cpus=(*busy_pair, None), busy=True)
+                    add("socket_floor_busy_speed_factor", busy_floor["speed_factor"])
+                    add("floor_fraction_busy", busy / busy_floor["speed_factor"])
                 add("lockstep_held_start_s", float(run["held_start_s"]))
                 add("socket_floor_speed_factor", floor["speed_factor"])
                 add("socket_floor_round_trips_per_s", floor["round_trips_per_s"])
@@ -859,6 +904,10 @@ def main(argv: list[str] | None = None) -> int:
                                          cpus=(cpu0, cpu1, None))["speed_factor"]
                     add("socket_floor_cross_cpu_pingpong_speed_factor", cross)
                     line = f", plant and autopilot on different CPUs {cross:.1f}x"
+                if busy is not None:
+                    line += (f"; --busy-wait on two CPUs {busy:.3f}x, {busy_fast:.3f}x with "
+                             f"--fast, its socket floor "
+                             f"{busy_floor['speed_factor']:.1f}x")
                 log(f"lockstep {i + 1}/{repeats['lockstep']}: {lock:.3f}x on one CPU, "
                     f"{fast:.3f}x with --fast (t = 0 "
                     f"held {run['held_start_s']:.3f} s before the first target), "
@@ -905,10 +954,16 @@ def main(argv: list[str] | None = None) -> int:
                 inproc_fast = inprocess_speed_factor("seed_gps", fast=True)
                 add("lockstep_speed_factor_seed_gps", lock)
                 add("lockstep_fast_speed_factor_seed_gps", lock_fast)
+                busy = ""
+                if busy_pair is not None:
+                    lock_busy = lockstep_speed_factor(busy_pair, "seed_gps", fast=True,
+                                                      busy_wait=True)
+                    add("lockstep_fast_busy_speed_factor_seed_gps", lock_busy)
+                    busy = f", {lock_busy:.3f}x with --fast --busy-wait"
                 add("inprocess_speed_factor_seed_gps", inproc)
                 add("inprocess_fast_speed_factor_seed_gps", inproc_fast)
                 log(f"estimator {i + 1}/{repeats['estimator']}: seed_gps over UDP {lock:.3f}x "
-                    f"({lock_fast:.3f}x with --fast), in-process {inproc:.2f}x "
+                    f"({lock_fast:.3f}x with --fast{busy}), in-process {inproc:.2f}x "
                     f"({inproc_fast:.2f}x with its kernels)")
         guarded("estimator", estimator)
 

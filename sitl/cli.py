@@ -87,8 +87,9 @@ def cmd_run(args) -> int:
     from sitl.supervisor import Pair, install_stop_handlers
     stop = threading.Event()
     install_stop_handlers(stop)
-    from sitl.supervisor import pick_cpu
-    cpu = pick_cpu(args.cpu, args.instance)
+    from sitl.supervisor import busy_cpus, pick_cpu
+    cpu = (busy_cpus(args.cpu, args.instance) if args.busy_wait
+           else pick_cpu(args.cpu, args.instance))
     extra = ["--gcs-bind", args.bind] if args.bind else []
     scratch = None
     if args.free_ports and args.data_dir is None:
@@ -100,11 +101,13 @@ def cmd_run(args) -> int:
         pair = Pair(args.scenario, instance=args.instance, speed=args.speed, plant_port=0,
                     gcs_port=0, gcs_remote="none", api_port=0, api_remote="none",
                     data_dir=args.data_dir, autopilot_extra=extra, cpu=cpu,
-                    signing_passphrase_file=signed, px4_api=args.px4_api, fast=args.fast)
+                    signing_passphrase_file=signed, px4_api=args.px4_api, fast=args.fast,
+                    busy_wait=args.busy_wait)
     else:
         pair = Pair(args.scenario, instance=args.instance, speed=args.speed,
                     data_dir=args.data_dir, autopilot_extra=extra, cpu=cpu,
-                    signing_passphrase_file=signed, px4_api=args.px4_api, fast=args.fast)
+                    signing_passphrase_file=signed, px4_api=args.px4_api, fast=args.fast,
+                    busy_wait=args.busy_wait)
     i = args.instance
     print(f"sitl: sitl-plant pid {pair.plant.proc.pid}, autopilot pid "
           f"{pair.autopilot.proc.pid}", flush=True)
@@ -151,15 +154,18 @@ def _gcs_cpu(text: str):
 def cmd_demo(args) -> int:
     from sitl.demo import run_demo
     gcs_cpu = _gcs_cpu(args.gcs_cpu)
+    from sitl.supervisor import busy_cpus, pick_cpu
+    cpu = busy_cpus(args.cpu) if args.busy_wait else pick_cpu(args.cpu)  # refused: nothing written
+    if args.busy_wait and args.px4_api:
+        raise ValueError("--busy-wait works on this project's own UDP link, not --px4-api")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     log_path = out / "flight.tlog"
-    from sitl.supervisor import pick_cpu
     metrics, _ = run_demo(args.scenario, gcs_rate_hz=args.rate,
                           echo=False if args.quiet else sys.stdout, log_path=log_path,
-                          cpu=pick_cpu(args.cpu), gcs_cpu=gcs_cpu,
+                          cpu=cpu, gcs_cpu=gcs_cpu,
                           signing_passphrase_file=args.signing_passphrase_file,
-                          px4_api=args.px4_api, fast=args.fast)
+                          px4_api=args.px4_api, fast=args.fast, busy_wait=args.busy_wait)
     link = "PX4's simulator API (TCP)" if args.px4_api else "UDP"
     source = ("the trajectory onboard" if args.px4_api
               else f"gcs lissajous at {args.rate:g} Hz")
@@ -258,7 +264,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--cpu", default="auto", metavar="auto|N|none",
                      help="pin the pair's processes to one CPU: auto (default: the CPU instance %% "
                           "the CPUs available), a CPU number, or none. One CPU hands each "
-                          "lockstep step over without waking another (faster; bench/README.md)")
+                          "lockstep step over without waking another (faster; bench/README.md). "
+                          "With --busy-wait: auto (two CPUs), A,B or none")
     run.add_argument("--bind", metavar="ADDRESS", default=None,
                      help="bind the ground-station links here (default 127.0.0.1)")
     run.add_argument("--signing-passphrase-file", metavar="PATH", default=None,
@@ -280,6 +287,13 @@ def build_parser() -> argparse.ArgumentParser:
                      help="the compiled physics and cascade (sitl-plant --fast, autopilot --fast; "
                           "numba, the fast extra): the same flight bit for bit, less CPU a "
                           "step; the SMC only")
+    run.add_argument("--busy-wait", action="store_true",
+                     help="the plant and the autopilot wait for each other by polling, not "
+                          "sleeping, each on its own CPU (--cpu auto: two CPUs; A,B: those; "
+                          "none: the scheduler's): both CPUs kept busy at 100 %%, each "
+                          "lockstep hand-over in microseconds instead of a scheduler wake-up "
+                          "(faster, with two CPUs to spare; bench/README.md). The same flight, "
+                          "bit for bit; not with --px4-api")
     run.add_argument("--free-ports", action="store_true",
                      help="bind free ports instead of the instance's (for tests), send nothing "
                           "unasked")
@@ -293,10 +307,20 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--cpu", default="auto", metavar="auto|N|none",
                       help="pin the three processes to one CPU: auto (default: the first CPU "
                            "available), a CPU number, or none. One CPU hands each "
-                           "lockstep step over without waking another (faster; bench/README.md)")
+                           "lockstep step over without waking another (faster; bench/README.md). "
+                          "With --busy-wait: auto (two CPUs), A,B or none")
+    demo.add_argument("--busy-wait", action="store_true",
+                      help="the plant and the autopilot wait for each other by polling, not "
+                           "sleeping, each on its own CPU (--cpu auto: two CPUs; A,B: those; "
+                           "none: the scheduler's): both CPUs kept busy at 100 %%, each "
+                           "lockstep hand-over in microseconds instead of a scheduler wake-up "
+                           "(faster, with two CPUs to spare; bench/README.md). The same flight, "
+                           "bit for bit; not with --px4-api")
     demo.add_argument("--gcs-cpu", default="auto", metavar="auto|same|N",
                       help="where gcs lissajous runs: auto (default: another CPU when one is "
-                           "idle, else with the pair), same (the pair's CPU), or a CPU number; "
+                           "idle, else with the pair; with --busy-wait, where the scheduler "
+                           "puts it), same (the pair's CPU; the plant's with --busy-wait), or a "
+                           "CPU number; "
                            "the flight is the same bit for bit, the pair faster off its CPU")
     demo.add_argument("--signing-passphrase-file", metavar="PATH", default=None,
                       help="MAVLink 2 signing between the autopilot and the demo's gcs "

@@ -33,6 +33,8 @@ from sitl_plant.scenario import load_scenario
 from sitl.supervisor import Child, Pair, free_cpu, python_module
 
 DEMO_TIMEOUT_S = 600.0
+GCS_ANYWHERE = "anywhere"
+"""``gcs_cpu`` for ``gcs lissajous`` left unpinned (``--busy-wait``'s auto)."""
 
 
 def merge_samples(plant_npz: Path, autopilot_npz: Path, trajectory) -> dict[str, np.ndarray]:
@@ -92,7 +94,7 @@ def run_demo(scenario_name: str = "seed", gcs_rate_hz: float = 50.0, echo=None,
              signing_passphrase_file: str | None = None,
              px4_api: bool = False,
              gcs_cpu: int | str | None = None,
-             fast: bool = False) -> tuple[dict, dict[str, np.ndarray]]:
+             fast: bool = False, busy_wait: bool = False) -> tuple[dict, dict[str, np.ndarray]]:
     """Fly the demo; return (figures, merged samples). ``log_path``: the autopilot's telemetry
     log (None: none). The autopilot's parameters start from the scenario's (a fresh data
     directory), so a gain tuned in an earlier session never changes the demo. ``cpu``: run the
@@ -106,11 +108,17 @@ def run_demo(scenario_name: str = "seed", gcs_rate_hz: float = 50.0, echo=None,
     with the pair. The ground station is off the lockstep's path, so where it runs changes no
     bit of the flight, only the pair's speed. ``fast``: the
     plant's physics and the autopilot's cascade compiled (``sitl demo --fast``; the same flight
-    bit for bit)."""
+    bit for bit). ``busy_wait``: the plant and the autopilot wait for each other without
+    sleeping (``sitl demo --busy-wait``; the same flight bit for bit): ``cpu`` is then (the
+    plant's CPU, the autopilot's; ``sitl.supervisor.busy_cpus``) or None, and "auto" leaves
+    ``gcs lissajous`` to the scheduler (None: on the plant's CPU)."""
     scenario = load_scenario(scenario_name)
     duration = scenario.duration_s
+    pair_cpu = cpu[0] if isinstance(cpu, tuple) else cpu  # the ground station's "same"
     if gcs_cpu == "auto":
-        gcs_cpu = free_cpu(cpu)
+        # beside a busy-waiting pair every CPU is taken: the scheduler places the ground
+        # station's short bursts best (measured: bench/README.md, "Busy-waiting")
+        gcs_cpu = GCS_ANYWHERE if busy_wait else free_cpu(pair_cpu)
     tmp = tempfile.TemporaryDirectory(prefix="sitl-demo-") if workdir is None else None
     work = Path(tmp.name) if tmp is not None else Path(workdir)
     plant_npz, ap_npz, summary = work / "plant.npz", work / "autopilot.npz", work / "plant.json"
@@ -124,7 +132,8 @@ def run_demo(scenario_name: str = "seed", gcs_rate_hz: float = 50.0, echo=None,
                 plant_extra=["--samples", str(plant_npz), "--summary", str(summary)],
                 autopilot_extra=[*source, "--samples", str(ap_npz), *log_args],
                 echo=echo, api_port=0, api_remote="none", data_dir=str(work / "data"), cpu=cpu,
-                signing_passphrase_file=signing_passphrase_file, px4_api=px4_api, fast=fast)
+                signing_passphrase_file=signing_passphrase_file, px4_api=px4_api, fast=fast,
+                busy_wait=busy_wait)
     signing = ([] if signing_passphrase_file is None
                else ["--signing-passphrase-file", str(signing_passphrase_file)])
     gcs = None
@@ -134,7 +143,8 @@ def run_demo(scenario_name: str = "seed", gcs_rate_hz: float = 50.0, echo=None,
             gcs = Child("gcs", python_module(
                 "gcs_tools", "lissajous", "--master", f"udpout:{host}:{port}", "--t0", "0",
                 "--duration", repr(duration), "--rate", repr(gcs_rate_hz), "--progress",
-                *signing), _without_progress(echo), cpu if gcs_cpu is None else gcs_cpu)
+                *signing), _without_progress(echo),
+                pair_cpu if gcs_cpu is None else None if gcs_cpu is GCS_ANYWHERE else gcs_cpu)
             _show_progress(gcs, pair.plant, duration)
         status = pair.plant.wait(timeout_s=DEMO_TIMEOUT_S)
         if status != 0:

@@ -48,6 +48,39 @@ def pick_cpu(cpu: str | int | None, instance: int = 0) -> int | None:
     return value
 
 
+def busy_cpus(cpu: str | int | None, instance: int = 0) -> tuple[int | None, int | None]:
+    """``--cpu`` with ``--busy-wait``: (the plant's CPU, the autopilot's CPU), two different
+    ones, since a busy-waiting process keeps its CPU and must not share it with its peer.
+    "auto" -> two CPUs this process may use (the instance's pair of them, wrapping round),
+    "none"/None -> (None, None), the scheduler's placement, "A,B" -> those two. ValueError for
+    one CPU, a CPU not available, or a machine that gives this process fewer than two."""
+    if cpu is None or cpu == "none":
+        return (None, None)
+    allowed = sorted(os.sched_getaffinity(0))
+    if cpu == "auto":
+        if len(allowed) < 2:
+            raise ValueError(f"--busy-wait needs two CPUs, one for the plant and one for the "
+                             f"autopilot; this process may use {allowed}")
+        first = (2 * instance) % len(allowed)
+        return (allowed[first], allowed[(first + 1) % len(allowed)])
+    text = str(cpu)
+    parts = text.split(",")
+    if len(parts) != 2:
+        raise ValueError(f"--cpu {text} with --busy-wait: give two CPUs, PLANT,AUTOPILOT (or "
+                         "auto, none): a busy-waiting process must not share its CPU with its "
+                         "peer")
+    try:
+        pair = (int(parts[0]), int(parts[1]))
+    except ValueError:
+        raise ValueError(f"--cpu {text}: expected PLANT,AUTOPILOT CPU numbers") from None
+    if pair[0] == pair[1]:
+        raise ValueError(f"--cpu {text} with --busy-wait: two different CPUs")
+    for value in pair:
+        if value not in allowed:
+            raise ValueError(f"--cpu {value}: not one of the CPUs available here {allowed}")
+    return pair
+
+
 IDLE_SAMPLE_S = 0.2
 """How long ``free_cpu`` watches the CPUs' idle time."""
 FREE_IDLE_FRACTION = 0.8
@@ -185,7 +218,9 @@ class Pair:
     autopilot's ground-station and offboard-API ports (host, port); ``sim_address`` the plant's.
     ``data_dir``: the autopilot's parameters and logs (None: its per-instance default; with
     ``gcs_port=0`` a fresh temporary directory, and the offboard-API link on a free port too).
-    ``cpu``: pin both processes to this CPU (see ``Child``). ``signing_passphrase_file``: the
+    ``cpu``: pin both processes to this CPU (see ``Child``), or (the plant's, the autopilot's).
+    ``busy_wait``: both wait for each other without sleeping (``--busy-wait``; give each its
+    own CPU: ``busy_cpus``). ``signing_passphrase_file``: the
     autopilot's ``--signing-passphrase-file`` (MAVLink 2 signing on its ground-station links).
     ``px4_api``: the pair talks PX4's simulator API (TCP; ``sitl-plant --px4-api`` and
     ``autopilot --simulator tcp:HOST:PORT``) instead of this project's UDP link."""
@@ -197,12 +232,15 @@ class Pair:
                  echo=None, api_port: int | None = None, api_remote: str | None = None,
                  data_dir: str | None = None, cpu: int | None = None,
                  signing_passphrase_file: str | None = None, px4_api: bool = False,
-                 fast: bool = False) -> None:
+                 fast: bool = False, busy_wait: bool = False) -> None:
+        if px4_api and busy_wait:
+            raise ValueError("--busy-wait works on this project's own UDP link, not --px4-api")
         if px4_api:  # the plant would refuse it: say why here, before any process starts
             from sitl_plant.px4_api import check_scenario
             from sitl_plant.scenario import load_scenario
             check_scenario(load_scenario(scenario))
         self.cpu = cpu
+        plant_cpu, autopilot_cpu = cpu if isinstance(cpu, tuple) else (cpu, cpu)
         self.px4_api = px4_api
         self._scratch = None
         if gcs_port == 0:  # free ports (tests, demos): nothing fixed, nothing shared
@@ -220,8 +258,10 @@ class Pair:
             plant_args += ["--px4-api"]
         if fast:  # the compiled physics and cascade: the same flight, bit for bit
             plant_args += ["--fast"]
+        if busy_wait:  # polling, not sleeping: the same flight, bit for bit
+            plant_args += ["--busy-wait"]
         self.plant = Child("sitl-plant", python_module("sitl_plant", *plant_args,
-                                                       *(plant_extra or [])), echo, cpu)
+                                                       *(plant_extra or [])), echo, plant_cpu)
         self.autopilot: Child | None = None
         try:
             m = self.plant.wait_for_line(r"waiting for the flight controller "
@@ -245,9 +285,11 @@ class Pair:
                 ap_args += ["--signing-passphrase-file", str(signing_passphrase_file)]
             if fast:
                 ap_args += ["--fast"]
+            if busy_wait:
+                ap_args += ["--busy-wait"]
             self.autopilot = Child("autopilot", python_module("autopilot", *ap_args,
                                                               *(autopilot_extra or [])), echo,
-                                   cpu)
+                                   autopilot_cpu)
             m = self.autopilot.wait_for_line(r"offboard-API link " + ENDPOINT
                                              + r"; ground-station link " + ENDPOINT)
             self.api_address = (m.group(1), int(m.group(2)))

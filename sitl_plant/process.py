@@ -48,6 +48,11 @@ HIL_STATE_QUATERNION, rotor commands in [0, 1]): ``sitl_plant.px4_api``.
 numba), the same floats as the pure-Python plant (the default, the reference) to the last bit;
 a scenario it does not cover (``dynamics_kernels.supports``), or a machine without numba, is
 refused with the reason (exit status 2).
+
+``--busy-wait``: wait for the flight controller's answer by polling without sleeping
+(``autopilot.udp.Readiness``'s busy wait): the plant keeps its CPU busy and sees the answer
+within microseconds. For a lockstep pair at full speed with a CPU for each process (``sitl demo
+--busy-wait`` puts them so); the flight is the same bit for bit, only the waiting changes.
 """
 
 from __future__ import annotations
@@ -66,7 +71,7 @@ import numpy as np
 from autopilot import timing
 from autopilot.codec import (Codec, decode_actuators_fast, encode_state_datagram,
                              encode_true_odometry)
-from autopilot.udp import UdpEndpoint, wait_readable
+from autopilot.udp import Readiness, UdpEndpoint, wait_readable
 from pymavlink.dialects.v20 import common as mavlink2
 from sitl_plant.plant import make_plant
 from sitl_plant.scenario import load_scenario
@@ -106,14 +111,17 @@ class PlantProcess:
     def __init__(self, scenario, host: str, port: int, speed: float, duration_s: float | None,
                  link_timeout_s: float = LINK_TIMEOUT_S, resend_s: float = RESEND_S,
                  timing_enabled: bool = False, max_lag_s: float = 0.0,
-                 keep_samples: bool = False, fast: bool = False) -> None:
+                 keep_samples: bool = False, fast: bool = False,
+                 busy_wait: bool = False) -> None:
         self.max_lag_s = max_lag_s
+        self.busy_wait = busy_wait
         self.bad_actuators = 0
         self.rotors_last_on_s: float | None = None  # the last step any rotor was commanded
         self.resyncs = 0
         self.lag_s = 0.0
         self.pace_start = 0.0
         self.scenario = scenario
+        self._readiness = None  # --busy-wait's, made at the first wait
         self.fast = fast
         self.plant = make_plant(scenario, fast=fast)  # fast: the compiled kernel, same floats
         self.codec = Codec(PLANT_SYSTEM_ID, PLANT_COMPONENT_ID)
@@ -228,6 +236,13 @@ class PlantProcess:
         endpoint = self.endpoint
         readable = (endpoint.sock,)  # select() on the socket itself: wait_readable's, leaner
         select = _select
+        if self.busy_wait:  # --busy-wait: poll, do not sleep
+            readiness = self._readiness
+            if readiness is None:
+                readiness = self._readiness = Readiness([endpoint], busy=True)
+
+            def select(_r, _w, _x, timeout_s):
+                return (readiness.wait(timeout_s),)
         heard = False  # a HEARTBEAT from the controller since the state last went out
         while not self.stop_requested:
             now = time.monotonic()
@@ -457,6 +472,11 @@ def build_parser() -> argparse.ArgumentParser:
                         "sitl_plant/dynamics_kernels.py): the same floats as the default "
                         "pure-Python plant, to the last bit; refused, with the reason, for a "
                         "scenario it does not cover or without numba")
+    p.add_argument("--busy-wait", action="store_true",
+                   help="wait for the flight controller's answer without sleeping (polling): a "
+                        "CPU kept busy, the answer seen within microseconds; for a lockstep "
+                        "pair at full speed with a CPU for each process (sitl demo "
+                        "--busy-wait). The same flight, bit for bit")
     p.add_argument("--speed", type=float, default=0.0,
                    help="0: as fast as possible (default); N: N x real time")
     p.add_argument("--duration", type=float, default=None, metavar="S",
@@ -506,6 +526,10 @@ def main(argv: list[str] | None = None) -> int:
                   file=sys.stderr)
             return 2
     kind = PlantProcess
+    if args.px4_api and args.busy_wait:
+        print("sitl-plant: error: --busy-wait works on this project's own UDP link, not "
+              "--px4-api", file=sys.stderr)
+        return 2
     if args.px4_api:
         from sitl_plant.px4_api import Px4ApiError, Px4ApiPlant, check_scenario
         try:
@@ -517,11 +541,14 @@ def main(argv: list[str] | None = None) -> int:
     proc = kind(scenario, args.bind, port, args.speed, args.duration, args.link_timeout,
                 resend_s=args.resend, timing_enabled=bool(args.timing),
                 max_lag_s=args.max_lag,
-                keep_samples=bool(args.samples), fast=args.fast)
+                keep_samples=bool(args.samples), fast=args.fast, busy_wait=args.busy_wait)
 
     if args.fast:
         print("sitl-plant: physics on the compiled kernel (--fast, "
               "sitl_plant/dynamics_kernels.py)", flush=True)
+    if args.busy_wait:
+        print("sitl-plant: busy-waiting for the flight controller's answers (--busy-wait: this "
+              "process keeps its CPU busy)", flush=True)
 
     def stop(_signum, _frame):
         proc.stop_requested = True

@@ -21,6 +21,19 @@ def golden(name: str) -> dict[str, np.ndarray]:
         return {k: f[k] for k in f.files}
 
 
+class Echo(list):
+    """A demo's echo that keeps the processes' lines (true even while empty)."""
+
+    def __bool__(self):
+        return True
+
+    def write(self, text):
+        self.append(text)
+
+    def flush(self):
+        pass
+
+
 def assert_bit_equal(expected: dict[str, np.ndarray], actual: dict[str, np.ndarray]) -> None:
     assert sorted(actual) == sorted(expected)
     for key, want in expected.items():
@@ -49,18 +62,9 @@ def test_signed_udp_demo_flight_is_the_same_flight(tmp_path):
     every ground-station message; the flight does not change by a bit."""
     from sitl.demo import run_demo
 
-    class Lines(list):
-        def __bool__(self):  # an echo, even while empty
-            return True
-
-        def write(self, text):
-            self.append(text)
-
-        def flush(self):
-            pass
     passphrase = tmp_path / "passphrase"
     passphrase.write_text("demo passphrase\n")
-    echo = Lines()
+    echo = Echo()
     _, samples = run_demo("seed", echo=echo, workdir=tmp_path,
                           signing_passphrase_file=str(passphrase))
     out = "".join(echo)
@@ -107,3 +111,17 @@ def test_the_golden_commander_flight_keeps_px4s_timings():
     landing = t > at["Failsafe: Mode AUTO.LAND"]
     assert np.nanmax(arrays["velocity_m_s"][landing, 2]) <= 0.7 + 1e-9
     assert not arrays["armed"][-1] and arrays["landed"][-1]
+
+
+def test_busy_waiting_udp_demo_flight_is_the_same_flight(tmp_path):
+    """`sitl demo --busy-wait`: plant and autopilot poll for each other instead of sleeping
+    (left to the scheduler here: the suite's workers share the CPUs); the flight does not change
+    by a bit."""
+    from sitl.demo import run_demo
+
+    echo = Echo()
+    _, samples = run_demo("seed", echo=echo, workdir=tmp_path, busy_wait=True)
+    out = "".join(echo)
+    assert "sitl-plant: busy-waiting" in out and "autopilot: busy-waiting" in out
+    assert_bit_equal(golden("golden_demo.npz"),
+                     {f"demo/{k}": v[::make_golden.DEMO_STRIDE] for k, v in samples.items()})
