@@ -201,6 +201,7 @@ class AutopilotProcess:
         self.stop_requested = False
         # --samples: per-step controller samples (None when not asked: a long run must not grow)
         self.samples: list[tuple] | None = [] if keep_samples else None
+        self._sample = None  # the last step's row, kept until its reply has gone out
         # --timing: wall-clock stamps per step (autopilot.timing); None when off
         self.timing = None
         self._rx_ns = 0
@@ -371,19 +372,18 @@ class AutopilotProcess:
             # on a real vehicle, the setpoint flown is the reference governor's
             telemetry_setpoint = (setpoint if self.cascade.governor is None
                                   else out.setpoint or setpoint)
-            if self.samples is not None:
-                row = (stamp, *out.attitude_error, out.thrust_N, *out.torque_Nm,
-                       *setpoint.position_m)
-                if self.estimator is not None:  # the estimate against the truth, for metrics
-                    dp, dtheta, nees_p, nees_a = estimation_error(self.estimator, truth, state)
-                    row += (*state.position_m, *state.attitude, *dp, *dtheta, nees_p, nees_a)
-                self.samples.append(row)
+            if self.samples is not None:  # its row once the reply has gone out (after_step)
+                self._sample = (stamp, out, setpoint, truth, state)
         self.was_flying = setpoint is not None
         return controls, out, telemetry_setpoint
 
     def after_step(self, tick: int, stamp: int, state, telemetry_setpoint, out,
                    controls) -> None:
-        """Telemetry and the commander's news after a step's reply has gone out."""
+        """The step's samples row (``--samples``), telemetry and the commander's news, after
+        its reply has gone out: in lockstep, while the plant steps its physics."""
+        if self._sample is not None:
+            self.record_sample(*self._sample)
+            self._sample = None
         cmd = self.commander
         self.server.on_step(tick, stamp, state, telemetry_setpoint, out, rotors=controls,
                             armed=cmd.armed)
@@ -392,6 +392,16 @@ class AutopilotProcess:
         if cmd.terminated and not self.termination_sent:
             self.termination_sent = True
             self.server.heartbeat(self.plant_link_ok())  # FLIGHT_TERMINATION now, not 1 s later
+
+    def record_sample(self, stamp: int, out, setpoint, truth, state) -> None:
+        """The ``--samples`` row of the step at ``stamp``: the cascade's ``out`` on the flown
+        ``state`` towards ``setpoint`` (and, with an estimator, the estimate against the
+        ``truth``)."""
+        row = (stamp, *out.attitude_error, out.thrust_N, *out.torque_Nm, *setpoint.position_m)
+        if self.estimator is not None:  # the estimate against the truth, for metrics
+            dp, dtheta, nees_p, nees_a = estimation_error(self.estimator, truth, state)
+            row += (*state.position_m, *state.attitude, *dp, *dtheta, nees_p, nees_a)
+        self.samples.append(row)
 
     def announce(self, events) -> None:
         for _severity, text in events:

@@ -1,6 +1,7 @@
 """Before and after: `sitl demo`'s speed at two commits, interleaved on this machine.
 
-    python bench/compare.py BASE [HEAD] [--runs N] [--cpu auto|none] [--fast] [--scenario S]
+    python bench/compare.py BASE [HEAD] [--runs N] [--cpu auto|none] [--fast] [--busy-wait]
+                            [--scenario S]
 
 Each commit is checked out into a temporary directory (``git archive``: the working tree is not
 touched); then, ``--runs`` times, the seed's `sitl demo` flight (``sitl.demo.run_demo``,
@@ -8,7 +9,8 @@ the path of ``lockstep_speed_factor``) is flown once from each, alternating, so 
 slows down or speeds up during the comparison affects both alike. ``HEAD`` defaults to the
 working tree itself (uncommitted changes included). Prints each run's speed factor (simulated
 s per wall s) and the medians; exits 1 when a flight fails. ``--fast`` flies `sitl demo --fast`
-(both commits must have it), ``--scenario`` another scenario than the seed. The current
+(both commits must have it), ``--busy-wait`` `sitl demo --busy-wait` (likewise; ``--cpu`` then
+as with it: auto, A,B or none), ``--scenario`` another scenario than the seed. The current
 environment's Python and packages run both; the commits' own code comes first on
 ``PYTHONPATH``.
 """
@@ -42,7 +44,12 @@ class Quiet:
 
 
 extra = {"fast": True} if sys.argv[3] == "fast" else {}
-metrics, _ = run_demo(sys.argv[2], echo=Quiet(), cpu=pick_cpu(sys.argv[1]), **extra)
+cpu = pick_cpu(sys.argv[1])
+if sys.argv[4] == "busy":
+    from sitl.supervisor import busy_cpus
+    extra["busy_wait"] = True
+    cpu = busy_cpus(sys.argv[1])
+metrics, _ = run_demo(sys.argv[2], echo=Quiet(), cpu=cpu, **extra)
 print(metrics["speed_factor"])
 """
 
@@ -57,12 +64,14 @@ def export(rev: str, into: Path) -> Path:
     return into
 
 
-def fly(tree: Path, cpu: str, scenario: str = "seed", fast: bool = False) -> float:
+def fly(tree: Path, cpu: str, scenario: str = "seed", fast: bool = False,
+        busy_wait: bool = False) -> float:
     """One `sitl demo` flight from ``tree``; its speed factor."""
     env = {**os.environ, "PYTHONPATH": str(tree)}
     with tempfile.TemporaryDirectory(prefix="bench-compare-") as cwd:
         out = subprocess.run([sys.executable, "-c", FLY, cpu, scenario,
-                              "fast" if fast else "reference"], capture_output=True, text=True,
+                              "fast" if fast else "reference", "busy" if busy_wait else "sleep"],
+                             capture_output=True, text=True,
                              cwd=cwd, env=env, timeout=FLIGHT_TIMEOUT_S)
     if out.returncode != 0:
         raise RuntimeError(f"the flight from {tree} failed: {out.stderr.strip()[-500:]}")
@@ -78,6 +87,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--runs", type=int, default=5, help="flights from each (default 5)")
     p.add_argument("--cpu", default="auto", help="as `sitl demo --cpu` (default auto)")
     p.add_argument("--fast", action="store_true", help="fly `sitl demo --fast`")
+    p.add_argument("--busy-wait", action="store_true", help="fly `sitl demo --busy-wait`")
     p.add_argument("--scenario", default="seed", help="the scenario (default seed)")
     args = p.parse_args(argv)
     with tempfile.TemporaryDirectory(prefix="bench-compare-trees-") as tmp:
@@ -88,7 +98,8 @@ def main(argv: list[str] | None = None) -> int:
         try:
             for i in range(args.runs):
                 for name, tree in trees.items():
-                    speeds[name].append(fly(tree, args.cpu, args.scenario, args.fast))
+                    speeds[name].append(fly(tree, args.cpu, args.scenario, args.fast,
+                                            args.busy_wait))
                 print(f"run {i + 1}/{args.runs}: " + ", ".join(
                     f"{name} {v[-1]:.2f}x" for name, v in speeds.items()), flush=True)
         except (RuntimeError, subprocess.TimeoutExpired) as exc:

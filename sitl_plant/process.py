@@ -378,13 +378,13 @@ class PlantProcess:
                     self.pace_start -= delay
                     self.lag_s -= delay
                     self.resyncs += 1
-            self.record()
             datagram = self.state_datagram()
             if self.timing is not None:  # --timing
                 self._t_sent(timing.now_ns())
                 self._t_tick(self.tick)
                 self._t_due(round(due * 1e9))
             self.send_state(datagram)
+            self.record()  # the step's samples row while the flight controller computes
             if last_tick is not None and self.tick >= last_tick:
                 break
             controls = self.await_actuators(self.time_usec(self.tick), datagram)
