@@ -90,20 +90,29 @@ def parse_address(text: str, default_host: str = "127.0.0.1") -> Address:
     return (host or default_host, value)
 
 
+BUSY_SPIN_S = 0.002
+"""How long a busy wait (``Readiness(busy=True)``, ``--busy-wait``) polls before it sleeps on
+its sockets for the rest of its timeout: a lockstep step's longest hand-over on a loaded machine,
+ten times the usual one; a process that waits longer than this is not in a step."""
+
+
 class Readiness:
     """Which of a fixed set of endpoints have a datagram waiting: ``wait_readable`` for a loop
     that asks about the same endpoints at every turn, on epoll where the system has it
     (registered once: no descriptor sets built per call), else on ``select``.
 
-    busy : wait without sleeping (``--busy-wait``): poll the endpoints with a zero timeout until
-    one is readable or the timeout has passed, yielding the CPU between polls to any other
-    process that wants it (``os.sched_yield``: on an idle CPU it returns at once). The process
-    then keeps its CPU at 100 %, and a datagram is seen within a poll's few microseconds of its
-    arrival instead of after the scheduler has woken the process (tens of microseconds on a VM,
-    more when the CPU has gone idle), with its code and data still in that CPU's caches. For a
-    lockstep pair at full speed with a CPU for each process (``sitl demo --busy-wait``); on a
-    CPU shared with the peer it is slower than sleeping (each waits for the other's time
-    slice).
+    busy : wait without sleeping first (``--busy-wait``): poll the endpoints with a zero
+    timeout, yielding the CPU between polls to any other process that wants it
+    (``os.sched_yield``: on an idle CPU it returns at once), until one is readable, the timeout
+    has passed, or ``BUSY_SPIN_S`` has; then sleep on them for the rest of the timeout as
+    without ``busy``. In a lockstep pair at full speed the peer answers well within
+    ``BUSY_SPIN_S``, so a datagram is seen within a poll's few microseconds of its arrival
+    instead of after the scheduler has woken the process (tens of microseconds on a VM, more
+    when the CPU has gone idle), with its code and data still in that CPU's caches: the process
+    keeps its CPU at 100 % while the pair flies. A pair that waits (for a ground station, a
+    resend, a paced step) sleeps after ``BUSY_SPIN_S``, and so does a process whose peer has
+    lost its CPU to other work. For a lockstep pair at full speed with a CPU for each process
+    (``sitl demo --busy-wait``); with the peer on the same CPU it is slower than sleeping.
     """
 
     def __init__(self, endpoints, busy: bool = False) -> None:
@@ -139,13 +148,19 @@ class Readiness:
         if ready or timeout_s <= 0.0:
             return ready
         clock = time.monotonic
-        deadline = clock() + timeout_s
+        start = clock()
+        spin_until = start + (timeout_s if timeout_s < BUSY_SPIN_S else BUSY_SPIN_S)
         relax = os.sched_yield
         while True:
             relax()
             ready = poll(0.0)
-            if ready or clock() >= deadline:
+            if ready:
                 return ready
+            now = clock()
+            if now >= spin_until:
+                break
+        left = start + timeout_s - now
+        return poll(left) if left > 0.0 else ready
 
     def close(self) -> None:
         if self._epoll is not None:

@@ -1,7 +1,7 @@
 """Where each process of ``sitl demo`` spends its CPU per lockstep step, function by function,
 measured in place (the three processes interleaved on one CPU, as they fly), not in a hot loop.
 
-    python bench/step_profile.py [--scenario seed] [--fast] [--cpu auto|none|N]
+    python bench/step_profile.py [--scenario seed] [--fast] [--busy-wait] [--cpu auto|none|N]
 
 Every function in ``PROBES`` is wrapped, in the plant's, the autopilot's and ``gcs lissajous``'s
 processes, by a ``sitecustomize`` put first on their PYTHONPATH: each call adds the thread CPU
@@ -132,6 +132,9 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenario", default="seed")
     ap.add_argument("--fast", action="store_true", help="sitl demo --fast")
+    ap.add_argument("--busy-wait", action="store_true",
+                    help="sitl demo --busy-wait (each process on its own CPU, polling: the "
+                         "waits' figures are then the CPU spent polling)")
     ap.add_argument("--cpu", default="auto", help="sitl demo --cpu")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory(prefix="step-profile-") as tmp:
@@ -145,15 +148,18 @@ def main() -> int:
         os.environ["STEP_PROFILE_OUT"] = tmp
         os.environ["STEP_PROFILE_PROBES"] = json.dumps(PROBES)
         try:
-            metrics, _ = demo.run_demo(args.scenario, echo=False,
-                                       cpu=supervisor.pick_cpu(args.cpu), fast=args.fast)
+            cpu = (supervisor.busy_cpus(args.cpu) if args.busy_wait
+                   else supervisor.pick_cpu(args.cpu))
+            metrics, _ = demo.run_demo(args.scenario, echo=False, cpu=cpu, fast=args.fast,
+                                       busy_wait=args.busy_wait)
         finally:
             for k, v in env_before.items():
                 if v is None:
                     os.environ.pop(k, None)
                 else:
                     os.environ[k] = v
-        print(f"sitl demo --scenario {args.scenario}{' --fast' if args.fast else ''}: "
+        print(f"sitl demo --scenario {args.scenario}{' --fast' if args.fast else ''}"
+              f"{' --busy-wait' if args.busy_wait else ''}: "
               f"{metrics['speed_factor']:.2f}x with the probes; probe cost "
               f"{probe_cost_ns() / 1e3:.2f} µs a call (in a hot loop)")
         found = {role: json.loads((Path(tmp) / f"{role}.json").read_text())

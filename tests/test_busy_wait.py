@@ -12,6 +12,7 @@ import time
 
 import pytest
 
+from autopilot import udp
 from autopilot.udp import Readiness, UdpEndpoint
 from sitl.supervisor import busy_cpus
 
@@ -58,6 +59,38 @@ def test_a_datagram_arriving_during_the_wait_ends_it(endpoints, busy):
         assert 0.04 <= time.monotonic() - start < WAIT_GUARD_S / 2
     finally:
         timer.cancel()
+        readiness.close()
+
+
+def test_a_busy_wait_polls_then_sleeps_after_its_spin(endpoints, monkeypatch):
+    """Within BUSY_SPIN_S the wait polls (zero timeouts); past it, it sleeps on the sockets for
+    the rest of its timeout, so a long silence costs BUSY_SPIN_S of CPU, not the whole wait."""
+    a, b = endpoints
+    readiness = Readiness([b], busy=True)
+    poll = readiness._poll
+    timeouts = []
+
+    def counted(timeout_s):
+        timeouts.append(timeout_s)
+        return poll(timeout_s)
+    monkeypatch.setattr(readiness, "_poll", counted)
+    try:
+        cpu, wall = time.thread_time(), time.monotonic()
+        assert not readiness.wait(0.3)
+        cpu, wall = time.thread_time() - cpu, time.monotonic() - wall
+        assert wall >= 0.3 and cpu < 0.1, (cpu, wall)
+        assert len(timeouts) > 1 and set(timeouts[:-1]) == {0.0}  # polled, then
+        assert 0.3 - udp.BUSY_SPIN_S - 0.05 < timeouts[-1] <= 0.3 - udp.BUSY_SPIN_S  # slept
+        timeouts.clear()
+        monkeypatch.setattr(udp, "BUSY_SPIN_S", 60.0)   # a spin longer than the silence:
+        timer = threading.Timer(0.1, a.send, (b"x", b.address))  # a poll finds the datagram
+        timer.start()
+        try:
+            assert b.fileno() in readiness.wait(WAIT_GUARD_S)
+        finally:
+            timer.cancel()
+        assert len(timeouts) > 1 and set(timeouts) == {0.0}
+    finally:
         readiness.close()
 
 
