@@ -94,7 +94,8 @@ def run_demo(scenario_name: str = "seed", gcs_rate_hz: float = 50.0, echo=None,
              signing_passphrase_file: str | None = None,
              px4_api: bool = False,
              gcs_cpu: int | str | None = None,
-             fast: bool = False, busy_wait: bool = False) -> tuple[dict, dict[str, np.ndarray]]:
+             fast: bool = False, busy_wait: bool = False,
+             duration_s: float | None = None) -> tuple[dict, dict[str, np.ndarray]]:
     """Fly the demo; return (figures, merged samples). ``log_path``: the autopilot's telemetry
     log (None: none). The autopilot's parameters start from the scenario's (a fresh data
     directory), so a gain tuned in an earlier session never changes the demo. ``cpu``: run the
@@ -111,9 +112,10 @@ def run_demo(scenario_name: str = "seed", gcs_rate_hz: float = 50.0, echo=None,
     bit for bit). ``busy_wait``: the plant and the autopilot wait for each other without
     sleeping (``sitl demo --busy-wait``; the same flight bit for bit): ``cpu`` is then (the
     plant's CPU, the autopilot's; ``sitl.supervisor.busy_cpus``) or None, and "auto" leaves
-    ``gcs lissajous`` to the scheduler (None: on the plant's CPU)."""
+    ``gcs lissajous`` to the scheduler (None: on the plant's CPU). ``duration_s``: fly only
+    this long (default: the scenario's duration): the same flight, cut short."""
     scenario = load_scenario(scenario_name)
-    duration = scenario.duration_s
+    duration = scenario.duration_s if duration_s is None else duration_s
     pair_cpu = cpu[0] if isinstance(cpu, tuple) else cpu  # the ground station's "same"
     if gcs_cpu == "auto":
         # beside a busy-waiting pair every CPU is taken: the scheduler places the ground

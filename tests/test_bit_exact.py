@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 DATA = Path(__file__).resolve().parent / "data"
+BUSY_FLIGHT_S = 4.0
 sys.path.insert(0, str(DATA))
 import make_golden  # noqa: E402
 
@@ -116,12 +117,15 @@ def test_the_golden_commander_flight_keeps_px4s_timings():
 def test_busy_waiting_udp_demo_flight_is_the_same_flight(tmp_path):
     """`sitl demo --busy-wait`: plant and autopilot poll for each other instead of sleeping
     (left to the scheduler here: the suite's workers share the CPUs); the flight does not change
-    by a bit."""
+    by a bit. Its first BUSY_FLIGHT_S only, so that two polling processes do not take the CPUs
+    from the suite's other flights for long: the golden flight's first rows."""
     from sitl.demo import run_demo
-
     echo = Echo()
-    _, samples = run_demo("seed", echo=echo, workdir=tmp_path, busy_wait=True)
+    _, samples = run_demo("seed", echo=echo, workdir=tmp_path, busy_wait=True,
+                          duration_s=BUSY_FLIGHT_S)
     out = "".join(echo)
     assert "sitl-plant: busy-waiting" in out and "autopilot: busy-waiting" in out
-    assert_bit_equal(golden("golden_demo.npz"),
-                     {f"demo/{k}": v[::make_golden.DEMO_STRIDE] for k, v in samples.items()})
+    got = {f"demo/{k}": v[::make_golden.DEMO_STRIDE] for k, v in samples.items()}
+    rows = len(got["demo/time_s"])
+    assert got["demo/time_s"][-1] >= BUSY_FLIGHT_S - 0.1  # flown to its end
+    assert_bit_equal({k: v[:rows] for k, v in golden("golden_demo.npz").items()}, got)

@@ -136,6 +136,12 @@ def _autopilot(sim: str, data_dir, *extra: str) -> Child:
         echo=False)
 
 
+FLIGHT_GUARD_S = 240.0
+"""A plant-link flight that has not ended by then hangs. The lossy flights pay a resend timer
+(1-1.5 ms) several thousand times, and a slow host's timers fire late: 45 s under the suite on the
+2-vCPU AMD EPYC VM of 2026-12-21, 71 s alone later that day, the code of 2da70c9 as well."""
+
+
 def fly_plant_link(tmp_path, name, relay_args=None, resend_s=0.05, duration_s=20.0):
     """The seed's onboard trajectory at full speed, the plant link through a relay with
     ``relay_args`` (None: direct). Returns (plant samples, plant summary, relay counters)."""
@@ -153,7 +159,7 @@ def fly_plant_link(tmp_path, name, relay_args=None, resend_s=0.05, duration_s=20
             relay, sim = _start_relay((m.group(1), int(m.group(2))), *relay_args)
         autopilot = _autopilot(sim, tmp_path / f"{name}-data", "--no-log",
                                "--onboard-trajectory")
-        assert plant.wait(timeout_s=60) == 0
+        assert plant.wait(timeout_s=FLIGHT_GUARD_S) == 0
     finally:
         for child in (autopilot, plant):
             if child is not None:
@@ -195,6 +201,7 @@ def _same_flight(a, b) -> bool:
     return set(a.files) == set(b.files) and all(np.array_equal(a[k], b[k]) for k in a.files)
 
 
+@pytest.mark.timeout(FLIGHT_GUARD_S + 60)  # the lossy flights come first
 def test_thirty_percent_loss_on_the_plant_link_is_invisible_to_the_flight(lossless_flight,
                                                                           lossy_flights):
     """Every lost state or actuator message costs one resend (1 ms here, to keep the test
@@ -211,6 +218,7 @@ def test_thirty_percent_loss_on_the_plant_link_is_invisible_to_the_flight(lossle
     assert _same_flight(samples, ref)
 
 
+@pytest.mark.timeout(FLIGHT_GUARD_S + 60)  # the lossy flights come first
 def test_loss_duplication_reordering_and_delay_on_the_plant_link(lossless_flight, lossy_flights):
     """10 % loss, 10 % duplication, 10 % reordering both ways and 1 ms more on the way back."""
     ref, _, _ = lossless_flight
