@@ -37,10 +37,10 @@ until a new target arrives: a stream that ended does not slow the rest of the fl
 starts with the stream and never outruns it — ``sitl demo`` uses it, and its runs repeat bit for
 bit however loaded the machine is.
 
-``--busy-wait``: the main loop polls its links instead of sleeping on them
-(``autopilot.udp.Readiness``): a CPU kept busy, each state seen within microseconds of its
-arrival. For a lockstep pair at full speed with a CPU for each process (``sitl demo
---busy-wait``); the same flight, bit for bit.
+``--busy-wait``: the main loop polls its links instead of sleeping on them, for up to
+``autopilot.udp.BUSY_SPIN_S`` at a time (``Readiness``'s busy wait): a CPU kept busy while the
+pair flies, each state seen within microseconds of its arrival. For a lockstep pair at full
+speed with a CPU for each process (``sitl demo --busy-wait``); the same flight, bit for bit.
 
 MAVLink system id: instance + 1 (PX4's convention), component 1 (autopilot).
 """
@@ -831,8 +831,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "bit as the reference, less CPU a step; the SMC only (another "
                         "CTRL_KIND set in flight goes to the reference cascade)")
     p.add_argument("--busy-wait", action="store_true",
-                   help="wait for the plant's state (and the ground stations) without sleeping "
-                        "(polling): a CPU kept busy at 100 %%, each state seen within "
+                   help="wait for the plant's state (and the ground stations) by polling "
+                        "(sleeping only after 2 ms without one): a CPU kept busy at 100 %% "
+                        "while the pair flies, each state seen within "
                         "microseconds; for a lockstep pair at full speed with a CPU for each "
                         "process (sitl demo --busy-wait). The same flight, bit for bit; this "
                         "project's simulator link only (not --simulator)")

@@ -92,8 +92,9 @@ def parse_address(text: str, default_host: str = "127.0.0.1") -> Address:
 
 BUSY_SPIN_S = 0.002
 """How long a busy wait (``Readiness(busy=True)``, ``--busy-wait``) polls before it sleeps on
-its sockets for the rest of its timeout: a lockstep step's longest hand-over on a loaded machine,
-ten times the usual one; a process that waits longer than this is not in a step."""
+its sockets for the rest of its timeout: ten times a lockstep hand-over here (0.1-0.2 ms for
+the other process's part of a step, `bench/step_profile.py`); a process that waits longer is
+waiting for something else (a ground station, a resend, a paced step, a peer without a CPU)."""
 
 
 class Readiness:

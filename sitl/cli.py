@@ -288,9 +288,10 @@ def build_parser() -> argparse.ArgumentParser:
                           "numba, the fast extra): the same flight bit for bit, less CPU a "
                           "step; the SMC only")
     run.add_argument("--busy-wait", action="store_true",
-                     help="the plant and the autopilot wait for each other by polling, not "
-                          "sleeping, each on its own CPU (--cpu auto: two CPUs; A,B: those; "
-                          "none: the scheduler's): both CPUs kept busy at 100 %%, each "
+                     help="the plant and the autopilot wait for each other by polling (sleeping "
+                          "only after 2 ms without an answer), each on its own CPU (--cpu auto: "
+                          "two CPUs; A,B: those; none: the scheduler's): both CPUs kept busy at "
+                          "100 %% while the pair flies, each "
                           "lockstep hand-over in microseconds instead of a scheduler wake-up "
                           "(faster, with two CPUs to spare; bench/README.md). The same flight, "
                           "bit for bit; not with --px4-api")
@@ -308,11 +309,12 @@ def build_parser() -> argparse.ArgumentParser:
                       help="pin the three processes to one CPU: auto (default: the first CPU "
                            "available), a CPU number, or none. One CPU hands each "
                            "lockstep step over without waking another (faster; bench/README.md). "
-                          "With --busy-wait: auto (two CPUs), A,B or none")
+                           "With --busy-wait: auto (two CPUs), A,B or none")
     demo.add_argument("--busy-wait", action="store_true",
-                      help="the plant and the autopilot wait for each other by polling, not "
-                           "sleeping, each on its own CPU (--cpu auto: two CPUs; A,B: those; "
-                           "none: the scheduler's): both CPUs kept busy at 100 %%, each "
+                      help="the plant and the autopilot wait for each other by polling (sleeping "
+                           "only after 2 ms without an answer), each on its own CPU (--cpu auto: "
+                           "two CPUs; A,B: those; none: the scheduler's): both CPUs kept busy at "
+                           "100 %% while the pair flies, each "
                            "lockstep hand-over in microseconds instead of a scheduler wake-up "
                            "(faster, with two CPUs to spare; bench/README.md). The same flight, "
                            "bit for bit; not with --px4-api")

@@ -49,10 +49,11 @@ numba), the same floats as the pure-Python plant (the default, the reference) to
 a scenario it does not cover (``dynamics_kernels.supports``), or a machine without numba, is
 refused with the reason (exit status 2).
 
-``--busy-wait``: wait for the flight controller's answer by polling without sleeping
-(``autopilot.udp.Readiness``'s busy wait): the plant keeps its CPU busy and sees the answer
-within microseconds. For a lockstep pair at full speed with a CPU for each process (``sitl demo
---busy-wait`` puts them so); the flight is the same bit for bit, only the waiting changes.
+``--busy-wait``: wait for the flight controller's answer by polling
+(``autopilot.udp.Readiness``'s busy wait; after ``BUSY_SPIN_S`` without one it sleeps): the
+plant keeps its CPU busy while the pair flies and sees the answer within microseconds. For a
+lockstep pair at full speed with a CPU for each process (``sitl demo --busy-wait`` puts them
+so); the flight is the same bit for bit, only the waiting changes.
 """
 
 from __future__ import annotations
@@ -473,8 +474,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "pure-Python plant, to the last bit; refused, with the reason, for a "
                         "scenario it does not cover or without numba")
     p.add_argument("--busy-wait", action="store_true",
-                   help="wait for the flight controller's answer without sleeping (polling): a "
-                        "CPU kept busy, the answer seen within microseconds; for a lockstep "
+                   help="wait for the flight controller's answer by polling (sleeping only "
+                        "after 2 ms without one): a CPU kept busy while the pair flies, the "
+                        "answer seen within microseconds; for a lockstep "
                         "pair at full speed with a CPU for each process (sitl demo "
                         "--busy-wait). The same flight, bit for bit")
     p.add_argument("--speed", type=float, default=0.0,
