@@ -16,6 +16,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from sitl.demo import run_demo
 from gcs_tools.metrics import SEED_CLAIMS
 from sitl.supervisor import Child, Pair, pid_alive, python_module
+from tests.helpers import free_instance
 
 WAIT_S = 30.0
 DEMO_LOST_MAX = 5
@@ -223,66 +224,45 @@ def listen_all(endpoints, codec, seconds):
     return ids
 
 
-INSTANCE_PORT_BASES = (4560, 18570, 14580, 14550, 14540)  # plant, gcs, api; the two remotes
 INSTANCE_ATTEMPTS = 5
-
-
-def bind_instance_ports(instance: int) -> list[UdpEndpoint] | None:
-    """Bind every port of instances ``instance`` and ``instance`` + 1 on loopback (all ten, so
-    none is taken by anyone else, another engineer's run of this very test included); None
-    when one is taken. The caller keeps the remotes' sockets and closes the others just before
-    the pairs bind them."""
-    held: list[UdpEndpoint] = []
-    try:
-        for i in (instance, instance + 1):
-            for base in INSTANCE_PORT_BASES:
-                held.append(UdpEndpoint("127.0.0.1", base + i))
-    except OSError:
-        for endpoint in held:
-            endpoint.close()
-        return None
-    return held
 
 
 def test_two_instances_side_by_side_without_crosstalk(tmp_path):
     """Instances shift every port and the system id (PX4's convention): each ground-station
-    port (14550 + I) and each offboard-API port (14540 + I) hears only its own vehicle. The
-    instance is one whose ten ports were all free a moment before (below the ephemeral range,
-    32768 up, so no free-port socket of a parallel test can take one meanwhile); should a
-    pair still lose a port race, the test tries another instance."""
-    import random
-    rng = random.SystemRandom()
+    port (14550 + I) and each offboard-API port (14540 + I) hears only its own vehicle. The two
+    instances are reserved as every fixed-port test reserves its own (``free_instance``: a lock
+    per port, so no parallel test flies a pair whose port plan meets theirs, as instance I + 10's
+    offboard-API remote 14540 + I + 10 meets instance I's ground-station remote 14550 + I), and
+    their ports are free (below the ephemeral range, 32768 up, so no free-port socket of a
+    parallel test takes one meanwhile); should a pair still lose a port race, the test tries
+    other instances."""
     lost_race = None
     for _ in range(INSTANCE_ATTEMPTS):
-        base = rng.randrange(1, 254)  # system id I + 1 <= 255; instance 0 is a user's default
-        held = bind_instance_ports(base)
-        if held is None:
-            continue
-        listeners = [held[3], held[4], held[8], held[9]]  # 14550 + I, 14540 + I, for I, I + 1
-        pairs = []
-        try:
-            for endpoint in held:
-                if endpoint not in listeners:
-                    endpoint.close()
+        with free_instance(2) as base:
+            listeners, pairs = [], []
             try:
-                for instance in (base, base + 1):
-                    pairs.append(Pair("seed", instance=instance, speed=1, echo=False,
-                                      data_dir=str(tmp_path / str(instance))))
-            except RuntimeError as exc:  # a port taken between the probe and the bind
-                lost_race = exc
-                continue
-            for pair, instance in zip(pairs, (base, base + 1)):
-                assert pair.sim_address[1] == 4560 + instance
-                assert pair.gcs_address[1] == 18570 + instance
-                assert pair.api_address[1] == 14580 + instance
-            heard = listen_all(listeners, Codec(255, 190), 1.5)
-            assert heard == [{base + 1}, {base + 1}, {base + 2}, {base + 2}]
-            return
-        finally:
-            for pair in pairs:
-                pair.stop()
-            for listener in listeners:
-                listener.close()
+                try:  # 14550 + I, 14540 + I, for I and I + 1: the ground stations listening
+                    for i in (base, base + 1):
+                        for port_base in (14550, 14540):
+                            listeners.append(UdpEndpoint("127.0.0.1", port_base + i))
+                    for instance in (base, base + 1):
+                        pairs.append(Pair("seed", instance=instance, speed=1, echo=False,
+                                          data_dir=str(tmp_path / str(instance))))
+                except (OSError, RuntimeError) as exc:  # a port taken since it was checked
+                    lost_race = exc
+                    continue
+                for pair, instance in zip(pairs, (base, base + 1)):
+                    assert pair.sim_address[1] == 4560 + instance
+                    assert pair.gcs_address[1] == 18570 + instance
+                    assert pair.api_address[1] == 14580 + instance
+                heard = listen_all(listeners, Codec(255, 190), 1.5)
+                assert heard == [{base + 1}, {base + 1}, {base + 2}, {base + 2}]
+                return
+            finally:
+                for pair in pairs:
+                    pair.stop()
+                for listener in listeners:
+                    listener.close()
     pytest.fail(f"no instance with all its ports free in {INSTANCE_ATTEMPTS} attempts"
                 f" (last: {lost_race})")
 
