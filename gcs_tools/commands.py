@@ -274,6 +274,7 @@ class TargetStream:
         self.t0_s = t0_s
         self.end_ms: int | None = None
         self.sent = 0
+        self._last: bytes | None = None  # the last target sent, encoded
         start = trajectory.setpoint(0.0)
         self.hold = PositionSetpoint(position_m=start.position_m, velocity_m_s=(0.0, 0.0, 0.0),
                                      acceleration_m_s2=(0.0, 0.0, 0.0), yaw_rad=start.yaw_rad)
@@ -299,10 +300,18 @@ class TargetStream:
                 sp = self.hold
             else:
                 sp = self.trajectory.setpoint(self.next_ms / 1000.0 - self.t0_s)
-            v.send(v.codec.encode_set_position_target_local_ned(
-                self.next_ms, v.system_id, mavlink2.MAV_COMP_ID_AUTOPILOT1, sp))
+            self._last = v.codec.encode_set_position_target_local_ned(
+                self.next_ms, v.system_id, mavlink2.MAV_COMP_ID_AUTOPILOT1, sp)
+            v.send(self._last)
             self.sent += 1
             self.next_ms += self.period_ms
+
+    def repeat_last(self) -> None:
+        """Send the last target again (same stamp, same target: the vehicle takes it as the
+        one it has). Just before the switch to OFFBOARD, as MAVSDK's Offboard.start sends one:
+        a loaded host may pause this script past the stream's window between two targets."""
+        if self._last is not None:
+            self.vehicle.send(self._last)
 
 
 def _take_over(args, vehicle: Vehicle, stream: TargetStream) -> bool:
@@ -311,6 +320,7 @@ def _take_over(args, vehicle: Vehicle, stream: TargetStream) -> bool:
     vehicle.wait_until(lambda: vehicle.vehicle_time_ms - started_ms >=
                        OFFBOARD_PRESTREAM_S * 1000.0, args.timeout,
                        f"vehicle clock did not advance {OFFBOARD_PRESTREAM_S:g} s")
+    stream.repeat_last()
     if not _report("lissajous: mode OFFBOARD",
                    vehicle.set_mode(FlightMode.OFFBOARD, timeout_s=args.timeout), vehicle):
         return False

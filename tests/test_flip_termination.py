@@ -253,6 +253,10 @@ def test_a_target_under_the_ground_in_offboard_never_leaves_the_motors_pushing(t
                     mavlink2.MAV_COMP_ID_AUTOPILOT1, sp))
             vehicle.tick_hooks.append(stream)
             vehicle.wait_until(lambda: rec.clock() >= 8.0, WAIT_S, "no stream time")
+            # one target just before the switch, as MAVSDK's Offboard.start sends: a loaded host
+            # may pause this script within one pump for longer than the stream's 0.5 s window
+            sent["t"] = -1.0
+            stream()
             assert vehicle.set_mode(FlightMode.OFFBOARD, timeout_s=WAIT_S).accepted
             assert rec.clock() < below_s - 1.0, "OFFBOARD too late for the test's schedule"
             summary = run_until_exit(pair, vehicle, summary_path)

@@ -222,14 +222,19 @@ class ClockVehicle:
     by LOCAL_POSITION_NED every 20 ms of vehicle time at ``speed`` times real time, from 0 to
     ``last_ms``, and then no more (the datagram of the final time lost, the simulation stopped)
     while its 1 Hz HEARTBEAT goes on; with ``later_ms``, 0.2 s after that one SYSTEM_TIME of
-    that time (a vehicle still running, whose state datagram at the end was lost). Keeps the
-    stamps of the targets it gets."""
+    that time (a vehicle still running, whose state datagram at the end was lost). With
+    ``jump = (at_ms, pause_s, to_ms)``, after its clock message of at_ms it is silent for
+    pause_s of wall time and then goes on from to_ms. It ACKs every COMMAND_LONG as accepted,
+    and keeps the stamps of the targets it gets and the arrival time of every message."""
 
-    def __init__(self, last_ms: int, later_ms: int | None = None, speed: float = 2.0) -> None:
+    def __init__(self, last_ms: int, later_ms: int | None = None, speed: float = 2.0,
+                 jump: tuple[int, float, int] | None = None) -> None:
         self.endpoint = UdpEndpoint("127.0.0.1", 0)
         self.codec = Codec(1, mavlink2.MAV_COMP_ID_AUTOPILOT1)
         self.last_ms, self.later_ms, self.speed = last_ms, later_ms, speed
+        self.jump = jump
         self.target_ms: list[int] = []
+        self.arrivals: list[tuple[float, str]] = []  # (monotonic s, message type) of each
         self.stopped_at: float | None = None   # monotonic s of the last clock message
         self.stop = threading.Event()
         self.thread = threading.Thread(target=self._run, daemon=True)
@@ -252,6 +257,9 @@ class ClockVehicle:
                         later_at = self.stopped_at + 0.2
                     clock_ms += 20
                     next_clock = now + 0.020 / self.speed
+                    if self.jump is not None and clock_ms - 20 == self.jump[0]:
+                        next_clock += self.jump[1]
+                        clock_ms = self.jump[2]
                 if self.later_ms is not None and later_at is not None and now >= later_at:
                     self.endpoint.send(self.codec.encode_system_time(0, self.later_ms), peer)
                     later_at = None
@@ -260,8 +268,14 @@ class ClockVehicle:
             while (got := self.endpoint.recv()) is not None:
                 data, peer = got
                 for msg in self.codec.parse(data):
-                    if msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED":
+                    kind = msg.get_type()
+                    self.arrivals.append((time.monotonic(), kind))
+                    if kind == "SET_POSITION_TARGET_LOCAL_NED":
                         self.target_ms.append(msg.time_boot_ms)
+                    elif kind == "COMMAND_LONG":  # mode, arm: accepted
+                        self.endpoint.send(self.codec.encode_command_ack(
+                            msg.command, mavlink2.MAV_RESULT_ACCEPTED, msg.get_srcSystem(),
+                            msg.get_srcComponent()), peer)
 
     def close(self) -> None:
         self.stop.set()
@@ -307,6 +321,28 @@ def test_lissajous_ends_on_a_later_clock_message_than_its_lost_final_state():
     assert "stood still" not in out.stdout, explain(out)
     assert "vehicle at t = 1.500 s" in out.stdout, explain(out)
     assert max(fake.target_ms) == 1000
+
+
+def test_lissajous_takeover_sends_a_target_just_before_the_switch_to_offboard():
+    """PX4 enters OFFBOARD only with a target within the last 0.5 s (ours too: Commander.
+    stream_alive). In the 0.5 s pre-stream, the vehicle's clock goes silent for 1.5 s and
+    then jumps from 0.3 s to 1 s (what the gcs sees when a loaded host pauses it: the backlog
+    drained in one read, no target sent in between): `gcs lissajous --takeover` sends one
+    target again just before DO_SET_MODE, as MAVSDK's Offboard.start does, instead of
+    switching 1.5 s of wall time (0.7 s of vehicle time) after its last target (refused)."""
+    fake = ClockVehicle(last_ms=3000, jump=(300, 1.5, 1000))
+    host, port = fake.endpoint.address
+    try:
+        out = gcs("lissajous", "--takeover", "--master", f"udpout:{host}:{port}", "--duration",
+                  "1", "--timeout", "10", timeout_s=60)
+    finally:
+        fake.close()
+    assert out.returncode == 0, explain(out)
+    switch = next(i for i, (_t, kind) in enumerate(fake.arrivals) if kind == "COMMAND_LONG")
+    before = [t for t, kind in fake.arrivals[:switch] if kind == "SET_POSITION_TARGET_LOCAL_NED"]
+    gap_s = fake.arrivals[switch][0] - before[-1]
+    print(f"takeover: the last target {gap_s * 1e3:.1f} ms before DO_SET_MODE")
+    assert gap_s < 0.5, gap_s
 
 
 # --- against a pair: looking --------------------------------------------------------------------
