@@ -1703,23 +1703,45 @@ def parse_fast_selected(data: bytes, wanted) -> list | None:
     it), else the frame's (source system, source component), its message not built. None
     wherever ``parse_fast`` is None for a reason the frames show (``_plain_frames``: every frame
     is checked, CRC included, skipped or not), and when a wanted frame fails to decode: the
-    caller then takes ``Codec.parse``."""
-    frames = _plain_frames(data)
-    if frames is None:
-        return None
+    caller then takes ``Codec.parse``.
+
+    One pass with ``_plain_frames``'s checks written out: a frame not wanted is checked, CRC
+    included, but its payload is never cut out (issue 17: ``gcs lissajous``'s cost per
+    telemetry datagram, most of whose frames it does not read)."""
+    n = len(data)
+    i = 0
     out: list = []
+    layouts = _LAYOUTS
+    crc16 = _mcrf4xx
     header = _V2_HEADER.unpack_from
-    for layout, i, payload in frames:
-        msgtype = layout.type
-        if msgtype.id not in wanted:
+    marker = mavlink2.PROTOCOL_MARKER_V2
+    shortest = _V2_HEADER_LEN + _CRC_LEN
+    while i < n:
+        if n - i < shortest or data[i] != marker:
+            return None
+        end = i + shortest + data[i + 1]
+        if data[i + 2] != 0 or end > n:  # an incompat flag (signed): not the plain case
+            return None
+        msg_id = data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
+        layout = layouts.get(msg_id) or _layout(msg_id)
+        if layout is None:
+            return None
+        if crc16(layout.crc_extra_byte, crc16(data[i + 1:end - 2], 0xFFFF)) != \
+                data[end - 2] | data[end - 1] << 8:
+            return None
+        if msg_id not in wanted:
             out.append((data[i + 5], data[i + 6]))
+            i = end
             continue
+        payload = data[i + _V2_HEADER_LEN:end - 2]
+        size = layout.size
+        if len(payload) < size:  # MAVLink 2 trims trailing zero bytes: restore them
+            payload += bytes(size - len(payload))
         try:
-            msg = msgtype(*layout.fields(payload))
+            msg = layout.type(*layout.fields(payload[:size]))
         except Exception:  # noqa: BLE001 - pymavlink's decode calls this a bad frame
             return None
         magic, mlen, incompat, compat, seq, sys_id, comp_id, id_low, id_high = header(data, i)
-        end = i + _V2_HEADER_LEN + mlen + _CRC_LEN
         msgbuf = bytearray(data[i:end])
         msg._signed = False
         msg._msgbuf = msgbuf
@@ -1728,7 +1750,8 @@ def parse_fast_selected(data: bytes, wanted) -> list | None:
         msg._header = mavlink2.MAVLink_header(id_low | id_high << 16, incompat, compat, mlen,
                                               seq, sys_id, comp_id)
         out.append(msg)
-    return out
+        i = end
+    return out or None
 
 
 # === the plant's per-step link (issue 17: the lockstep pair's cost per step) ====================

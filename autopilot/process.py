@@ -207,11 +207,12 @@ class AutopilotProcess:
         self._rx_ns = 0
         if timing_enabled:
             self.timing = timing.TimingRecorder(
-                ("tick", "state_received_ns", "actuator_sent_ns"),
+                ("tick", "state_received_ns", "actuator_sent_ns", "step_done_ns"),
                 attitude_hz=self.attitude_hz, position_hz=airframe.controller.position_hz)
             self._t_tick = self.timing.append("tick")
             self._t_received = self.timing.append("state_received_ns")
             self._t_sent = self.timing.append("actuator_sent_ns")
+            self._t_done = self.timing.append("step_done_ns")
         self.px4 = None  # PX4's simulator API (--simulator): the TCP link, else None
         if simulator is not None:
             self.px4_setup(simulator, simulator_timeout_s)
@@ -329,6 +330,8 @@ class AutopilotProcess:
         self.last_stamp_usec = stamp
         self.last_reply = reply
         self.after_step(tick, stamp, state, telemetry_setpoint, out, controls)
+        if self.timing is not None:  # --timing: the step's telemetry and news done too
+            self._t_done(timing.now_ns())
 
     def control(self, tick: int, stamp: int, state, truth):
         """The commander and the cascade at attitude tick ``tick`` on the flown ``state``:
@@ -525,6 +528,8 @@ class AutopilotProcess:
             self._t_tick(tick)
         if stepped is not None:
             self.after_step(*stepped)
+        if self.timing is not None and tick is not None:
+            self._t_done(timing.now_ns())
 
     def px4_tick(self, tick: int, stamp: int):
         """One attitude tick at HIL_SENSOR time ``stamp``: the estimator on what came since the

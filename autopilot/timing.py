@@ -22,7 +22,8 @@ read (plant: decoded and matched), so a send stamp always precedes the peer's re
   wall time of every pause longer than ``--max-lag``). Scalars: ``start_ns`` (the clock
   origin of the pacing), ``attitude_hz``, ``speed`` (0: as fast as possible).
 - autopilot: ``tick``, ``state_received_ns`` (the datagram holding that state read from the
-  socket), ``actuator_sent_ns`` (the answer sent). Scalars: ``attitude_hz``, ``position_hz``.
+  socket), ``actuator_sent_ns`` (the answer sent), ``step_done_ns`` (the step's telemetry,
+  samples row and news done, after the answer). Scalars: ``attitude_hz``, ``position_hz``.
 """
 
 from __future__ import annotations

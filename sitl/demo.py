@@ -95,7 +95,8 @@ def run_demo(scenario_name: str = "seed", gcs_rate_hz: float = 50.0, echo=None,
              px4_api: bool = False,
              gcs_cpu: int | str | None = None,
              fast: bool = False, busy_wait: bool = False,
-             duration_s: float | None = None) -> tuple[dict, dict[str, np.ndarray]]:
+             duration_s: float | None = None,
+             timing_dir: Path | None = None) -> tuple[dict, dict[str, np.ndarray]]:
     """Fly the demo; return (figures, merged samples). ``log_path``: the autopilot's telemetry
     log (None: none). The autopilot's parameters start from the scenario's (a fresh data
     directory), so a gain tuned in an earlier session never changes the demo. ``cpu``: run the
@@ -113,7 +114,9 @@ def run_demo(scenario_name: str = "seed", gcs_rate_hz: float = 50.0, echo=None,
     sleeping (``sitl demo --busy-wait``; the same flight bit for bit): ``cpu`` is then (the
     plant's CPU, the autopilot's; ``sitl.supervisor.busy_cpus``) or None, and "auto" leaves
     ``gcs lissajous`` to the scheduler (None: on the plant's CPU). ``duration_s``: fly only
-    this long (default: the scenario's duration): the same flight, cut short."""
+    this long (default: the scenario's duration): the same flight, cut short. ``timing_dir``:
+    both processes stamp every step (``--timing``: ``plant.npz`` and ``autopilot.npz`` there;
+    ``autopilot.timing``, ``bench/step_phases.py``); the flight is the same."""
     scenario = load_scenario(scenario_name)
     duration = scenario.duration_s if duration_s is None else duration_s
     pair_cpu = cpu[0] if isinstance(cpu, tuple) else cpu  # the ground station's "same"
@@ -130,9 +133,13 @@ def run_demo(scenario_name: str = "seed", gcs_rate_hz: float = 50.0, echo=None,
     # simulator_mavlink answers every HIL_SENSOR at once): it flies the scenario's trajectory
     # onboard, the same p_d(t), inside the lockstep
     source = ["--onboard-trajectory"] if px4_api else ["--hold-for-target"]
+    plant_timing, ap_timing = (([], []) if timing_dir is None else
+                               (["--timing", str(Path(timing_dir) / "plant.npz")],
+                                ["--timing", str(Path(timing_dir) / "autopilot.npz")]))
     pair = Pair(scenario_name, plant_port=0, gcs_port=0, gcs_remote="none", duration_s=duration,
-                plant_extra=["--samples", str(plant_npz), "--summary", str(summary)],
-                autopilot_extra=[*source, "--samples", str(ap_npz), *log_args],
+                plant_extra=["--samples", str(plant_npz), "--summary", str(summary),
+                             *plant_timing],
+                autopilot_extra=[*source, "--samples", str(ap_npz), *log_args, *ap_timing],
                 echo=echo, api_port=0, api_remote="none", data_dir=str(work / "data"), cpu=cpu,
                 signing_passphrase_file=signing_passphrase_file, px4_api=px4_api, fast=fast,
                 busy_wait=busy_wait)

@@ -5,9 +5,11 @@ from __future__ import annotations
 
 import time
 
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink2
 
-from autopilot.codec import Codec, parse_fast, parse_fast_selected
+from autopilot.codec import Codec, _plain_frames, parse_fast, parse_fast_selected
 from autopilot.udp import UdpEndpoint
 from gcs_tools.client import TRACKED_MESSAGES, Vehicle
 
@@ -42,6 +44,36 @@ def test_selected_messages_are_parse_fasts_and_the_others_their_senders():
     assert parse_fast(bytes(bad)) is None and parse_fast_selected(bytes(bad), TRACKED_MESSAGES) is None
     assert parse_fast_selected(data[:-3], TRACKED_MESSAGES) is None
     assert parse_fast_selected(b"", TRACKED_MESSAGES) is None
+
+
+_DATAGRAM = _telemetry(Codec(1, mavlink2.MAV_COMP_ID_AUTOPILOT1), 1234)
+
+
+@settings(max_examples=400, deadline=None)
+@given(at=st.integers(0, len(_DATAGRAM) - 1), value=st.integers(0, 255),
+       cut=st.integers(0, len(_DATAGRAM)), wanted=st.sets(st.sampled_from(sorted(
+           TRACKED_MESSAGES | {mavlink2.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW}))))
+def test_selected_parse_refuses_what_the_frame_checks_refuse(at, value, cut, wanted):
+    """Any byte of a telemetry datagram changed, the datagram cut anywhere, any wanted set:
+    the one-pass parse is None exactly where ``_plain_frames`` (parse_fast's checks) is None,
+    and otherwise gives parse_fast's messages for the wanted ids, senders for the others."""
+    data = bytearray(_DATAGRAM)
+    data[at] = value
+    data = bytes(data[:cut])
+    items = parse_fast_selected(data, wanted)
+    if _plain_frames(data) is None:
+        assert items is None
+        return
+    full = parse_fast(data)
+    if items is None:  # a wanted frame that does not decode (pymavlink's bad frame)
+        assert full is None or any(m.get_msgId() in wanted for m in full)
+        return
+    assert full is not None and len(items) == len(full)
+    for msg, item in zip(full, items):
+        if msg.get_msgId() in wanted:
+            assert item.get_msgbuf() == msg.get_msgbuf() and item.to_dict() == msg.to_dict()
+        else:
+            assert item == (msg.get_srcSystem(), msg.get_srcComponent())
 
 
 def test_vehicle_with_wanted_tracks_the_same_and_hears_unwanted_frames():
