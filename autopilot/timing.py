@@ -105,3 +105,45 @@ def position_stamps(autopilot: dict[str, np.ndarray], name: str = "actuator_sent
     divider = int(autopilot["attitude_hz"]) // int(autopilot["position_hz"])
     ticks = np.asarray(autopilot["tick"], dtype=np.int64)
     return np.asarray(autopilot[name])[ticks % divider == 0]
+
+
+def lockstep_phases(plant: dict[str, np.ndarray], autopilot: dict[str, np.ndarray],
+                    skip_s: float = 1.0) -> dict[str, np.ndarray]:
+    """Each lockstep step's wall time in its four phases, µs, from both processes' stamps of one
+    flight, aligned by step, the first ``skip_s`` of simulated time (the start-up) left out:
+
+    - 'state': the plant's send of the state to the autopilot's read of it (the trip, plus any
+      time the autopilot was still busy with the step before, or off its CPU);
+    - 'turn': that read to the answer's send;
+    - 'answer': the answer's send to the plant's read of it;
+    - 'plant': that read to the next state's send;
+    - 'step' (their sum: send to next send), 'after' (the autopilot's work after its answer:
+      telemetry, samples row, news), and 'tick' (each step's attitude tick).
+
+    ValueError when the two processes' steps do not line up."""
+    n = min(plant["actuator_received_ns"].size, autopilot["actuator_sent_ns"].size,
+            plant["state_sent_ns"].size - 1)
+    if not np.array_equal(plant["tick"][:n], autopilot["tick"][:n]):
+        raise ValueError("the plant's and the autopilot's steps do not line up")
+    sent = np.asarray(plant["state_sent_ns"], dtype=np.int64)
+    got = np.asarray(plant["actuator_received_ns"][:n], dtype=np.int64)
+    read = np.asarray(autopilot["state_received_ns"][:n], dtype=np.int64)
+    answered = np.asarray(autopilot["actuator_sent_ns"][:n], dtype=np.int64)
+    done = np.asarray(autopilot["step_done_ns"][:n], dtype=np.int64)
+    keep = slice(round(skip_s * float(plant["attitude_hz"])), n)
+
+    def us(x):
+        return x[keep] / 1e3
+
+    return {"tick": np.asarray(plant["tick"][:n])[keep], "state": us(read - sent[:n]),
+            "turn": us(answered - read), "answer": us(got - answered),
+            "plant": us(sent[1:n + 1] - got), "step": us(sent[1:n + 1] - sent[:n]),
+            "after": us(done - answered)}
+
+
+def calm_step_us(phases: dict[str, np.ndarray], period: int) -> float:
+    """The mean step (µs) of the ticks ``period // 2 .. period - 1`` mod ``period`` (the fast
+    telemetry's period in ticks): the steps away from the telemetry burst (after tick 0 mod
+    ``period``) and from the ground station's read of it and its answer (the ticks after)."""
+    phase = np.asarray(phases["tick"]) % period
+    return float(phases["step"][phase >= period // 2].mean())

@@ -25,7 +25,11 @@ the JSON; what each one measures and models is in ``bench/README.md``):
   --busy-wait`` (and ``--fast``): plant and autopilot each on its own CPU, polling for each
   other instead of sleeping (``--cpu auto``'s two CPUs; on a machine of one CPU, not measured);
   ``socket_floor_busy_speed_factor`` the floor placed and polling so, ``floor_fraction_busy``
-  = ``lockstep_busy_speed_factor`` / it;
+  = ``lockstep_busy_speed_factor`` / it; from the ``--fast --busy-wait`` flight's stamps
+  (``--timing``, ``bench/step_phases.py``), ``lockstep_fast_busy_calm_speed_factor`` (as fast
+  as the steps away from the 50 Hz telemetry and the ground station's answer to it) and
+  ``lockstep_fast_busy_link_share`` (the share of the wall time above those: what the
+  ground-station link costs the lockstep);
 - ``lockstep_speed_factor_seed_gps``, ``inprocess_speed_factor_seed_gps``: the same two on
   ``seed_gps``, flown on its sensors and the onboard estimator; ``lockstep_fast_…`` and
   ``inprocess_fast_…_seed_gps`` with the kernels, ``lockstep_fast_busy_…_seed_gps`` with the
@@ -485,21 +489,35 @@ class _Tail:
 
 
 def lockstep_run(cpu, scenario: str = "seed", fast: bool = False,
-                 busy_wait: bool = False) -> dict:
+                 busy_wait: bool = False, phases: bool = False) -> dict:
     """`sitl demo`'s flight of ``scenario``; ``cpu``: its processes pinned there (``sitl demo``'s
     default ``--cpu auto``), or None (unpinned, ``--cpu none``); ``fast``: ``sitl demo --fast``
     (the plant's physics and the autopilot's cascade and predict compiled); ``busy_wait``:
     ``sitl demo --busy-wait``, ``cpu`` then (the plant's CPU, the autopilot's) or None. Its
     figures: ``speed_factor`` (from the first target on) and ``held_start_s`` (t = 0 held while
-    gcs lissajous starts)."""
+    gcs lissajous starts); with ``phases``, both processes stamp every step (``--timing``) and
+    ``calm_speed_factor`` is the speed if every step took as long as those away from the fast
+    telemetry's burst and the ground station's answer (``autopilot.timing.calm_step_us``),
+    ``link_share`` the share of the wall time above that (what the ground-station link costs
+    the lockstep)."""
     from sitl.demo import run_demo
+    from sitl_plant.scenario import load_scenario
     tail = _Tail()
-    try:
-        # as `sitl demo` runs it: gcs lissajous off the pair's CPU when another is idle
-        metrics, _ = run_demo(scenario, echo=tail, cpu=cpu, fast=fast, busy_wait=busy_wait,
-                              gcs_cpu="auto" if cpu is not None else None)
-    except Exception as exc:
-        raise RuntimeError(f"{exc}; last output: " + " | ".join(tail.lines)) from exc
+    with tempfile.TemporaryDirectory(prefix="bench-phases-") as tmp:
+        try:
+            # as `sitl demo` runs it: gcs lissajous off the pair's CPU when another is idle
+            metrics, _ = run_demo(scenario, echo=tail, cpu=cpu, fast=fast, busy_wait=busy_wait,
+                                  gcs_cpu="auto" if cpu is not None else None,
+                                  timing_dir=Path(tmp) if phases else None)
+        except Exception as exc:
+            raise RuntimeError(f"{exc}; last output: " + " | ".join(tail.lines)) from exc
+        if phases:
+            p = timing.lockstep_phases(timing.load(str(Path(tmp) / "plant.npz")),
+                                       timing.load(str(Path(tmp) / "autopilot.npz")))
+            attitude_hz = load_scenario(scenario).controller.attitude_hz
+            calm_us = timing.calm_step_us(p, attitude_hz // TELEMETRY_HZ)
+            metrics["calm_speed_factor"] = 1e6 / attitude_hz / calm_us
+            metrics["link_share"] = 1.0 - calm_us / float(p["step"].mean())
     return metrics
 
 
@@ -868,7 +886,9 @@ def main(argv: list[str] | None = None) -> int:
                     busy = busy_fast = None
                     if busy_pair is not None:                  # `sitl demo --busy-wait`
                         busy = lockstep_speed_factor(busy_pair, busy_wait=True)
-                        busy_fast = lockstep_speed_factor(busy_pair, fast=True, busy_wait=True)
+                        busy_run = lockstep_run(busy_pair, fast=True, busy_wait=True,
+                                                phases=True)
+                        busy_fast = float(busy_run["speed_factor"])
                 except RuntimeError as exc:  # one failed flight: note it, fly the next
                     errors.append(f"lockstep {i + 1}: {exc}")
                     log(f"lockstep {i + 1}/{repeats['lockstep']} FAILED: {exc}")
@@ -880,6 +900,8 @@ def main(argv: list[str] | None = None) -> int:
                 if busy is not None:
                     add("lockstep_busy_speed_factor", busy)
                     add("lockstep_fast_busy_speed_factor", busy_fast)
+                    add("lockstep_fast_busy_calm_speed_factor", busy_run["calm_speed_factor"])
+                    add("lockstep_fast_busy_link_share", busy_run["link_share"])
                     busy_floor = socket_floor(traffic, floor_trips, with_gcs=True,
                                               cpus=(*busy_pair, None), busy=True)
                     add("socket_floor_busy_speed_factor", busy_floor["speed_factor"])

@@ -4,7 +4,8 @@ processes' ``--timing`` stamps (one CLOCK_MONOTONIC clock for the machine).
     python bench/step_phases.py [--scenario seed] [--fast] [--busy-wait] [--cpu auto|none|N]
                                 [--runs 3]
 
-A step (the plant's state sent, to the next state sent) is four phases in turn:
+A step (the plant's state sent, to the next state sent) is four phases in turn
+(``autopilot.timing.lockstep_phases``):
 
 - state transit: the plant's send to the autopilot's read. The datagram's trip, plus any time
   the autopilot was still busy with the step before (its telemetry) or off its CPU;
@@ -17,8 +18,8 @@ which overlaps the plant's turn. Each figure is the mean over the steps of each 
 fast telemetry's period (``attitude_hz / telemetry_hz`` steps: 10 for the seed's 500 Hz and
 50 Hz). The steps that carry the fast telemetry group, and the ones after them (where
 ``gcs lissajous`` reads it and answers with its target) show what the ground-station link costs
-the lockstep; the others show the pair alone. The first second of each flight is left out (the
-start-up).
+the lockstep; the others show the pair alone (``autopilot.timing.calm_step_us``: the second
+half of the period). The first second of each flight is left out (the start-up).
 
 The stamps cost two clock reads a step per process; the flight is the same, bit for bit.
 """
@@ -40,26 +41,7 @@ import sitl.supervisor as supervisor  # noqa: E402
 from autopilot import timing  # noqa: E402
 from sitl_plant.scenario import load_scenario  # noqa: E402
 
-SKIP_S = 1.0  # the start-up left out
 TELEMETRY_HZ = 50  # the autopilot's default --telemetry-hz (the fast group)
-
-
-def phases(plant: dict, ap: dict, attitude_hz: int,
-           skip_s: float = SKIP_S) -> dict[str, np.ndarray]:
-    """Per-step phases in µs, aligned by step (the steps both processes stamped, from
-    ``skip_s``): 'tick', 'state', 'turn', 'answer', 'plant', 'step', 'after'."""
-    n = min(plant["actuator_received_ns"].size, ap["actuator_sent_ns"].size,
-            plant["state_sent_ns"].size - 1)
-    if not np.array_equal(plant["tick"][:n], ap["tick"][:n]):
-        raise RuntimeError("the plant's and the autopilot's steps do not line up")
-    sent, got = plant["state_sent_ns"], plant["actuator_received_ns"][:n]
-    read, answered = ap["state_received_ns"][:n], ap["actuator_sent_ns"][:n]
-    keep = slice(round(skip_s * attitude_hz), n)
-    us = lambda x: (x[keep] / 1e3)  # noqa: E731
-    return {"tick": plant["tick"][:n][keep], "state": us(read - sent[:n]),
-            "turn": us(answered - read), "answer": us(got - answered),
-            "plant": us(sent[1:n + 1] - got), "step": us(sent[1:n + 1] - sent[:n]),
-            "after": us(ap["step_done_ns"][:n] - answered)}
 
 
 def fly(args, timing_dir: Path) -> float:
@@ -86,8 +68,8 @@ def main() -> int:
     for run in range(args.runs):
         with tempfile.TemporaryDirectory(prefix="step-phases-") as tmp:
             speed = fly(args, Path(tmp))
-            p = phases(timing.load(str(Path(tmp) / "plant.npz")),
-                       timing.load(str(Path(tmp) / "autopilot.npz")), attitude_hz)
+            p = timing.lockstep_phases(timing.load(str(Path(tmp) / "plant.npz")),
+                                       timing.load(str(Path(tmp) / "autopilot.npz")))
         phase = p["tick"] % period
         print(f"\nsitl demo --scenario {args.scenario}{flags}, run {run + 1}: {speed:.2f}x; "
               f"µs, mean by tick mod {period} (the fast telemetry goes out after tick 0's "
@@ -99,9 +81,8 @@ def main() -> int:
             by = [x[phase == k].mean() for k in range(period)]
             print(f"  {labels[name]:16s}" + "".join(f"{v:6.0f}" for v in by)
                   + f"{x.mean():8.1f}{np.median(x):7.1f}")
-        quiet = [k for k in range(period) if k >= 4]  # away from the burst and its answer
-        calm = p["step"][np.isin(phase, quiet)].mean()
-        print(f"  the steps of ticks {quiet[0]}..{quiet[-1]} mod {period}: {calm:.1f} µs, "
+        calm = timing.calm_step_us(p, period)
+        print(f"  the steps of ticks {period // 2}..{period - 1} mod {period}: {calm:.1f} µs, "
               f"{1e6 / attitude_hz / calm:.1f}x if every step took that; all steps "
               f"{p['step'].mean():.1f} µs ({1e6 / attitude_hz / p['step'].mean():.1f}x)")
     return 0

@@ -96,14 +96,12 @@ def test_timing_stamps_of_a_pair(bench, tmp_path):
     assert np.all(rx >= sent) and np.all(tx[:-1] <= received)
     done = ap["step_done_ns"]  # the step's telemetry after its answer, before the next state
     assert done.size == tx.size and np.all(done >= tx) and np.all(done[:-1] <= rx[1:])
-    # bench/step_phases.py's four phases make up each step
-    spec = importlib.util.spec_from_file_location("step_phases",
-                                                  ROOT / "bench" / "step_phases.py")
-    step_phases = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(step_phases)
-    p = step_phases.phases(plant, ap, 500, skip_s=0.1)
+    # the four phases (bench/step_phases.py) make up each step
+    p = timing.lockstep_phases(plant, ap, skip_s=0.1)
     assert p["tick"].tolist() == list(range(50, steps))  # the start left out
     assert np.allclose(p["state"] + p["turn"] + p["answer"] + p["plant"], p["step"])
+    calm = timing.calm_step_us(p, 10)
+    assert p["step"][p["tick"] % 10 >= 5].min() <= calm <= p["step"][p["tick"] % 10 >= 5].max()
     assert min(p[k].min() for k in ("state", "turn", "answer", "plant", "after")) >= 0
     assert timing.position_stamps(ap).size == steps // 5 + 1
     figs = bench.realtime_figures(plant, ap)
