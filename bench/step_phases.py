@@ -27,6 +27,7 @@ The stamps cost two clock reads a step per process; the flight is the same, bit 
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import sys
 import tempfile
 from pathlib import Path
@@ -42,6 +43,14 @@ from autopilot import timing  # noqa: E402
 from sitl_plant.scenario import load_scenario  # noqa: E402
 
 TELEMETRY_HZ = 50  # the autopilot's default --telemetry-hz (the fast group)
+
+
+def _host_python_ns() -> float:
+    """``bench/run.py``'s ``host_python_ns``: how fast this host runs Python just now."""
+    spec = importlib.util.spec_from_file_location("bench_run", Path(__file__).with_name("run.py"))
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.host_python_ns()
 
 
 def fly(args, timing_dir: Path) -> float:
@@ -71,7 +80,8 @@ def main() -> int:
             p = timing.lockstep_phases(timing.load(str(Path(tmp) / "plant.npz")),
                                        timing.load(str(Path(tmp) / "autopilot.npz")))
         phase = p["tick"] % period
-        print(f"\nsitl demo --scenario {args.scenario}{flags}, run {run + 1}: {speed:.2f}x; "
+        print(f"\nsitl demo --scenario {args.scenario}{flags}, run {run + 1}: {speed:.2f}x "
+              f"(host_python_ns {_host_python_ns():.0f} after it); "
               f"µs, mean by tick mod {period} (the fast telemetry goes out after tick 0's "
               f"answer), then over all steps: mean, p50")
         print(f"  {'':16s}" + "".join(f"{k:>6d}" for k in range(period))
