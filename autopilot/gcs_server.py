@@ -394,7 +394,8 @@ class GroundStationServer:
 
     def on_step(self, tick: int, stamp_usec: int, state, setpoint: PositionSetpoint,
                 out=None, only=None, rotors=None, armed: bool | None = None) -> None:
-        """Send every stream due at attitude tick ``tick`` (simulation time ``stamp_usec``).
+        """Send every stream due at attitude tick ``tick`` (simulation time ``stamp_usec``) on
+        each link with a peer (and log the first link's: the telemetry log).
 
         out : the cascade's output this step (None while disarmed: no SMC internals, no
         attitude target). only : restrict to these message ids (the hold-for-target preview).
@@ -408,6 +409,8 @@ class GroundStationServer:
             self.rotors_armed = self.commander.armed if armed is None else bool(armed)
         cache: dict[int, bytes] = {}
         for link in self.links:
+            if not link.peers and (self.log is None or link is not self.links[0]):
+                continue  # no one to send to and no log to write: nothing to encode
             step = link.tick_step()
             if step == 0 or tick % step:
                 continue  # nothing due on this link (most ticks: telemetry is slower)

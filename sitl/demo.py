@@ -148,7 +148,10 @@ def run_demo(scenario_name: str = "seed", gcs_rate_hz: float = 50.0, echo=None,
     gcs = None
     try:
         if not px4_api:
-            host, port = pair.gcs_address
+            # on the offboard-API link, as PX4's offboard scripts (MAVSDK) fly: its streams
+            # are the few a script reads (the ground-station link's, the SMC internals for
+            # QGroundControl and the log among them, are encoded only for the log)
+            host, port = pair.api_address
             gcs = Child("gcs", python_module(
                 "gcs_tools", "lissajous", "--master", f"udpout:{host}:{port}", "--t0", "0",
                 "--duration", repr(duration), "--rate", repr(gcs_rate_hz), "--progress",
