@@ -403,6 +403,60 @@ class FakeClock:
         return self.now
 
 
+class _Captured:
+    """Stands in for an endpoint: keeps every datagram sent."""
+
+    def __init__(self) -> None:
+        self.sent: list[bytes] = []
+
+    def send(self, data: bytes, peer) -> bool:
+        self.sent.append(bytes(data))
+        return True
+
+
+def _capture_log(sink: list):
+    """Stands in for the telemetry log (a TlogWriter): keeps every payload written to it."""
+    class Log:
+        def write(self, data: bytes) -> None:
+            sink.append(bytes(data))
+    return Log()
+
+
+def test_telemetry_goes_only_where_it_is_sent_or_logged():
+    """A link without a peer encodes no telemetry (no one to send it to), except the first
+    link's when there is a log (the telemetry log is that link's stream); a link with a peer
+    gets its streams, and with the log the first link's are logged whether it has a peer or
+    not. Nothing encoded for no one: the sequence numbers go on where they were."""
+    from autopilot.codec import PX4_SITL_HOME
+    from autopilot.commander import Commander
+    from autopilot.control.types import PositionSetpoint, VehicleState
+    from autopilot.gcs_server import GroundStationServer, Link
+    from autopilot.params import Parameters, build_table
+    from sitl_plant.scenario import load_scenario
+    c = load_scenario("ground").controller
+    state = VehicleState(position_m=(1.0, 2.0, -3.0))
+    for logged in (False, True):
+        params = Parameters(build_table(c, VEHICLE_SYS))
+        commander = Commander(params, c.mass_kg * c.gravity_m_s2)
+        codec = Codec(VEHICLE_SYS, 1)
+        gcs_ep, api_ep, logged_frames = _Captured(), _Captured(), []
+        links = [Link("gcs", gcs_ep, []), Link("api", api_ep, [])]
+        server = GroundStationServer(codec, commander, params, links, c.attitude_hz, 50.0,
+                                     PX4_SITL_HOME, _capture_log(logged_frames) if logged else None)
+        every = c.attitude_hz // 50
+        server.on_step(every, every * 2000, state, PositionSetpoint())
+        assert gcs_ep.sent == [] and api_ep.sent == []
+        assert (codec._mav.seq > 0) == logged and bool(logged_frames) == logged
+        seq = codec._mav.seq
+        links[1].peers.append(("127.0.0.1", 14540))  # a peer on the API link only
+        server.on_step(2 * every, 2 * every * 2000, state, PositionSetpoint())
+        assert gcs_ep.sent == [] and len(api_ep.sent) == 1
+        kinds = {m.get_type() for m in Codec(255, 190).parse(api_ep.sent[0])}
+        assert "LOCAL_POSITION_NED" in kinds and "ACTUATOR_OUTPUT_STATUS" not in kinds
+        assert codec._mav.seq != seq
+        assert len(logged_frames) == (2 if logged else 0)
+
+
 def test_a_ground_station_silent_for_10_s_is_forgotten_and_the_remote_never(monkeypatch):
     """The ground-station server on real loopback sockets, its wall clock replaced (ten real
     seconds would be spent waiting): a station that talked is sent the once-a-second HEARTBEAT
