@@ -149,8 +149,8 @@ def run_demo(scenario_name: str = "seed", gcs_rate_hz: float = 50.0, echo=None,
     try:
         if not px4_api:
             # on the offboard-API link, as PX4's offboard scripts (MAVSDK) fly: its streams
-            # are the few a script reads (the ground-station link's, the SMC internals for
-            # QGroundControl and the log among them, are encoded only for the log)
+            # are the few a script reads, and the ground-station link's (the SMC internals
+            # among them) are then encoded only for the telemetry log, when there is one
             host, port = pair.api_address
             gcs = Child("gcs", python_module(
                 "gcs_tools", "lissajous", "--master", f"udpout:{host}:{port}", "--t0", "0",
