@@ -48,6 +48,7 @@ MAVLink system id: instance + 1 (PX4's convention), component 1 (autopilot).
 from __future__ import annotations
 
 import argparse
+import array
 import datetime
 import os
 import signal
@@ -67,7 +68,8 @@ from autopilot.codec import (PX4_SITL_HOME, Codec, SimulatorOrigin, MavlinkStrea
 from autopilot.commander import Commander
 from autopilot.control.cascade import Cascade
 from autopilot.control.types import VehicleState
-from autopilot.estimation.onboard import estimation_error, estimator_config, make_estimator
+from autopilot.estimation.onboard import (ERROR_RECORD_LENGTH, error_from_record, error_record,
+                                          estimator_config, make_estimator)
 from autopilot.estimation.samples import SensorFrame
 from autopilot.gcs_server import GroundStationServer, Link
 from autopilot.params import Parameters, build_table
@@ -201,6 +203,9 @@ class AutopilotProcess:
         self.stop_requested = False
         # --samples: per-step controller samples (None when not asked: a long run must not grow)
         self.samples: list[tuple] | None = [] if keep_samples else None
+        # with an estimator, each row's error_record (ERROR_RECORD_LENGTH floats): its error
+        # against the truth is computed once the flight is over (write_samples), not per step
+        self._error_records = array.array("d")
         self._sample = None  # the last step's row, kept until its reply has gone out
         # --timing: wall-clock stamps per step (autopilot.timing); None when off
         self.timing = None
@@ -401,9 +406,9 @@ class AutopilotProcess:
         ``state`` towards ``setpoint`` (and, with an estimator, the estimate against the
         ``truth``)."""
         row = (stamp, *out.attitude_error, out.thrust_N, *out.torque_Nm, *setpoint.position_m)
-        if self.estimator is not None:  # the estimate against the truth, for metrics
-            dp, dtheta, nees_p, nees_a = estimation_error(self.estimator, truth, state)
-            row += (*state.position_m, *state.attitude, *dp, *dtheta, nees_p, nees_a)
+        if self.estimator is not None:  # the estimate, and what its error against the truth
+            row += (*state.position_m, *state.attitude)  # needs: computed by write_samples
+            self._error_records.extend(error_record(self.estimator, truth))
         self.samples.append(row)
 
     def announce(self, events) -> None:
@@ -753,8 +758,17 @@ class AutopilotProcess:
             self.server.broadcast(data)
 
     def write_samples(self, path: str) -> None:
+        samples = self.samples
+        if self.estimator is not None:  # each step's estimate against the truth (its record)
+            records = self._error_records
+            n = ERROR_RECORD_LENGTH
+            samples = []
+            for i, row in enumerate(self.samples):
+                dp, dtheta, nees_p, nees_a = error_from_record(records[i * n:(i + 1) * n],
+                                                               row[12:15], row[15:19])
+                samples.append((*row, *dp, *dtheta, nees_p, nees_a))
         width = 12 if self.estimator is None else 12 + 15
-        rows = np.asarray(self.samples, dtype=float).reshape(-1, width)
+        rows = np.asarray(samples, dtype=float).reshape(-1, width)
         extra = {}
         if self.estimator is not None:  # the SampleLog's ESTIMATE_FIELDS (sitl.runner)
             extra = dict(est_position_m=rows[:, 12:15], est_attitude=rows[:, 15:19],

@@ -269,6 +269,11 @@ class PlantProcess:
                         if msg.get_msgId() == mavlink2.MAVLINK_MSG_ID_HEARTBEAT:
                             if addr == self.peer:
                                 heard = True  # it has the state (or is just alive)
+                                if self.tick == 0:
+                                    # at t = 0 a live controller may hold the clock for its
+                                    # first target as long as a ground station takes to come
+                                    # (--hold-for-target): its greeting keeps the link
+                                    last_heard = time.monotonic()
                                 continue
                             if time.monotonic() - self.peer_heard > PEER_SILENT_S:
                                 # the flight controller went silent and a new one greets

@@ -88,6 +88,41 @@ def test_flights_on_sensors_repeat_bit_for_bit_and_differ_by_seed():
     assert not np.array_equal(a["torque_Nm"], c["torque_Nm"])
 
 
+@pytest.mark.parametrize("name", ["seed_gps", "ground"])
+def test_the_error_computed_after_the_flight_is_the_error_computed_at_each_step(monkeypatch,
+                                                                                 name):
+    """The autopilot process records each step's ``error_record`` and computes the estimate's
+    error against the truth once the flight is over (``error_from_record``): every step of an
+    in-process flight (in the air; on the ground, aligning, with no estimate yet) gives the
+    floats ``estimation_error`` gives at that step, NaN where it says NaN."""
+    from autopilot.estimation import onboard
+    from sitl import runner
+
+    def bits(values):
+        return np.asarray(values, dtype=float).view(np.uint64)
+
+    seen = {"steps": 0, "nan": 0}
+
+    def both(estimator, truth, estimate=None):
+        want = onboard.estimation_error(estimator, truth, estimate)
+        record = onboard.error_record(estimator, truth)
+        assert len(record) == onboard.ERROR_RECORD_LENGTH
+        got = onboard.error_from_record(record, estimate.position_m, estimate.attitude)
+        assert np.array_equal(bits([*want[0], *want[1], *want[2:]]),
+                              bits([*got[0], *got[1], *got[2:]])), (want, got)
+        seen["steps"] += 1
+        seen["nan"] += bool(np.isnan(want[2]))
+        return want
+
+    monkeypatch.setattr(runner, "estimation_error", both)
+    run_inprocess(load_scenario(name, {"duration_s": 1.0}))
+    assert seen["steps"] == 501
+    if name == "seed_gps":  # started in the air on its launch pose: an estimate at every step
+        assert seen["nan"] == 0
+    else:  # landed, aligning: no estimate for the first second
+        assert seen["nan"] >= 400
+
+
 # --- over UDP, in lockstep: sitl demo's pair and ground station ---------------------------------
 
 def tlog_messages(path) -> list:

@@ -180,6 +180,21 @@ def test_update_kernel_equals_the_reference_on_random_inputs(numba, kind):
         assert ref[2].flags.c_contiguous and np.array_equal(ref[2], ref[2].T)
 
 
+def test_the_mag_models_entries_are_its_residual_and_h_without_the_dense_h():
+    """What the compiled update takes from ``mag`` (``Measurement.entries``): model's r and
+    h_structure(model's H), bit for bit, on random attitudes and fields."""
+    rng = np.random.default_rng(37)
+    for _ in range(200):
+        x, _, _ = random_case(rng)
+        m = E.mag(tuple(rng.normal(0.0, 0.5, 3)), tuple(rng.normal(0.0, 0.5, 3)), 0.01, 3.0)
+        r, H = m.model(x)
+        r2, idx, coef = m.entries(x)
+        idx_h, coef_h = E.h_structure(H)
+        assert np.array_equal(bits(r), bits(r2))
+        assert np.array_equal(idx, idx_h) and np.array_equal(bits(coef), bits(coef_h))
+        assert m.R.flags.writeable is False  # σ² I₃ is shared by every sample: read-only
+
+
 def test_update_kernel_on_uneven_and_two_row_h(numba):
     """An H whose rows have different counts of entries (padded) and a 2-row H (the 2×2
     closed-form inverse), through both."""

@@ -249,11 +249,10 @@ def test_lissajous_stream_through_a_lossy_ground_station_link(tmp_path, case):
     or late one changes nothing."""
     loss, extra = GCS_LINK_FAULTS[case]
     plant_npz, ap_npz = tmp_path / "plant.npz", tmp_path / "ap.npz"
-    # The autopilot holds t = 0 until the first target (--hold-for-target); the plant counts
-    # that wait against its link timeout (5 s), which a loaded host can spend starting `gcs`
-    # (exit 3 in one of three suite runs): the test gives it the whole run instead.
+    # The autopilot holds t = 0 until the first target (--hold-for-target), however long `gcs`
+    # takes to start: its HEARTBEATs keep the plant's link meanwhile (tests/test_plant_link.py)
     pair = Pair("seed", plant_port=0, gcs_port=0, gcs_remote="none", duration_s=20.0,
-                plant_extra=["--samples", str(plant_npz), "--link-timeout", "60"],
+                plant_extra=["--samples", str(plant_npz)],
                 autopilot_extra=["--hold-for-target", "--samples", str(ap_npz), "--no-log"],
                 echo=False)
     relay = gcs = None

@@ -1178,8 +1178,16 @@ def test_full_flight_takeoff_offboard_loss_land_disarm(tmp_path):
         lost = g.wait_type("STATUSTEXT", lambda m: "offboard" in m.text.lower()
                            and "lost" in m.text.lower(), timeout_s=5.0)
         assert "8 s" in lost.text and "AUTO.LAND" in lost.text
-        g.heartbeat_msg(lambda hb: mode_of(hb) is FlightMode.LOITER, timeout_s=3.0)
-        g.heartbeat_msg(lambda hb: mode_of(hb) is FlightMode.LAND, timeout_s=5.0)
+        # the hold in LOITER, then LAND: 8 s on the vehicle's clock (a loaded host runs the pair
+        # below its 4x, so the wall time it takes is not the figure); heartbeats come at 1 Hz
+        # of wall time, up to 4 s of vehicle time after the switch they show
+        seen = g.collect_until(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcSystem()
+                               == VEHICLE_SYS and mode_of(m) is FlightMode.LAND, timeout_s=20.0)
+        assert any(m.get_type() == "HEARTBEAT" and m.get_srcSystem() == VEHICLE_SYS
+                   and mode_of(m) is FlightMode.LOITER for m in seen)
+        clock_ms = [m.time_boot_ms for m in seen if m.get_type() == "LOCAL_POSITION_NED"]
+        held_s = (clock_ms[-1] - clock_ms[0]) / 1e3
+        assert 8.0 - 0.05 <= held_s <= 8.0 + 4.0 + 0.05, held_s
         g.wait_type("EXTENDED_SYS_STATE",
                     lambda m: m.landed_state == M.MAV_LANDED_STATE_LANDING, timeout_s=3.0)
         g.heartbeat_msg(lambda hb: not armed(hb), timeout_s=15.0)

@@ -78,6 +78,52 @@ def test_resends_come_quick_then_back_off_to_the_cap_then_the_link_is_lost(tmp_p
     assert json.loads(summary.read_text())["resends"] == 0
 
 
+def _hold_then_answer(hold_at_stamp: int, hold_s: float, link_timeout_s: str, summary
+                      ) -> tuple[int, float, set]:
+    """A controller that answers every state at once, except the state stamped
+    ``hold_at_stamp``: each copy of that one it answers with a HEARTBEAT only (as the autopilot
+    holding its clock does), for ``hold_s``, then with its actuators. Returns the plant's exit
+    status, how long the hold lasted (s) and the stamps answered."""
+    plant, address = _plant("--duration", "0.02", "--link-timeout", link_timeout_s,
+                            "--summary", str(summary))
+    ctl, codec = UdpEndpoint(), Codec(1, 1)
+    held_since = None
+    answered = set()
+    try:
+        ctl.send(codec.encode_heartbeat(), address)
+        deadline = time.monotonic() + WAIT_S
+        while plant.proc.poll() is None and time.monotonic() < deadline:
+            if not wait_readable([ctl], 0.05):
+                continue
+            while (got := ctl.recv()) is not None:
+                stamp = Codec.decode_state_datagram(got[0])[0]
+                now = time.monotonic()
+                if stamp == hold_at_stamp and (held_since is None or now - held_since < hold_s):
+                    held_since = now if held_since is None else held_since
+                    ctl.send(codec.encode_heartbeat(), address)
+                    continue
+                ctl.send(codec.encode_actuators(stamp, (0.25,) * 4, True, lockstep=True),
+                         address)
+                answered.add(stamp)
+        status = plant.wait(timeout_s=WAIT_S)
+    finally:
+        ctl.close()
+        plant.stop()
+    return status, time.monotonic() - held_since, answered
+
+
+def test_a_clock_held_at_t0_with_heartbeats_outlasts_the_link_timeout_and_not_later(tmp_path):
+    """At t = 0 a controller holding the clock for its first target (answering with HEARTBEATs)
+    keeps the link beyond --link-timeout: the flight then runs to its end. Later in the flight
+    HEARTBEATs alone do not: the plant reports the link lost (exit 3) after the timeout."""
+    status, held_s, answered = _hold_then_answer(0, 1.5, "0.5", tmp_path / "a.json")
+    assert status == 0 and held_s >= 1.5
+    assert max(answered) == 20_000 and 0 in answered
+    status, held_s, answered = _hold_then_answer(10_000, 1.5, "0.5", tmp_path / "b.json")
+    assert status == 3 and 0.5 <= held_s < 1.5  # lost after 0.5 s, before the hold ended
+    assert max(answered) == 8_000
+
+
 def test_a_slow_answer_makes_a_needless_resend_not_a_lost_datagram(tmp_path):
     """A controller that answers every state it receives 8 ms late: each step is resent at
     2, 4 and 6 ms, its first answer arrives at 8 ms, the answers to the resends after it. The
@@ -164,9 +210,7 @@ def test_a_target_stream_that_ends_early_holds_the_clock_once_not_every_step(tmp
     speed (it held every later step for as long before)."""
     summary = tmp_path / "plant.json"
     pair = Pair("seed", plant_port=0, gcs_port=0, gcs_remote="none", duration_s=3.0,
-                # t = 0 is held for the first target: a loaded host may take the plant's 5 s
-                # link timeout to start `gcs` (as in test_faults.py's lossy-link flights)
-                plant_extra=["--summary", str(summary), "--link-timeout", "60"],
+                plant_extra=["--summary", str(summary)],
                 autopilot_extra=["--hold-for-target", "--no-log"], echo=False)
     gcs = None
     try:

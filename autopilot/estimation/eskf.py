@@ -246,6 +246,19 @@ _MOCAP_POS = (_constant(np.array([[0], [1], [2]], dtype=np.intp)), _constant(np.
 _MOCAP_ATT = (_constant(np.array([[6], [7], [8]], dtype=np.intp)), _constant(np.ones((3, 1))))
 
 
+_ISOTROPIC: dict[float, np.ndarray] = {}
+
+
+def _isotropic(sigma: float) -> np.ndarray:
+    """σ² I₃, read-only, remembered for the last few σ (a sensor's R, every sample)."""
+    R = _ISOTROPIC.get(sigma)
+    if R is None:
+        R = _constant(sigma * sigma * np.eye(3))
+        if len(_ISOTROPIC) < 16:
+            _ISOTROPIC[sigma] = R
+    return R
+
+
 def small_inverse(S: list) -> list:
     """S⁻¹ for a 1×1, 2×2 or 3×3 S (rows of floats) in closed form: the adjugate's entries
     over the determinant (cofactor expansion along the first row)."""
@@ -304,6 +317,9 @@ class Measurement:
     model: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
     R: np.ndarray
     gate_sigma: float
+    # model(x)'s r and H's non-zero entries (``h_structure``'s idx, coef) without the dense H:
+    # what the compiled update takes, for a model whose H changes with x (None: from model)
+    entries: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]] | None = None
 
 
 @dataclass(frozen=True)
@@ -608,6 +624,23 @@ class Eskf:
                      R: np.ndarray, gate_sigma: float):
         """``_update`` by the compiled kernel (``eskf_kernels.update``): the same floats."""
         idx, coef = h_structure(H)
+        return self._update_entries(x, P, r, idx, coef, R, gate_sigma)
+
+    def _apply(self, m: Measurement, x: np.ndarray, P: np.ndarray, gate_sigma: float):
+        """``m`` fused into (x, P) with the gate ``gate_sigma``: (UpdateResult, x, P)."""
+        if not self.fast:
+            r, H = m.model(x)
+            return self._update(x, P, r, H, m.R, gate_sigma)
+        if m.entries is not None:
+            r, idx, coef = m.entries(x)
+        else:
+            r, H = m.model(x)
+            idx, coef = h_structure(H)
+        return self._update_entries(x, P, r, idx, coef, m.R, gate_sigma)
+
+    def _update_entries(self, x: np.ndarray, P: np.ndarray, r: np.ndarray, idx: np.ndarray,
+                        coef: np.ndarray, R: np.ndarray, gate_sigma: float):
+        """``_update_fast`` with H given by its non-zero entries (``h_structure``)."""
         m = idx.shape[0]
         ratio = np.empty(m)
         s_diag = np.empty(m)
@@ -651,11 +684,10 @@ class Eskf:
                 self._count(f"dropped_{m.kind}")
             return [None] * len(measurements)
         step = self.buffer[j]
-        update = self._update_fast if self.fast else self._update
+        apply = self._apply
         results: list[UpdateResult | None] = []
         for m in measurements:
-            r, H = m.model(step.x)
-            res, x, P = update(step.x, step.P, r, H, m.R, m.gate_sigma)
+            res, x, P = apply(m, step.x, step.P, m.gate_sigma)
             results.append(res)
             if not res.accepted:
                 self._count(f"rejected_{m.kind}")
@@ -663,8 +695,7 @@ class Eskf:
             self._count(f"fused_{m.kind}")
 
             def correct(x, P, m=m):
-                r, H = m.model(x)
-                return update(x, P, r, H, m.R, 0.0)[1:]
+                return apply(m, x, P, 0.0)[1:]
 
             step.x, step.P = x, P
             step.corrections.append(correct)
@@ -750,15 +781,20 @@ def mag(field_body, field_ned, sigma_gauss: float, gate_sigma: float) -> Measure
     """z = R(q)ᵀ h_NED + white; ∂/∂δθ = [R̂ᵀ h]× (local error: Rᵀ ≈ (I − [δθ]×) R̂ᵀ)."""
     z = np.asarray(field_body, dtype=float)
     h = np.asarray(field_ned, dtype=float)
-    R = sigma_gauss * sigma_gauss * np.eye(3)
+    R = _isotropic(sigma_gauss)
 
     h0, h1, h2 = h.tolist()
+    z0, z1, z2 = z.tolist()
 
-    def model(x):
+    def predicted(x):
         r0, r1, r2 = qt.rotation_matrix(tuple(x[X_Q].tolist()))
         p0 = r0[0] * h0 + r1[0] * h1 + r2[0] * h2                  # R(q)ᵀ h, explicit sums
         p1 = r0[1] * h0 + r1[1] * h1 + r2[1] * h2
         p2 = r0[2] * h0 + r1[2] * h1 + r2[2] * h2
+        return p0, p1, p2
+
+    def model(x):
+        p0, p1, p2 = predicted(x)
         pred = np.array((p0, p1, p2))
         S = ((0.0, -p2, p1), (p2, 0.0, -p0), (-p1, p0, 0.0))       # [R̂ᵀ h]×
         H = np.zeros((3, N))
@@ -766,7 +802,12 @@ def mag(field_body, field_ned, sigma_gauss: float, gate_sigma: float) -> Measure
         _remember(H, _MAG_IDX, np.array(((-p2, p1), (p2, -p0), (-p1, p0))), unit=False)
         return z - pred, H
 
-    return Measurement("mag", model, R, gate_sigma)
+    def entries(x):  # model's r and H's entries (_MAG_IDX), the dense H not built
+        p0, p1, p2 = predicted(x)
+        return (np.array((z0 - p0, z1 - p1, z2 - p2)), _MAG_IDX,
+                np.array(((-p2, p1), (p2, -p0), (-p1, p0))))
+
+    return Measurement("mag", model, R, gate_sigma, entries)
 
 
 def mocap_position(pos_ned, sigma_m: float, gate_sigma: float) -> Measurement:

@@ -266,6 +266,7 @@ class Estimator:
         self._align_reset()
         self._m_w = self._m_f = None
         self._latest: dict[str, object] = {}
+        self._field_ned_gauss = config.field_ned_gauss  # (3,) the earth field, every mag sample
 
     # ---- helpers -----------------------------------------------------------------------------
     def _event(self, severity: int, text: str) -> None:
@@ -441,12 +442,12 @@ class Estimator:
         self._tick(s.time_usec)
         if self.aligned:
             self.filter.predict(s)
-            bg = self.filter.gyro_bias
+            bg = self.filter.x[E.X_BG].tolist()
         else:
             self._align_imu(s)
             bg = (0.0, 0.0, 0.0)
-        w = (s.body_rate_rad_s[0] - float(bg[0]), s.body_rate_rad_s[1] - float(bg[1]),
-             s.body_rate_rad_s[2] - float(bg[2]))
+        wm = s.body_rate_rad_s
+        w = (wm[0] - bg[0], wm[1] - bg[1], wm[2] - bg[2])
         if not self._lpf_started:
             self._body_rate = self.gyro_lpf.reset(w)
             self._lpf_started = True
@@ -460,7 +461,7 @@ class Estimator:
             self._a_m += np.array(s.field_gauss)
             self._a_mn += 1
             return
-        res = self.filter.fuse_one(s.time_usec, E.mag(s.field_gauss, c.field_ned_gauss,
+        res = self.filter.fuse_one(s.time_usec, E.mag(s.field_gauss, self._field_ned_gauss,
                                                       c.mag_sigma_gauss, c.mag_gate))
         if res is not None:
             self.ratios["mag"] = float(np.max(res.test_ratio))
@@ -588,9 +589,8 @@ class Estimator:
     def vehicle_state(self) -> VehicleState:
         if not self.filter.initialised:
             return VehicleState(body_rate_rad_s=self._body_rate)
-        x = self.filter.x
-        return VehicleState(tuple(float(v) for v in x[E.X_P]), tuple(float(v) for v in x[E.X_V]),
-                            self.filter.attitude, self._body_rate)
+        xs = self.filter.x.tolist()  # the same floats as float() of each entry, in one call
+        return VehicleState(tuple(xs[0:3]), tuple(xs[3:6]), tuple(xs[6:10]), self._body_rate)
 
     def _accuracies(self) -> tuple[float, float, float, float]:
         P = self.filter.P

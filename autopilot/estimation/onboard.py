@@ -16,8 +16,11 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from autopilot import quaternion as quat
 from autopilot.control.types import VehicleState
+from autopilot.estimation import eskf as E
 from autopilot.estimation.estimator import Estimator, EstimatorConfig
 
 
@@ -55,8 +58,14 @@ def make_estimator(airframe, params=None, fast: bool = False) -> Estimator | Non
 def _nees(error: tuple, cov) -> float:
     """eᵀ P⁻¹ e for a 3-vector and a 3×3 symmetric positive definite P (by its Cholesky factor:
     a tenth of numpy.linalg.solve's cost at this size)."""
-    a, b, c = float(cov[0][0]), float(cov[1][0]), float(cov[2][0])
-    d, e, f = float(cov[1][1]), float(cov[2][1]), float(cov[2][2])
+    return _nees_lower(error, float(cov[0][0]), float(cov[1][0]), float(cov[2][0]),
+                       float(cov[1][1]), float(cov[2][1]), float(cov[2][2]))
+
+
+def _nees_lower(error: tuple, a: float, b: float, c: float, d: float, e: float, f: float
+                ) -> float:
+    """``_nees`` with P's lower triangle given: a = P00, b = P10, c = P20, d = P11, e = P21,
+    f = P22."""
     l11 = math.sqrt(a)
     l21, l31 = b / l11, c / l11
     l22 = math.sqrt(d - l21 * l21)
@@ -87,6 +96,38 @@ def estimation_error(estimator: Estimator, truth, estimate=None) -> tuple[tuple,
     nees_p = _nees(dp, estimator.filter.position_covariance())
     nees_a = _nees(dtheta, estimator.filter.attitude_covariance())
     return dp, dtheta, nees_p, nees_a
+
+
+# P's entries ``estimation_error`` reads, flat indices into the N × N P: the lower triangles
+# (00, 10, 20, 11, 21, 22) of the δp block, then of the δθ block
+_ERROR_ENTRIES = np.array([(o + i) * E.N + o + j for o in (E.P_.start, E.TH.start)
+                           for i, j in ((0, 0), (1, 0), (2, 0), (1, 1), (2, 1), (2, 2))])
+ERROR_RECORD_LENGTH = 20
+"""Floats per ``error_record``."""
+
+
+def error_record(estimator: Estimator, truth) -> list[float]:
+    """What ``estimation_error`` needs of this step beyond the estimate, as 20 floats, for
+    computing it later with ``error_from_record`` (a step's cost moved off the flight): 1.0
+    (0.0 while aligning: no estimate), the true position (3) and attitude (4), and P's 12
+    entries (``_ERROR_ENTRIES``)."""
+    if not estimator.filter.initialised:
+        return [0.0] * ERROR_RECORD_LENGTH
+    return [1.0, *truth.position_m, *truth.attitude,
+            *estimator.filter.P.take(_ERROR_ENTRIES).tolist()]
+
+
+def error_from_record(record, position_m, attitude) -> tuple[tuple, tuple, float, float]:
+    """``estimation_error`` of the estimate (``position_m`` (3,), ``attitude`` (4,)) from the
+    step's ``error_record``: the same floats."""
+    if record[0] == 0.0:
+        nan = math.nan
+        return (nan, nan, nan), (nan, nan, nan), nan, nan
+    truth_p, truth_q, cov = record[1:4], record[4:8], record[8:20]
+    dp = tuple(t - e for t, e in zip(truth_p, position_m))
+    dq = quat.multiply(quat.conjugate(tuple(attitude)), tuple(truth_q))
+    dtheta = quat.to_rotation_vector(quat.positive_scalar(dq))
+    return (dp, dtheta, _nees_lower(dp, *cov[0:6]), _nees_lower(dtheta, *cov[6:12]))
 
 
 def sigma3(cov) -> tuple[float, float, float]:
