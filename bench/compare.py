@@ -12,7 +12,10 @@ s per wall s) and the medians; exits 1 when a flight fails. ``--fast`` flies `si
 (both commits must have it), ``--busy-wait`` `sitl demo --busy-wait` (likewise; ``--cpu`` then
 as with it: auto, A,B or none), ``--scenario`` another scenario than the seed. The current
 environment's Python and packages run both; the commits' own code comes first on
-``PYTHONPATH``.
+``PYTHONPATH``. With ``--fast`` one flight from each commit comes first, not counted: it
+compiles the kernels into the commit's own cache, as on a machine that has flown once (a cold
+first flight compiles them, seconds on a slow host, and before the fix of 2026-12-21 an
+autopilot compiled some while its plant waited at t = 0, which could end the flight).
 """
 
 from __future__ import annotations
@@ -34,22 +37,14 @@ import sys
 from sitl.demo import run_demo
 from sitl.supervisor import pick_cpu
 
-
-class Quiet:
-    def write(self, text):
-        pass
-
-    def flush(self):
-        pass
-
-
 extra = {"fast": True} if sys.argv[3] == "fast" else {}
 cpu = pick_cpu(sys.argv[1])
 if sys.argv[4] == "busy":
     from sitl.supervisor import busy_cpus
     extra["busy_wait"] = True
     cpu = busy_cpus(sys.argv[1])
-metrics, _ = run_demo(sys.argv[2], echo=Quiet(), cpu=cpu, **extra)
+# the processes' lines to stderr: shown when the flight fails
+metrics, _ = run_demo(sys.argv[2], echo=sys.stderr, cpu=cpu, **extra)
 print(metrics["speed_factor"])
 """
 
@@ -74,8 +69,18 @@ def fly(tree: Path, cpu: str, scenario: str = "seed", fast: bool = False,
                              capture_output=True, text=True,
                              cwd=cwd, env=env, timeout=FLIGHT_TIMEOUT_S)
     if out.returncode != 0:
-        raise RuntimeError(f"the flight from {tree} failed: {out.stderr.strip()[-500:]}")
+        raise RuntimeError(f"the flight from {tree} failed: {out.stderr.strip()[-3000:]}")
     return float(out.stdout.strip().splitlines()[-1])
+
+
+def warm_up(tree: Path, args) -> None:
+    """One flight from ``tree``, not counted: its kernels compiled into its numba cache (a
+    failure is told and passed over: the compiled code is cached all the same)."""
+    try:
+        fly(tree, args.cpu, args.scenario, args.fast, args.busy_wait)
+    except (RuntimeError, subprocess.TimeoutExpired) as exc:
+        print(f"compare: the warm-up flight from {tree} failed (not counted): "
+              f"{str(exc)[-300:]}", file=sys.stderr)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -96,6 +101,9 @@ def main(argv: list[str] | None = None) -> int:
         trees[head] = ROOT if args.head is None else export(args.head, Path(tmp) / "head")
         speeds: dict[str, list[float]] = {name: [] for name in trees}
         try:
+            if args.fast:
+                for tree in trees.values():
+                    warm_up(tree, args)
             for i in range(args.runs):
                 for name, tree in trees.items():
                     speeds[name].append(fly(tree, args.cpu, args.scenario, args.fast,

@@ -195,6 +195,37 @@ def test_the_mag_models_entries_are_its_residual_and_h_without_the_dense_h():
         assert m.R.flags.writeable is False  # σ² I₃ is shared by every sample: read-only
 
 
+WARM_CHECK = """
+import numpy as np
+from autopilot.estimation import eskf as E, eskf_kernels as K
+f = E.Eskf(E.EskfNoise(), fast=True)
+before = len(K.update.signatures)
+x = np.zeros(E.NX)
+x[9] = 1.0
+f.initialise(0, x, np.eye(E.N) * 0.01)
+sv = np.array([0.05, 0.05, 0.08])  # as Estimator.on_gps passes them
+for m in (E.gps_position((0.1, 0.2, 0.3), 0.02, 5.0), E.gps_velocity((0.1, 0.0, 0.0), sv, 5.0),
+          E.baro(99.0, 100.0, 0.08, 5.0), E.mag((0.2, 0.01, 0.43), np.array([0.2, 0.0, 0.43]),
+                                              0.004, 3.0),
+          E.mocap_position((0.0, 0.0, 0.0), 0.01, 5.0),
+          E.mocap_attitude((0.0, 0.0, 0.0, 1.0), 0.01, 0.0)):
+    f.fuse_one(f.time_usec, m)
+print(before, len(K.update.signatures))
+"""
+
+
+def test_the_fast_filter_compiles_every_update_it_will_run_when_it_is_made(numba):
+    """In a fresh process (the autopilot's): after ``Eskf(fast=True)``, fusing each kind of
+    measurement needs no new specialisation of the update kernel (read-only constants among
+    the models' arrays make several), so no fusion stalls a step on a compile."""
+    import subprocess
+    import sys
+    out = subprocess.run([sys.executable, "-c", WARM_CHECK], capture_output=True, text=True,
+                         timeout=300, check=True)
+    before, after = map(int, out.stdout.split())
+    assert before >= 2 and after == before, (before, after)
+
+
 def test_update_kernel_on_uneven_and_two_row_h(numba):
     """An H whose rows have different counts of entries (padded) and a 2-row H (the 2×2
     closed-form inverse), through both."""

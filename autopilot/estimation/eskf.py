@@ -365,6 +365,11 @@ class Eskf:
             Hw = np.zeros((3, N))
             Hw[:, P_] = I3
             self._update_fast(x0, np.eye(N), np.zeros(3), Hw, np.eye(3), 0.0)
+            # and through every measurement model: their H entries and R, read-only constants
+            # or not, make several specialisations of the kernel, each compiled (or loaded)
+            # here, not at a flight's first fusion of that kind (seconds of a stalled step)
+            for m in _every_model():
+                self._apply(m, x0, np.eye(N), 0.0)
         self.buffer: deque[_Step] = deque()
         self.counters: dict[str, int] = {"predicts": 0, "dropped_old": 0, "replayed_steps": 0,
                                          "resets": 0}
@@ -736,6 +741,14 @@ class Eskf:
         self._replay(j)
         self._count("resets")
         return True
+
+
+def _every_model() -> list[Measurement]:
+    """One measurement of each model (the compiled update's warm-up)."""
+    zero3 = np.zeros(3)
+    return [gps_position(zero3, 1.0, 0.0), gps_velocity(zero3, 1.0, 0.0),
+            baro(0.0, 0.0, 1.0, 0.0), mag((0.2, 0.0, 0.4), (0.2, 0.0, 0.4), 0.01, 0.0),
+            mocap_position(zero3, 0.01, 0.0), mocap_attitude((0.0, 0.0, 0.0, 1.0), 0.01, 0.0)]
 
 
 # ---- measurement models: z = h(x) + white noise of covariance R --------------------------------
