@@ -509,8 +509,9 @@ class GroundStationServer:
             pose, velocity = odometry_covariances(ekf.position_covariance(),
                                                   ekf.attitude_covariance(),
                                                   ekf.velocity_covariance())
+            # the counter itself, not status()'s copy (the whole status for one field)
             return c.encode_odometry_estimate(stamp_usec, state, pose, velocity,
-                                              est.status().reset_counter)
+                                              est.reset_counter)
         truth = self.truth
         if truth is None:
             return b""

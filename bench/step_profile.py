@@ -60,6 +60,8 @@ PROBES = {
         "autopilot.gcs_server:GroundStationServer.on_step",
         "autopilot.gcs_server:GroundStationServer._encode",
         "autopilot.gcs_server:GroundStationServer.handle",
+        "autopilot.gcs_server:GroundStationServer._encode_estimator",
+        "autopilot.estimation.estimator:Estimator.status",
         "autopilot.udp:UdpEndpoint.send",
         "autopilot.udp:UdpEndpoint.recv",
         "autopilot.udp:Readiness.wait",

@@ -217,6 +217,11 @@ def test_a_sensor_that_stops_is_reported_flown_through_and_recovered(
     # good again within 1 s of the return
     assert flag_lost_s is not None and flag_lost_s <= start_s + 1.0, flag_lost_s
     assert flag_back_s is not None and end_s <= flag_back_s <= end_s + 1.0, flag_back_s
+    # the sensor's return reset the position to it: ODOMETRY's reset_counter counts it
+    odometry = [m for m in messages if m.get_type() == "ODOMETRY"]
+    before = {m.reset_counter for m in odometry if m.time_usec < start_s * 1e6}
+    after = {m.reset_counter for m in odometry if m.time_usec > (end_s + 1.0) * 1e6}
+    assert before == {0} and after and min(after) >= 1, (before, after)
 
 
 def test_a_gps_loss_beyond_the_dead_reckoning_limit_lands(tmp_path):
