@@ -81,6 +81,9 @@ PROBES = {
     ],
     "gcs": [
         "gcs_tools.client:Vehicle.pump",
+        "gcs_tools.client:Vehicle._track",
+        "gcs_tools.client:Vehicle.send",
+        "gcs_tools.commands:TargetStream.__call__",
         "autopilot.udp:UdpEndpoint.send",
         "autopilot.udp:UdpEndpoint.recv",
     ],

@@ -358,11 +358,12 @@ def cmd_lissajous(args, vehicle: Vehicle) -> int:
         vehicle.tick_hooks.append(stream)
     stream.start_at(t0_s, args.duration)
     # from here on it reads its clock and LOCAL_POSITION_NED (both tracked): the other
-    # telemetry of each datagram is checked, not built (issue 17)
-    vehicle.wanted = TRACKED_MESSAGES
+    # telemetry of each datagram is checked, not built (issue 17), and so is the echo of its
+    # own targets (POSITION_TARGET_LOCAL_NED: Vehicle.position_target is not read meanwhile)
+    vehicle.wanted = TRACKED_MESSAGES - {mavlink2.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED}
     print(f"gcs: flying the Lissajous on system {vehicle.system_id} from t = {t0_s:.3f} s for "
           f"{args.duration:g} s, {args.rate:g} Hz targets", flush=True)
-    worst_after_3s_m = 0.0
+    positions = []  # (t_s, LOCAL_POSITION_NED) after 3 s: the tracking error, once flown
     stood_still = False
     progress = Progress("gcs", args.duration, "s", lines=args.progress)
     while True:
@@ -386,10 +387,13 @@ def cmd_lissajous(args, vehicle: Vehicle) -> int:
                 continue
             t_s = msg.time_boot_ms / 1000.0 - t0_s
             if 3.0 <= t_s <= args.duration:
-                _, position, _ = Codec.decode_local_position_ned(msg)
-                target = trajectory.setpoint(t_s).position_m
-                worst_after_3s_m = max(worst_after_3s_m, math.dist(position, target))
+                positions.append((t_s, msg))
     progress.close()
+    worst_after_3s_m = 0.0
+    for t_s, msg in positions:
+        _, position, _ = Codec.decode_local_position_ned(msg)
+        target = trajectory.setpoint(t_s).position_m
+        worst_after_3s_m = max(worst_after_3s_m, math.dist(position, target))
     if stood_still:
         print(f"gcs: every target sent; the vehicle's clock stood still at t = "
               f"{vehicle.vehicle_time_ms / 1000.0:.3f} s for {END_CLOCK_WAIT_S:g} s, short of "
