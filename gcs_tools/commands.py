@@ -6,6 +6,7 @@ error (exit 2).
 
 from __future__ import annotations
 
+import array
 import json
 import math
 import sys
@@ -363,7 +364,9 @@ def cmd_lissajous(args, vehicle: Vehicle) -> int:
     vehicle.wanted = TRACKED_MESSAGES - {mavlink2.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED}
     print(f"gcs: flying the Lissajous on system {vehicle.system_id} from t = {t0_s:.3f} s for "
           f"{args.duration:g} s, {args.rate:g} Hz targets", flush=True)
-    positions = []  # (t_s, LOCAL_POSITION_NED) after 3 s: the tracking error, once flown
+    # (t_s, north, east, down) of each LOCAL_POSITION_NED after 3 s, 32 bytes each: the
+    # tracking error is computed from them once flown
+    positions = array.array("d")
     stood_still = False
     progress = Progress("gcs", args.duration, "s", lines=args.progress)
     while True:
@@ -387,11 +390,11 @@ def cmd_lissajous(args, vehicle: Vehicle) -> int:
                 continue
             t_s = msg.time_boot_ms / 1000.0 - t0_s
             if 3.0 <= t_s <= args.duration:
-                positions.append((t_s, msg))
+                positions.extend((t_s, *Codec.decode_local_position_ned(msg)[1]))
     progress.close()
     worst_after_3s_m = 0.0
-    for t_s, msg in positions:
-        _, position, _ = Codec.decode_local_position_ned(msg)
+    for i in range(0, len(positions), 4):
+        t_s, position = positions[i], positions[i + 1:i + 4]
         target = trajectory.setpoint(t_s).position_m
         worst_after_3s_m = max(worst_after_3s_m, math.dist(position, target))
     if stood_still:
