@@ -105,11 +105,12 @@ def _hold_then_answer(hold_at_stamp: int, hold_s: float, link_timeout_s: str, su
                 ctl.send(codec.encode_actuators(stamp, (0.25,) * 4, True, lockstep=True),
                          address)
                 answered.add(stamp)
+        ended = time.monotonic()  # the plant's exit seen (within a 50 ms poll)
         status = plant.wait(timeout_s=WAIT_S)
     finally:
         ctl.close()
         plant.stop()
-    return status, time.monotonic() - held_since, answered
+    return status, ended - held_since, answered
 
 
 def test_a_clock_held_at_t0_with_heartbeats_outlasts_the_link_timeout_and_not_later(tmp_path):
