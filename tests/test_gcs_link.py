@@ -33,7 +33,11 @@ NAN = float("nan")
 
 
 class Gcs:
-    """One ground station: a socket of its own, every message it hears kept in ``heard``."""
+    """One ground station: a socket of its own, every message it hears kept in ``heard``.
+
+    Once it has sent a HEARTBEAT it sends one a second (wall time) while it waits, as
+    QGroundControl and MAVProxy do: the autopilot forgets a peer silent for PEER_TIMEOUT_S of
+    wall time, which a loaded host stretching a long wait would otherwise reach."""
 
     def __init__(self, address, sys_id=ME_SYS, comp_id=ME_COMP) -> None:
         self.address = address
@@ -42,6 +46,7 @@ class Gcs:
         self.mav = M.MAVLink(None, srcSystem=sys_id, srcComponent=comp_id)
         self.heard: list = []      # everything ever received
         self._pending: deque = deque()  # received, not yet consumed by a wait
+        self._heartbeat_at: float | None = None  # wall time of the last HEARTBEAT sent
 
     def close(self) -> None:
         self.ep.close()
@@ -51,6 +56,7 @@ class Gcs:
         self.ep.send(bytes(msg.pack(self.mav)), self.address)
 
     def heartbeat(self) -> None:
+        self._heartbeat_at = time.monotonic()
         self.send(self.mav.heartbeat_encode(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0,
                                             M.MAV_STATE_ACTIVE))
 
@@ -78,6 +84,8 @@ class Gcs:
 
     # --- receiving
     def _drain(self, timeout_s: float) -> None:
+        if self._heartbeat_at is not None and time.monotonic() - self._heartbeat_at >= 1.0:
+            self.heartbeat()
         if wait_readable([self.ep], timeout_s):
             data = self.ep.recv()
             while data is not None:
