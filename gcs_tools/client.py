@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import math
 import re
+import socket
 import struct
 import sys
 import time
@@ -104,15 +105,18 @@ INSTANCE_HELP = ("vehicle instance I (default 0): the default link is udpout:127
 def open_link(master: str) -> tuple[UdpEndpoint, Address | None]:
     """The socket of a MAVProxy-style connection string, and the peer to send to.
 
-    ``udpout:HOST:PORT``: a socket on a free port (on loopback when HOST is), peer (HOST, PORT).
+    ``udpout:HOST:PORT``: a socket on a free port (on loopback when HOST is), peer (HOST, PORT)
+    with HOST resolved to its IPv4 address (what the vehicle's datagrams come from).
     ``udpin:HOST:PORT``: a socket bound to HOST:PORT, peer None (the caller learns it from the
-    first datagram). ValueError for any other string; OSError when the bind fails."""
+    first datagram). ValueError for any other string; OSError when the bind or the name
+    lookup fails."""
     kind, _, rest = master.partition(":")
     if kind not in ("udpin", "udpout") or not rest:
         raise ValueError(f"--master {master!r}: expected udpout:HOST:PORT or udpin:HOST:PORT")
     address = parse_address(rest)
     if kind == "udpin":
         return UdpEndpoint(address[0], address[1]), None
+    address = (socket.gethostbyname(address[0]), address[1])
     local_host = "127.0.0.1" if address[0].startswith("127.") else "0.0.0.0"
     return UdpEndpoint(local_host, 0), address
 
@@ -243,9 +247,14 @@ class Vehicle:
 
     def __init__(self, master: str, echo=sys.stdout, signing_key: bytes | None = None) -> None:
         self.endpoint, self.peer = open_link(master)
+        # udpout hears only the address it calls, as a connected UDP socket does: a free port
+        # is soon reused, and another vehicle that had a peer there keeps sending to it for
+        # its PEER_TIMEOUT_S (its PARAM_VALUEs would pass for this vehicle's). None: udpin.
+        self.called: Address | None = self.peer
         self.codec = Codec(GCS_SYSTEM_ID, GCS_COMPONENT_ID, signing_key=signing_key)
         self.signing = None if signing_key is None else SigningGate(signing_key)
         self.refused: dict[str, int] = {}
+        self.strays = 0  # datagrams to a udpout link from anywhere but the address it calls
         self._mav = self.codec._mav  # for messages the codec has no helper for
         self.echo = echo
         self.system_id: int | None = None
@@ -305,6 +314,10 @@ class Vehicle:
         got = self.endpoint.recv()
         while got is not None:
             data, addr = got
+            if self.called is not None and addr != self.called:
+                self.strays += 1
+                got = self.endpoint.recv()
+                continue
             items = None
             if self.wanted is not None and self.signing is None and not self.listeners:
                 items = parse_fast_selected(data, self.wanted)  # None: not the plain case

@@ -89,6 +89,9 @@ class Gcs:
         if wait_readable([self.ep], timeout_s):
             data = self.ep.recv()
             while data is not None:
+                if data[1] != self.address:  # another pair's, to a stale peer on this port
+                    data = self.ep.recv()
+                    continue
                 msgs = self.codec.parse(data[0])
                 self.heard.extend(msgs)
                 self._pending.extend(msgs)

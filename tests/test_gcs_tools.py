@@ -385,6 +385,26 @@ def test_param_get_of_an_integer_and_of_an_unknown_name(shared_pair):
     assert out.returncode == 1 and "no PARAM_VALUE for NO_SUCH_PARAM" in out.stderr, explain(out)
 
 
+def test_a_udpout_link_hears_only_the_vehicle_it_calls(shared_pair):
+    """Another vehicle (system 1 too) that once had a peer on the port this link now has keeps
+    sending to it: its datagrams are dropped and counted, never taken for this vehicle's."""
+    with Vehicle(master(shared_pair), echo=None) as vehicle:
+        stray = UdpEndpoint("127.0.0.1", 0)
+        other = Codec(1, mavlink2.MAV_COMP_ID_AUTOPILOT1)
+        try:
+            frames = (other.encode_heartbeat(autopilot=mavlink2.MAV_AUTOPILOT_PX4)
+                      + other._pack(other._mav.param_value_encode(
+                          b"SMC_K1", 99.0, REAL32, 1, 0)))
+            for _ in range(5):  # waiting in the socket before the vehicle's answer comes
+                stray.send(frames, vehicle.endpoint.address)
+            assert wait_readable([vehicle.endpoint], 2.0)
+            got = vehicle.param_get("SMC_K1", timeout_s=float(GCS_TIMEOUT_S))
+        finally:
+            stray.close()
+    assert got.value == pytest.approx(2.0) and vehicle.peer == shared_pair.gcs_address
+    assert vehicle.strays >= 5
+
+
 # --- against a pair: changing it -----------------------------------------------------------------
 
 def test_param_set_round_trip_and_a_refused_set(pair):
