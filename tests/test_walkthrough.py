@@ -30,8 +30,11 @@ while ``gcs lissajous`` flies; the watcher, running throughout, sees the whole f
 on the ground, takeoff, loiter, OFFBOARD, landing, auto-disarm), its clock never standing still
 for long, for longer than the autopilot's PEER_TIMEOUT_S (its heartbeats keep it a peer);
 ``gcs report`` writes its pictures; ``sitl`` prints the parameters and log line the README
-quotes. The same with MAVProxy, started as the README's MAVProxy section says, attached on
-14550 + I for the whole run, seeing the vehicle arm and disarm.
+quotes. MAVProxy, started as the README's MAVProxy section says, is attached on 14550 + I for
+the whole run and sees the vehicle arm and disarm. One flight, with MAVProxy: the same flight
+without it (a second test until 2026-12-21) took another 50 s of the suite's two CPUs and
+ran nothing this one does not, ``gcs watch`` keeping the ground-station link alive throughout
+either way (MAVProxy on its own: tests/test_mavproxy.py).
 """
 
 from __future__ import annotations
@@ -338,8 +341,7 @@ CI run went past 120 s. Each of its waits keeps its own bound (COMMAND_TIMEOUT_S
 
 
 @pytest.mark.timeout(WALKTHROUGH_GUARD_S)
-@pytest.mark.parametrize("beside", ["alone", "mavproxy"])
-def test_readme_walkthrough_flies_as_written(tmp_path, beside):
+def test_readme_walkthrough_flies_as_written_beside_mavproxy(tmp_path):
     text = README.read_text(encoding="utf-8")
     blocks = walkthrough(text)
     home, workdir = tmp_path / "home", tmp_path / "work"
@@ -348,24 +350,20 @@ def test_readme_walkthrough_flies_as_written(tmp_path, beside):
     started = time.monotonic()
     with free_instance() as instance:
         w = Walkthrough(instance, home, workdir)
-        mavproxy = None
+        argv = mavproxy_argv(text, instance, tmp_path / "mavproxy")
+        mavproxy = Child("mavproxy", argv, echo=False, cwd=tmp_path)
         try:
-            if beside == "mavproxy":
-                argv = mavproxy_argv(text, instance, tmp_path / "mavproxy")
-                mavproxy = Child("mavproxy", argv, echo=False, cwd=tmp_path)
-                mavproxy.wait_for_line(r"Waiting for heartbeat|Detected vehicle",
-                                       COMMAND_TIMEOUT_S)
+            mavproxy.wait_for_line(r"Waiting for heartbeat|Detected vehicle", COMMAND_TIMEOUT_S)
             w.fly(blocks)
         finally:
-            if mavproxy is not None:
-                mavproxy.stop()
-    print(f"walkthrough ({beside}) on instance {instance}: {time.monotonic() - started:.1f} s")
+            mavproxy.stop()
+    print(f"walkthrough beside MAVProxy on instance {instance}: "
+          f"{time.monotonic() - started:.1f} s")
     for run in w.runs:  # the timeline, in wall seconds from the start
         print(f"  terminal {run.terminal}: {run.started_s - started:6.2f} to "
               f"{run.ended_s - started:6.2f} s  {run.shell_line}")
     check_the_sitl_line(text, w)
     check_the_flight(w)
-    if mavproxy is not None:
-        seen = "".join(mavproxy.output)
-        for needle in (f"online system {instance + 1}", "Mode POSCTL", "ARMED", "DISARMED"):
-            assert needle in seen, f"MAVProxy never printed {needle!r}:\n{seen[-3000:]}"
+    seen = "".join(mavproxy.output)
+    for needle in (f"online system {instance + 1}", "Mode POSCTL", "ARMED", "DISARMED"):
+        assert needle in seen, f"MAVProxy never printed {needle!r}:\n{seen[-3000:]}"
