@@ -85,6 +85,10 @@ API_SERVO_OUTPUT_RAW_HZ = 10.0
 PX4 SITL starts on that link (``ROMFS/px4fmu_common/init.d-posix/px4-rc.mavlink``). On the
 ground-station link PX4 SITL raises it to 50 Hz with the fast group (the same file's ``mavlink
 stream -r 50 -s SERVO_OUTPUT_RAW_0``), here ``telemetry_hz``."""
+API_POSITION_TARGET_LOCAL_NED_HZ = 10.0
+"""POSITION_TARGET_LOCAL_NED on the offboard-API link: PX4's rate in its ``onboard`` mode
+(``src/modules/mavlink/mavlink_main.cpp``, MAVLINK_MODE_ONBOARD). The script on that link sent
+the target it echoes; the ground-station link has it with the fast group, at ``telemetry_hz``."""
 
 
 def _whole(x: float) -> int | None:
@@ -166,6 +170,8 @@ def default_rates_hz(telemetry_hz: float, gcs_link: bool) -> dict[int, float]:
     """
     rates = {msg_id: telemetry_hz for msg_id in FAST}
     rates[M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW] = telemetry_hz if gcs_link else API_SERVO_OUTPUT_RAW_HZ
+    if not gcs_link:
+        rates[M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED] = API_POSITION_TARGET_LOCAL_NED_HZ
     rates[M.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS] = telemetry_hz if gcs_link else 0.0
     rates.update({M.MAVLINK_MSG_ID_ATTITUDE: 10.0, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 10.0,
                   M.MAVLINK_MSG_ID_ATTITUDE_TARGET: 10.0, M.MAVLINK_MSG_ID_SYS_STATUS: 1.0,

@@ -648,6 +648,27 @@ def test_motor_outputs_stream_at_px4_sitl_rates_and_hold_the_disarmed_value(pair
         api.close()
 
 
+def test_the_setpoint_streams_at_50_hz_to_the_ground_station_and_at_px4s_onboard_10_hz_to_the_api(
+        pair, gcs):
+    """POSITION_TARGET_LOCAL_NED: the fast group's 50 Hz on the ground-station link (PX4 SITL's
+    px4-rc.mavlink), PX4's onboard-mode 10 Hz on the offboard-API link (mavlink_main.cpp)."""
+    target = M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED
+    assert get_interval(gcs, target) == 20_000
+    assert rate_hz(sim_window(gcs, "POSITION_TARGET_LOCAL_NED", 1.0)) == pytest.approx(
+        50.0, rel=0.1)
+    api = Gcs(pair.api_address, sys_id=245, comp_id=190)
+    try:
+        api.heartbeat()
+        api.heartbeat_msg()
+        assert get_interval(api, target) == 100_000
+        assert rate_hz(sim_window(api, "POSITION_TARGET_LOCAL_NED", 1.0)) == pytest.approx(
+            10.0, rel=0.15)
+        assert rate_hz(sim_window(api, "LOCAL_POSITION_NED", 1.0)) == pytest.approx(
+            50.0, rel=0.1)
+    finally:
+        api.close()
+
+
 def test_motor_outputs_are_set_and_requested_as_the_other_streams(gcs):
     g = gcs
     try:
