@@ -14,7 +14,9 @@ the ground waits, rotors off, until the estimator is ready (PX4 refuses to arm b
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import time
+from array import array
 from dataclasses import dataclass
 from typing import Callable
 
@@ -22,7 +24,8 @@ import numpy as np
 
 from autopilot.codec import wire_roundtrip_frame
 from autopilot.control.cascade import Cascade, CascadeOutput
-from autopilot.estimation.onboard import estimation_error, make_estimator
+from autopilot.estimation.onboard import (ERROR_RECORD_LENGTH, error_from_record, error_record,
+                                          make_estimator)
 from autopilot.trajectory import Trajectory
 from sitl_plant.dynamics import PlantState
 from sitl_plant.plant import make_plant
@@ -35,7 +38,8 @@ ESTIMATE_FIELDS = ("est_position_m", "est_attitude", "est_error_position_m",
                    "est_error_attitude_rad", "nees_position", "nees_attitude")
 """Added when the controller flies on the estimate: est_position_m (N,3) NED, est_attitude
 (N,4), est_error_position_m (N,3) true − estimate, est_error_attitude_rad (N,3) δθ (body side),
-nees_position (N,), nees_attitude (N,) (``autopilot.estimation.onboard.estimation_error``)."""
+nees_position (N,), nees_attitude (N,) (``autopilot.estimation.onboard.estimation_error``,
+computed once the flight is over from each step's ``error_record``: the same floats)."""
 
 
 class SampleLog:
@@ -61,21 +65,41 @@ class SampleLog:
         r["on_ground"].append(plant.on_ground)
         r["rotor_N"].append(out.rotor_thrust_N)
 
-    def append_estimate(self, estimate, error) -> None:
-        """The estimate flown this step and its error against the truth (``estimation_error``)."""
+    def append_estimate(self, estimate, record) -> None:
+        """The estimate flown this step and what its error against the truth needs
+        (``error_record``: the error itself, ``estimation_error``'s floats, is computed by
+        ``arrays``, off the flight)."""
         r = self._rows
         if "est_position_m" not in r:
-            r.update({k: [] for k in ESTIMATE_FIELDS})
-        dp, dtheta, nees_p, nees_a = error
+            r["est_position_m"], r["est_attitude"] = [], []
+            self._error_records = array("d")
         r["est_position_m"].append(estimate.position_m)
         r["est_attitude"].append(estimate.attitude)
-        r["est_error_position_m"].append(dp)
-        r["est_error_attitude_rad"].append(dtheta)
-        r["nees_position"].append(nees_p)
-        r["nees_attitude"].append(nees_a)
+        self._error_records.extend(record)
 
     def arrays(self) -> dict[str, np.ndarray]:
-        return {k: np.asarray(v, dtype=float) for k, v in self._rows.items()}
+        out = {k: _column(v) for k, v in self._rows.items()}
+        if "est_position_m" in out:
+            n = ERROR_RECORD_LENGTH
+            records = self._error_records
+            errors = [error_from_record(records[i * n:(i + 1) * n], p, q)
+                      for i, (p, q) in enumerate(zip(self._rows["est_position_m"],
+                                                     self._rows["est_attitude"]))]
+            out["est_error_position_m"] = _column([e[0] for e in errors])
+            out["est_error_attitude_rad"] = _column([e[1] for e in errors])
+            out["nees_position"] = _column([e[2] for e in errors])
+            out["nees_attitude"] = _column([e[3] for e in errors])
+        return out
+
+
+def _column(rows: list) -> np.ndarray:
+    """``np.asarray(rows, dtype=float)`` for a list of floats or of equal-length tuples: the same
+    array, built from one flat run of floats (half the time for 10^4 tuples)."""
+    if not rows or not isinstance(rows[0], tuple):
+        return np.asarray(rows, dtype=float)
+    width = len(rows[0])
+    return np.fromiter(itertools.chain.from_iterable(rows), dtype=float,
+                       count=width * len(rows)).reshape(len(rows), width)
 
 
 @dataclass
@@ -169,7 +193,7 @@ def run_inprocess(scenario: Scenario, trajectory: Trajectory | None = None,
             out = dataclasses.replace(out, rotor_thrust_N=(0.0, 0.0, 0.0, 0.0))
         log.append(time_s, state, exact.position_m, out)
         if estimator is not None:
-            log.append_estimate(flown, estimation_error(estimator, state, flown))
+            log.append_estimate(flown, error_record(estimator, state))
         if tick == steps:
             break
         rotors = out.rotor_thrust_N

@@ -8,6 +8,8 @@ sockets, the estimator inside the autopilot process, ``gcs lissajous`` streaming
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 from pymavlink import mavutil
@@ -91,36 +93,51 @@ def test_flights_on_sensors_repeat_bit_for_bit_and_differ_by_seed():
 @pytest.mark.parametrize("name", ["seed_gps", "ground"])
 def test_the_error_computed_after_the_flight_is_the_error_computed_at_each_step(monkeypatch,
                                                                                  name):
-    """The autopilot process records each step's ``error_record`` and computes the estimate's
-    error against the truth once the flight is over (``error_from_record``): every step of an
-    in-process flight (in the air; on the ground, aligning, with no estimate yet) gives the
-    floats ``estimation_error`` gives at that step, NaN where it says NaN."""
+    """The in-process runner and the autopilot process record each step's ``error_record`` and
+    compute the estimate's error against the truth once the flight is over
+    (``error_from_record``): every step of an in-process flight (in the air; on the ground,
+    aligning, with no estimate yet) has in its samples the floats ``estimation_error`` gives at
+    that step, NaN where it says NaN."""
     from autopilot.estimation import onboard
     from sitl import runner
 
     def bits(values):
         return np.asarray(values, dtype=float).view(np.uint64)
 
-    seen = {"steps": 0, "nan": 0}
+    at_each_step = []
 
-    def both(estimator, truth, estimate=None):
-        want = onboard.estimation_error(estimator, truth, estimate)
+    def record_and_error(estimator, truth):
         record = onboard.error_record(estimator, truth)
         assert len(record) == onboard.ERROR_RECORD_LENGTH
-        got = onboard.error_from_record(record, estimate.position_m, estimate.attitude)
-        assert np.array_equal(bits([*want[0], *want[1], *want[2:]]),
-                              bits([*got[0], *got[1], *got[2:]])), (want, got)
-        seen["steps"] += 1
-        seen["nan"] += bool(np.isnan(want[2]))
-        return want
+        dp, dtheta, nees_p, nees_a = onboard.estimation_error(estimator, truth)
+        at_each_step.append((*dp, *dtheta, nees_p, nees_a))
+        return record
 
-    monkeypatch.setattr(runner, "estimation_error", both)
-    run_inprocess(load_scenario(name, {"duration_s": 1.0}))
-    assert seen["steps"] == 501
+    monkeypatch.setattr(runner, "error_record", record_and_error)
+    s = run_inprocess(load_scenario(name, {"duration_s": 1.0})).samples
+    assert len(at_each_step) == 501
+    after = np.column_stack([s["est_error_position_m"], s["est_error_attitude_rad"],
+                             s["nees_position"], s["nees_attitude"]])
+    assert np.array_equal(bits(after), bits(at_each_step))
+    nan = int(np.isnan(after[:, 6]).sum())
     if name == "seed_gps":  # started in the air on its launch pose: an estimate at every step
-        assert seen["nan"] == 0
+        assert nan == 0
     else:  # landed, aligning: no estimate for the first second
-        assert seen["nan"] >= 400
+        assert nan >= 400
+
+
+def test_a_sample_columns_array_is_the_one_numpy_builds_from_the_rows():
+    """``SampleLog``'s columns from one flat run of floats: the arrays ``np.asarray`` gives,
+    shapes and bits, for tuples, floats, bools and no rows at all."""
+    from sitl.runner import _column
+    rng = np.random.default_rng(3)
+    cases = [[tuple(rng.standard_normal(3).tolist()) for _ in range(50)],
+             [tuple(rng.standard_normal(4).tolist()) for _ in range(7)],
+             rng.standard_normal(20).tolist(), [True, False, True], [], [(1.0, math.nan)]]
+    for rows in cases:
+        want, got = np.asarray(rows, dtype=float), _column(rows)
+        assert got.shape == want.shape and got.dtype == want.dtype
+        assert np.array_equal(got.view(np.uint64), want.view(np.uint64))
 
 
 # --- over UDP, in lockstep: sitl demo's pair and ground station ---------------------------------
