@@ -68,8 +68,8 @@ from autopilot.codec import (PX4_SITL_HOME, Codec, SimulatorOrigin, MavlinkStrea
 from autopilot.commander import Commander
 from autopilot.control.cascade import Cascade
 from autopilot.control.types import VehicleState
-from autopilot.estimation.onboard import (ERROR_RECORD_LENGTH, error_from_record, error_record,
-                                          estimator_config, make_estimator)
+from autopilot.estimation.onboard import (error_record, errors_from_records, estimator_config,
+                                          make_estimator)
 from autopilot.estimation.samples import SensorFrame
 from autopilot.gcs_server import GroundStationServer, Link
 from autopilot.params import Parameters, build_table
@@ -760,13 +760,10 @@ class AutopilotProcess:
     def write_samples(self, path: str) -> None:
         samples = self.samples
         if self.estimator is not None:  # each step's estimate against the truth (its record)
-            records = self._error_records
-            n = ERROR_RECORD_LENGTH
-            samples = []
-            for i, row in enumerate(self.samples):
-                dp, dtheta, nees_p, nees_a = error_from_record(records[i * n:(i + 1) * n],
-                                                               row[12:15], row[15:19])
-                samples.append((*row, *dp, *dtheta, nees_p, nees_a))
+            errors = errors_from_records(self._error_records,
+                                         ((row[12:15], row[15:19]) for row in self.samples))
+            samples = [(*row, *dp, *dtheta, nees_p, nees_a)
+                       for row, (dp, dtheta, nees_p, nees_a) in zip(self.samples, errors)]
         width = 12 if self.estimator is None else 12 + 15
         rows = np.asarray(samples, dtype=float).reshape(-1, width)
         extra = {}

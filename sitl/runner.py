@@ -24,8 +24,7 @@ import numpy as np
 
 from autopilot.codec import wire_roundtrip_frame
 from autopilot.control.cascade import Cascade, CascadeOutput
-from autopilot.estimation.onboard import (ERROR_RECORD_LENGTH, error_from_record, error_record,
-                                          make_estimator)
+from autopilot.estimation.onboard import error_record, errors_from_records, make_estimator
 from autopilot.trajectory import Trajectory
 from sitl_plant.dynamics import PlantState
 from sitl_plant.plant import make_plant
@@ -80,11 +79,9 @@ class SampleLog:
     def arrays(self) -> dict[str, np.ndarray]:
         out = {k: _column(v) for k, v in self._rows.items()}
         if "est_position_m" in out:
-            n = ERROR_RECORD_LENGTH
-            records = self._error_records
-            errors = [error_from_record(records[i * n:(i + 1) * n], p, q)
-                      for i, (p, q) in enumerate(zip(self._rows["est_position_m"],
-                                                     self._rows["est_attitude"]))]
+            errors = list(errors_from_records(self._error_records,
+                                              zip(self._rows["est_position_m"],
+                                                  self._rows["est_attitude"])))
             out["est_error_position_m"] = _column([e[0] for e in errors])
             out["est_error_attitude_rad"] = _column([e[1] for e in errors])
             out["nees_position"] = _column([e[2] for e in errors])

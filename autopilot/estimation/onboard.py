@@ -15,6 +15,7 @@ completed ground alignment before launch would leave. The truth on the link is n
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 
 import numpy as np
 
@@ -128,6 +129,14 @@ def error_from_record(record, position_m, attitude) -> tuple[tuple, tuple, float
     dq = quat.multiply(quat.conjugate(tuple(attitude)), tuple(truth_q))
     dtheta = quat.to_rotation_vector(quat.positive_scalar(dq))
     return (dp, dtheta, _nees_lower(dp, *cov[0:6]), _nees_lower(dtheta, *cov[6:12]))
+
+
+def errors_from_records(records, estimates) -> Iterator[tuple[tuple, tuple, float, float]]:
+    """``error_from_record`` of each step of a flight: ``records`` its ``error_record``s end to
+    end (ERROR_RECORD_LENGTH floats each), ``estimates`` its (position_m, attitude) flown."""
+    n = ERROR_RECORD_LENGTH
+    for i, (position_m, attitude) in enumerate(estimates):
+        yield error_from_record(records[i * n:(i + 1) * n], position_m, attitude)
 
 
 def sigma3(cov) -> tuple[float, float, float]:
