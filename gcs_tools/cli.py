@@ -153,6 +153,12 @@ def build_parser() -> argparse.ArgumentParser:
     lis.add_argument("--lead", type=float, default=10.0,
                      help="send each target this many periods before it is due (default 10): "
                           "the autopilot queues them, so a late delivery changes nothing")
+    lis.add_argument("--telemetry-rate", type=float, default=None, metavar="HZ",
+                     help="ask the vehicle for LOCAL_POSITION_NED and ATTITUDE_QUATERNION (the "
+                          "offboard-API link's 50 Hz streams) at HZ on this link "
+                          "(MAV_CMD_SET_MESSAGE_INTERVAL; the link keeps the rate, as PX4's "
+                          "does, until asked again); the targets' lead grows by the clock's "
+                          "longer period. Default: the vehicle's rates as they are")
     lis.add_argument("--ramp", type=float, default=2.0, metavar="S",
                      help="with --takeover: ease into the trajectory over S seconds (its clock "
                           "speeds up from 0 on a quintic), so the hover joins it without a step "

@@ -503,6 +503,17 @@ class Vehicle:
 
         return self._wait_ack(command, send, timeout_s)
 
+    def set_message_interval(self, msg_id: int, rate_hz: float | None,
+                             timeout_s: float = 5.0) -> CommandAck:
+        """MAV_CMD_SET_MESSAGE_INTERVAL: the vehicle streams ``msg_id`` on this link at
+        ``rate_hz`` (per simulated second; None: its default rate back). The rate is the
+        link's, for every peer on it, as PX4's is per MAVLink instance."""
+        if rate_hz is not None and not (math.isfinite(rate_hz) and rate_hz > 0.0):
+            raise ValueError(f"a message rate must be a positive number of Hz, not {rate_hz!r}")
+        interval_us = 0.0 if rate_hz is None else 1e6 / rate_hz
+        return self.command_long(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL,
+                                 (msg_id, interval_us), timeout_s=timeout_s)
+
     def set_mode(self, mode: FlightMode, timeout_s: float = 5.0) -> CommandAck:
         """MAV_CMD_DO_SET_MODE: param1 custom-mode flag, param2 PX4 main mode, param3 sub mode."""
         main, sub = mode.value

@@ -17,6 +17,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from autopilot.codec import Codec
 from autopilot.control.types import PositionSetpoint
 from autopilot.px4_modes import FlightMode, parse_mode_name
+from autopilot.targets import QUEUE_MAX
 from autopilot.trajectory import Lissajous, SmoothStart
 from gcs_tools.client import TRACKED_MESSAGES, CommandAck, Vehicle, check_param_name
 from gcs_tools.progress import Progress
@@ -30,8 +31,17 @@ END_CLOCK_WAIT_S = 1.0
 """lissajous: once the last target is sent, how long (wall time) the vehicle's clock may stand
 still before the flight counts as over without the telemetry of its final time: that datagram
 was lost, or the simulation stopped there (a lockstep pair whose plant ran its duration). A
-vehicle still flying sends its clock 50 times a simulated second, so any later message ends
+vehicle still flying sends its clock 50 times a simulated second (``--telemetry-rate``: that
+rate), so any later message ends
 the wait at once; heartbeats carry no clock and do not prolong it."""
+CLOCK_STREAMS = (mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+                 mavlink2.MAVLINK_MSG_ID_ATTITUDE_QUATERNION)
+"""The streams ``lissajous --telemetry-rate`` asks for at its rate: the offboard-API link's
+50 Hz ones (PX4's ``onboard`` MAVLink mode; its others run at 10 Hz and less), of which
+LOCAL_POSITION_NED is the clock and the position this script reads."""
+DEFAULT_CLOCK_HZ = 50.0
+"""The vehicle's default rate of LOCAL_POSITION_NED, the clock ``TargetStream`` keeps ahead of."""
+
 MIS_TAKEOFF_ALT = "MIS_TAKEOFF_ALT"
 
 
@@ -341,9 +351,26 @@ def cmd_lissajous(args, vehicle: Vehicle) -> int:
         trajectory = SmoothStart(trajectory, args.ramp)  # join from a hover without a step
     if not args.rate > 0:
         raise ValueError("--rate must be > 0")
-    vehicle.wait_vehicle(args.timeout)
+    clock_hz = DEFAULT_CLOCK_HZ if args.telemetry_rate is None else args.telemetry_rate
+    if not (math.isfinite(clock_hz) and clock_hz > 0.0):
+        raise ValueError("--telemetry-rate must be a positive number of Hz")
     period_ms = round(1000.0 / args.rate)
-    lead_ms = round(args.lead * period_ms)
+    # after each clock message the targets up to clock + lead are sent: as many wait queued
+    # on the vehicle at a slower clock as at the default one if the lead grows by the longer
+    # period (10 Hz: 200 -> 280 ms at the defaults)
+    lead_ms = round(args.lead * period_ms) + max(0, round(1000.0 / clock_hz)
+                                                 - round(1000.0 / DEFAULT_CLOCK_HZ))
+    if lead_ms / period_ms > QUEUE_MAX:
+        raise ValueError(f"targets sent {lead_ms} ms ahead at {args.rate:g} Hz are more than "
+                         f"the {QUEUE_MAX} the vehicle queues: lower --lead, --rate, or raise "
+                         "--telemetry-rate")
+    vehicle.wait_vehicle(args.timeout)
+    if args.telemetry_rate is not None:
+        for msg_id in CLOCK_STREAMS:
+            name = mavlink2.mavlink_map[msg_id].msgname
+            _report(f"lissajous: {name} at {clock_hz:g} Hz",
+                    vehicle.set_message_interval(msg_id, clock_hz, timeout_s=args.timeout),
+                    vehicle)
     if args.takeover:
         now_ms = vehicle.vehicle_time_ms
         stream = TargetStream(vehicle, trajectory, period_ms, lead_ms,

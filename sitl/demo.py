@@ -35,6 +35,15 @@ from sitl.supervisor import Child, Pair, free_cpu, python_module
 DEMO_TIMEOUT_S = 600.0
 GCS_ANYWHERE = "anywhere"
 """``gcs_cpu`` for ``gcs lissajous`` left unpinned (``--busy-wait``'s auto)."""
+GCS_TELEMETRY_HZ = 10.0
+"""``gcs lissajous --telemetry-rate``: the offboard-API link's 50 Hz streams asked down to
+10 Hz, as a MAVSDK script sets the rates of what it reads. The ground station wakes for a
+datagram 10 times a simulated second instead of 50 (each wake-up takes a CPU from the pair for
+60-100 us in place, ``bench/step_phases.py``); it reads its clock every 100 ms and sends its
+targets 280 ms ahead instead of 200, so the same targets reach the vehicle, queued, as before:
+the flight is the golden one, bit for bit. Measured against 2fef8ae (``bench/compare.py``,
+alternated flights, medians): ``--fast --busy-wait`` 51.0x -> 53.6x (12 runs, ahead in 10),
+the default placement 19.3x -> 20.6x (6 runs)."""
 
 
 def merge_samples(plant_npz: Path, autopilot_npz: Path, trajectory) -> dict[str, np.ndarray]:
@@ -154,7 +163,8 @@ def run_demo(scenario_name: str = "seed", gcs_rate_hz: float = 50.0, echo=None,
             host, port = pair.api_address
             gcs = Child("gcs", python_module(
                 "gcs_tools", "lissajous", "--master", f"udpout:{host}:{port}", "--t0", "0",
-                "--duration", repr(duration), "--rate", repr(gcs_rate_hz), "--progress",
+                "--duration", repr(duration), "--rate", repr(gcs_rate_hz),
+                "--telemetry-rate", repr(GCS_TELEMETRY_HZ), "--progress",
                 *signing), _without_progress(echo),
                 pair_cpu if gcs_cpu is None else None if gcs_cpu is GCS_ANYWHERE else gcs_cpu)
             _show_progress(gcs, pair.plant, duration)

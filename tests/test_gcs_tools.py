@@ -124,6 +124,8 @@ def test_top_level_help_lists_the_subcommands():
     ["param", "set", "SMC_K1", "three", "--master", "udpout:127.0.0.1:9"],
     ["takeoff", "--alt", "-1", "--master", "udpout:127.0.0.1:9"],
     ["watch", "--count", "0", "--master", "udpout:127.0.0.1:9"],
+    ["lissajous", "--telemetry-rate", "0", "--master", "udpout:127.0.0.1:9"],
+    ["lissajous", "--rate", "200", "--telemetry-rate", "1", "--master", "udpout:127.0.0.1:9"],
     ["arm", "--bogus"],
 ], ids=lambda a: " ".join(a[:3]))
 def test_usage_errors_exit_2(args):
@@ -499,6 +501,42 @@ def test_lissajous_takeover_switches_to_offboard_arms_and_flies(pair):
     assert "lissajous: mode OFFBOARD: ACCEPTED" in out.stdout
     assert "lissajous: arm: ACCEPTED" in out.stdout
     assert re.search(r"gcs: sent \d+ targets", out.stdout), explain(out)
+
+
+def clock_periods_ms(address, count: int = 6, timeout_s: float = 20.0) -> dict[str, set[int]]:
+    """The steps of ``time_boot_ms`` (ms of vehicle time) between consecutive LOCAL_POSITION_NED
+    and between consecutive ATTITUDE_QUATERNION a new peer hears on the link at ``address``."""
+    host, port = address
+    stamps: dict[str, list[int]] = {"LOCAL_POSITION_NED": [], "ATTITUDE_QUATERNION": []}
+    with Vehicle(f"udpout:{host}:{port}", echo=None) as v:
+        deadline = time.monotonic() + timeout_s
+        while min(map(len, stamps.values())) < count and time.monotonic() < deadline:
+            for msg in v.pump(0.1):
+                if msg.get_type() in stamps:
+                    stamps[msg.get_type()].append(msg.time_boot_ms)
+    assert min(map(len, stamps.values())) >= count, stamps
+    return {kind: {b - a for a, b in zip(s, s[1:])} for kind, s in stamps.items()}
+
+
+def test_lissajous_telemetry_rate_slows_its_links_clock_streams_and_no_other_link(pair):
+    """``gcs lissajous --telemetry-rate 10`` on the offboard-API link (as ``sitl demo`` flies
+    it): the vehicle accepts both rates, the script flies to its end on a clock heard every
+    100 ms, and that link then streams LOCAL_POSITION_NED and ATTITUDE_QUATERNION at 10 Hz of
+    vehicle time, while the ground-station link keeps its 50 Hz (a rate is the link's, as
+    PX4's is its MAVLink instance's)."""
+    assert clock_periods_ms(pair.api_address) == {"LOCAL_POSITION_NED": {20},
+                                                  "ATTITUDE_QUATERNION": {20}}
+    host, port = pair.api_address
+    out = gcs("lissajous", "--master", f"udpout:{host}:{port}", "--timeout", GCS_TIMEOUT_S,
+              "--duration", "1", "--telemetry-rate", "10")
+    assert out.returncode == 0, explain(out)
+    assert "lissajous: LOCAL_POSITION_NED at 10 Hz: ACCEPTED" in out.stdout, explain(out)
+    assert "lissajous: ATTITUDE_QUATERNION at 10 Hz: ACCEPTED" in out.stdout, explain(out)
+    assert "gcs: sent 51 targets" in out.stdout, explain(out)   # t0 .. t0 + 1 s at 50 Hz
+    assert clock_periods_ms(pair.api_address) == {"LOCAL_POSITION_NED": {100},
+                                                  "ATTITUDE_QUATERNION": {100}}
+    assert clock_periods_ms(pair.gcs_address) == {"LOCAL_POSITION_NED": {20},
+                                                  "ATTITUDE_QUATERNION": {20}}
 
 
 SEED_CLAIM_M = 1.0e-3   # the seed: position error of the order of 1e-3 m after 2-3 s
