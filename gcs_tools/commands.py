@@ -32,8 +32,8 @@ END_CLOCK_WAIT_S = 1.0
 still before the flight counts as over without the telemetry of its final time: that datagram
 was lost, or the simulation stopped there (a lockstep pair whose plant ran its duration). A
 vehicle still flying sends its clock 50 times a simulated second (``--telemetry-rate``: that
-rate), so any later message ends
-the wait at once; heartbeats carry no clock and do not prolong it."""
+rate), so any later message ends the wait at once; heartbeats carry no clock and do not prolong
+it."""
 CLOCK_STREAMS = (mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
                  mavlink2.MAVLINK_MSG_ID_ATTITUDE_QUATERNION)
 """The streams ``lissajous --telemetry-rate`` asks for at its rate: the offboard-API link's
@@ -360,7 +360,7 @@ def cmd_lissajous(args, vehicle: Vehicle) -> int:
     # period (10 Hz: 200 -> 280 ms at the defaults)
     lead_ms = round(args.lead * period_ms) + max(0, round(1000.0 / clock_hz)
                                                  - round(1000.0 / DEFAULT_CLOCK_HZ))
-    if lead_ms / period_ms > QUEUE_MAX:
+    if lead_ms / period_ms >= QUEUE_MAX:  # the ones ahead and the one due now
         raise ValueError(f"targets sent {lead_ms} ms ahead at {args.rate:g} Hz are more than "
                          f"the {QUEUE_MAX} the vehicle queues: lower --lead, --rate, or raise "
                          "--telemetry-rate")
