@@ -154,7 +154,7 @@ def run_inprocess(scenario: Scenario, trajectory: Trajectory | None = None,
     log = SampleLog()
     setpoint = trajectory.setpoint(0.0)
     sensors = SensorSuite.from_config(scenario.sensors_config, attitude_hz,
-                                      gravity_m_s2=scenario.vehicle.gravity_m_s2)
+                                      gravity_m_s2=scenario.vehicle.gravity_m_s2, fast=kernels)
     if sensors is not None:
         sensors.reset(plant.state)
     estimator = make_estimator(scenario.airframe, fast=kernels)

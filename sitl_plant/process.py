@@ -129,7 +129,8 @@ class PlantProcess:
         # the vehicle's sensors (None: the truth world, where HIL_SENSOR carries the exact IMU)
         self.sensors = SensorSuite.from_config(scenario.sensors_config,
                                                scenario.controller.attitude_hz,
-                                               gravity_m_s2=scenario.vehicle.gravity_m_s2)
+                                               gravity_m_s2=scenario.vehicle.gravity_m_s2,
+                                               fast=fast)
         if self.sensors is not None:
             self.sensors.reset(self.plant.state)
         self.endpoint = self.open_endpoint(host, port)

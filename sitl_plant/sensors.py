@@ -421,7 +421,10 @@ class Imu:
 
     kind = SensorKind.IMU
 
-    def __init__(self, config: ImuConfig, attitude_hz: int, gravity_m_s2: float) -> None:
+    def __init__(self, config: ImuConfig, attitude_hz: int, gravity_m_s2: float,
+                 fast: bool = False) -> None:
+        """fast: the sample by the compiled kernel (``sitl_plant.sensor_kernels.imu_sample``,
+        numba; the same floats)."""
         self.config = config
         self.attitude_hz = attitude_hz
         self.dt_s = 1.0 / attitude_hz
@@ -442,10 +445,23 @@ class Imu:
         self._previous_tick = 0
         self._normals: list[float] = []  # the current block's draws (IMU_DRAW_BLOCK samples)
         self._next = 0  # the next sample's first index into it
+        self._kernel = None
+        if fast:
+            from sitl_plant import sensor_kernels
+            self._kernel = sensor_kernels.imu_sample
+            self._out = np.empty(sensor_kernels.IMU_OUT)
+            self._block = np.empty(0)  # the block's draws as an array, for the kernel
+            # the first call compiles the kernel or loads its machine code: here, not at the
+            # flight's first step (a plant waiting on it would stall the lockstep)
+            self._kernel(0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+                         0.002, 9.81, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 1.0, 0.0, 0.0, 0.0,
+                         np.zeros(12), 0, self._out)
 
     def reset(self, rng: np.random.Generator, state: PlantState, tick: int) -> None:
         self.rng = rng
         self._normals, self._next = [], 0  # the blocks start after the turn-on draws
+        if self._kernel is not None:
+            self._block = np.empty(0)
         c = self.config
         n = rng.standard_normal(6).tolist()
         sg, sa = c.gyro_turn_on_bias_sigma_rad_s, c.accel_turn_on_bias_sigma_m_s2
@@ -460,6 +476,8 @@ class Imu:
         if tick == self._previous_tick:
             return None
         self._previous_tick = tick
+        if self._kernel is not None:
+            return self._sample_fast(tick, previous, state)
         dt = self.dt_s
         q0 = previous.attitude
         dtheta = quat.to_rotation_vector(quat.multiply(quat.conjugate(q0), state.attitude))
@@ -487,6 +505,28 @@ class Imu:
         specific = (accel[0] + ba[0] + wa * n[9], accel[1] + ba[1] + wa * n[10],
                     accel[2] + ba[2] + wa * n[11])
         return ImuSample(_usec(tick, self.attitude_hz), specific, gyro, dt)
+
+    def _sample_fast(self, tick: int, previous: PlantState, state: PlantState) -> ImuSample:
+        """``sample``'s arithmetic by the kernel, the same draws from the same blocks."""
+        i = self._next
+        if i == len(self._block):  # the next block: the same numbers, in the same order
+            self._block = self.rng.standard_normal(12 * IMU_DRAW_BLOCK)
+            i = 0
+        self._next = i + 12
+        q0, q1 = previous.attitude, state.attitude
+        v0, v1 = previous.velocity_m_s, state.velocity_m_s
+        bg, ba = self.gyro_bias_rad_s, self.accel_bias_m_s2
+        out = self._out
+        self._kernel(q0[0], q0[1], q0[2], q0[3], q1[0], q1[1], q1[2], q1[3], v0[0], v0[1], v0[2],
+                     v1[0], v1[1], v1[2], self.dt_s, self.gravity_m_s2, bg[0], bg[1], bg[2],
+                     ba[0], ba[1], ba[2], self.gyro_phi, self.gyro_walk_sigma_rad_s,
+                     self.accel_phi, self.accel_walk_sigma_m_s2, self.gyro_white_sigma_rad_s,
+                     self.accel_white_sigma_m_s2, self._block, i, out)
+        o = out.tolist()
+        self.gyro_bias_rad_s = (o[6], o[7], o[8])
+        self.accel_bias_m_s2 = (o[9], o[10], o[11])
+        return ImuSample(_usec(tick, self.attitude_hz), (o[3], o[4], o[5]), (o[0], o[1], o[2]),
+                         self.dt_s)
 
 
 class Magnetometer:
@@ -650,12 +690,12 @@ class SensorSuite:
     tick (or from the one after it); each returns the ``SensorFrame`` delivered at that tick.
     ``config`` : the parsed ``SensorsConfig``."""
 
-    def __init__(self, config: SensorsConfig) -> None:
+    def __init__(self, config: SensorsConfig, fast: bool = False) -> None:
         self.config = config
         hz = config.attitude_hz
         self.sensors: dict[str, object] = {}
         if config.imu is not None:
-            self.sensors["imu"] = Imu(config.imu, hz, config.gravity_m_s2)
+            self.sensors["imu"] = Imu(config.imu, hz, config.gravity_m_s2, fast=fast)
         if config.mag is not None:
             self.sensors["mag"] = Magnetometer(config.mag, hz)
         if config.baro is not None:
@@ -670,15 +710,17 @@ class SensorSuite:
 
     @classmethod
     def from_config(cls, table: dict | None, attitude_hz: int, home: GeoPoint = PX4_SITL_HOME,
-                    *, gravity_m_s2: float = GRAVITY_M_S2_DEFAULT) -> "SensorSuite | None":
+                    *, gravity_m_s2: float = GRAVITY_M_S2_DEFAULT, fast: bool = False
+                    ) -> "SensorSuite | None":
         """The suite of a scenario's ``[sensors]`` table, or None when it fits no sensor (no
         table, an empty one, or every sensor ``enabled = false``): the truth world.
         attitude_hz : the tick rate (whole Hz); home : the NED origin (its alt_m is the
-        baro's reference, m AMSL); gravity_m_s2 : the vehicle's gravity (the accelerometer)."""
+        baro's reference, m AMSL); gravity_m_s2 : the vehicle's gravity (the accelerometer);
+        fast : the IMU's sample by its compiled kernel (the same floats)."""
         config = parse_config(table, attitude_hz, home, gravity_m_s2)
         if not config.fitted:
             return None
-        return cls(config)
+        return cls(config, fast=fast)
 
     def reset(self, state: PlantState, tick: int = 0) -> None:
         """Start (again) from the true ``state`` at ``tick``: every generator re-seeded, every

@@ -214,6 +214,29 @@ def test_sitl_demo_fast_flies_the_golden_demo_over_udp(tmp_path):
         assert np.array_equal(got.view(np.uint8), want.view(np.uint8)), key
 
 
+def test_the_pair_on_sensors_flies_its_kernels_bit_for_bit(tmp_path):
+    """`sitl demo --fast --scenario seed_gps`, the plant's physics and IMU and the autopilot's
+    cascade and ESKF compiled: 2 s of its merged samples (the truth, the estimate and its
+    error) are the reference pair's to the last bit. (HIL_SENSOR carries the IMU as float32,
+    which hides a kernel's last-bit slip in the sample; tests/test_sensors.py holds the
+    compiled IMU to the reference's doubles.)"""
+    from sitl.demo import run_demo
+    flights = {}
+    for label, fast in (("reference", False), ("fast", True)):
+        (tmp_path / label).mkdir()
+        _, flights[label] = run_demo("seed_gps", echo=False, workdir=tmp_path / label,
+                                     fast=fast, duration_s=2.0)
+    reference, compiled = flights["reference"], flights["fast"]
+    assert set(reference) == set(compiled) and "est_position_m" in reference
+    assert len(reference["time_s"]) == 1001
+    for name, a in reference.items():
+        b = compiled[name]
+        assert a.shape == b.shape and a.dtype == b.dtype, name
+        assert np.array_equal(np.ascontiguousarray(a).view(np.uint8),
+                              np.ascontiguousarray(b).view(np.uint8)), _first_difference(
+                                  name, a, b)
+
+
 def test_autopilot_fast_takes_a_ctrl_kind_without_a_kernel_to_the_reference_cascade(tmp_path):
     """`autopilot --fast` in flight, CTRL_KIND set to the geometric controller (no kernel): it
     says so (console and STATUSTEXT), flies on with the reference cascade, keeps the value."""

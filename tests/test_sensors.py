@@ -532,3 +532,62 @@ def test_imu_block_draws_are_the_per_sample_draws():
         assert f.imu.body_rate_rad_s == tuple(gyro.tolist())
         accel = np.array([0.0, 0.0, -G]) + ba + imu.accel_white_sigma_m_s2 * n[9:12]
         assert np.allclose(f.imu.specific_force_m_s2, accel, atol=1e-12, rtol=0)
+
+
+def _unit(q):
+    n = math.sqrt(sum(c * c for c in q))
+    return tuple(c / n for c in q)
+
+
+def imu_states(count: int, seed: int = 3) -> list[PlantState]:
+    """States an IMU rarely sees and often does: random attitudes (negative scalar parts, half
+    turns between ticks), tiny rotations (the Taylor branches of the log and the exp), none at
+    all, velocities of every size, ±0.0."""
+    rng = np.random.default_rng(seed)
+    out = [state_at(0)]
+    q = quat.IDENTITY
+    for k in range(1, count):
+        kind = k % 5
+        if kind == 0:
+            q = _unit(tuple(rng.standard_normal(4).tolist()))
+        elif kind == 1:
+            q = quat.multiply(q, quat.from_rotation_vector(tuple((1e-13 * rng.standard_normal(
+                3)).tolist())))
+        elif kind == 2:
+            q = quat.multiply(q, quat.from_rotation_vector((0.0, 0.0, 0.0)))
+        elif kind == 3:
+            q = _unit((-q[0], -q[1], -q[2], -q[3]))   # the same rotation, the other sign
+        else:
+            q = quat.multiply(q, quat.from_rotation_vector(tuple((0.01 * rng.standard_normal(
+                3)).tolist())))
+        v = tuple((rng.standard_normal(3) * 10.0 ** rng.integers(-6, 3)).tolist())
+        if k % 7 == 0:
+            v = (0.0, -0.0, 0.0)
+        out.append(state_at(k, velocity=v, attitude=q))
+    return out
+
+
+def test_the_compiled_imu_sample_is_the_references_bit_for_bit():
+    """``Imu(fast=True)`` (``sitl_plant.sensor_kernels.imu_sample``) gives every sample's gyro,
+    specific force and walked biases exactly as the reference, over more than two draw blocks
+    and again after a reset (numba or not: without it the kernel runs as Python)."""
+    from sitl_plant.sensors import IMU_DRAW_BLOCK
+    states = imu_states(2 * IMU_DRAW_BLOCK + 40)
+    suites = {fast: suite({"seed": 11, "imu": {}}, fast=fast) for fast in (False, True)}
+    assert suites[True].sensors["imu"]._kernel is not None
+    assert suites[False].sensors["imu"]._kernel is None
+    for flight in range(2):   # the second from a reset of the same suites
+        got = {}
+        for fast, s in suites.items():
+            imu = s.sensors["imu"]
+            s.reset(states[0])
+            rows = []
+            for tick, st in enumerate(states):
+                f = s.sample(tick, st).imu
+                rows.append(None if f is None else (f.time_usec, f.body_rate_rad_s,
+                                                    f.specific_force_m_s2, f.dt_s,
+                                                    imu.gyro_bias_rad_s, imu.accel_bias_m_s2))
+            got[fast] = rows
+        assert got[False][0] is None and len(got[False]) == len(states)
+        for tick, (want, have) in enumerate(zip(got[False], got[True])):
+            assert want == have, (flight, tick, want, have)
