@@ -81,6 +81,7 @@ import sys
 import numpy as np
 
 from autopilot.jit import AVAILABLE, MISSING_REASON, njit, py_hypot
+from autopilot.quaternion_kernels import from_rotation_vector
 from sitl_plant import disturbances as _dist
 from sitl_plant.actuators import IdealActuators, QuadXActuators
 from sitl_plant.dynamics import Contact, Plant, PlantState
@@ -394,13 +395,7 @@ def _resting_attitude(x, y, z, w):
     phi0 = a0 * k
     phi1 = a1 * k
     phi2 = 0.0
-    angle = math.sqrt(phi0 * phi0 + phi1 * phi1 + phi2 * phi2)
-    if angle < 1e-8:
-        kk = 0.5 - angle * angle / 48.0
-        ax, ay, az, aw = kk * phi0, kk * phi1, kk * phi2, 1.0 - angle * angle / 8.0
-    else:
-        kk = math.sin(0.5 * angle) / angle
-        ax, ay, az, aw = kk * phi0, kk * phi1, kk * phi2, math.cos(0.5 * angle)
+    ax, ay, az, aw = from_rotation_vector(phi0, phi1, phi2)
     # quat.multiply(a, (x, y, z, w))
     bx, by, bz, bw = x, y, z, w
     return _normalize(aw * bx + ax * bw + ay * bz - az * by,

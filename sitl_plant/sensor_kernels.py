@@ -5,7 +5,7 @@ bit for bit, without the Python tuples of its quaternion calls.
 Δθ = Log(q0⁻¹ ⊗ q1) through ``autopilot.quaternion``'s ``conjugate``, ``multiply``,
 ``positive_scalar`` and ``to_rotation_vector``; q_mid = q0 ⊗ Exp(Δθ/2) through
 ``from_rotation_vector`` and ``multiply``; the accelerometer's R(q_mid)ᵀ((v1 − v0)/dt − g e3)
-through ``rotate_inverse``; then the two bias walks and the white noises from the sample's 12
+through ``rotate_inverse`` (the multiply, exp and rotation: ``autopilot.quaternion_kernels``); then the two bias walks and the white noises from the sample's 12
 normals, in the reference's draw order. Each formula is written out in the reference's order, and
 ``njit`` compiles without fastmath (no fused multiply-add, the process's libm for sqrt, atan2,
 sin, cos: ``autopilot.jit``). ``tests/test_sensors.py`` holds it to the reference over random
@@ -17,6 +17,7 @@ from __future__ import annotations
 import math
 
 from autopilot.jit import njit
+from autopilot.quaternion_kernels import from_rotation_vector, qmul, rotate
 
 IMU_OUT = 12
 """Length of ``imu_sample``'s ``out``: gyro (0:3, FRD rad/s), specific force (3:6, FRD m/s²),
@@ -31,11 +32,7 @@ def imu_sample(q0x, q0y, q0z, q0w, q1x, q1y, q1z, q1w, v0n, v0e, v0d, v1n, v1e, 
     (gyro bg rad/s, accelerometer ba m/s²), the walks' decay and σ (pg, sg; pa, sa), the white
     σ (wg, wa) and the sample's normals ``normals[i:i + 12]``; writes ``out`` (``IMU_OUT``)."""
     # quat.multiply(quat.conjugate(q0), q1)
-    ax, ay, az, aw = -q0x, -q0y, -q0z, q0w
-    rx = aw * q1x + ax * q1w + ay * q1z - az * q1y
-    ry = aw * q1y - ax * q1z + ay * q1w + az * q1x
-    rz = aw * q1z + ax * q1y - ay * q1x + az * q1w
-    rw = aw * q1w - ax * q1x - ay * q1y - az * q1z
+    rx, ry, rz, rw = qmul(-q0x, -q0y, -q0z, q0w, q1x, q1y, q1z, q1w)
     # quat.to_rotation_vector: positive_scalar, then the log
     if not rw >= 0.0:
         rx, ry, rz, rw = -rx, -ry, -rz, -rw
@@ -46,29 +43,13 @@ def imu_sample(q0x, q0y, q0z, q0w, q1x, q1y, q1z, q1w, v0n, v0e, v0d, v1n, v1e, 
         k = 2.0 * math.atan2(s, rw) / s
         d0, d1, d2 = k * rx, k * ry, k * rz
     # q_mid = quat.multiply(q0, quat.from_rotation_vector(0.5 Δθ))
-    p0, p1, p2 = 0.5 * d0, 0.5 * d1, 0.5 * d2
-    angle = math.sqrt(p0 * p0 + p1 * p1 + p2 * p2)
-    if angle < 1e-8:
-        k = 0.5 - angle * angle / 48.0
-        hx, hy, hz, hw = k * p0, k * p1, k * p2, 1.0 - angle * angle / 8.0
-    else:
-        k = math.sin(0.5 * angle) / angle
-        hx, hy, hz, hw = k * p0, k * p1, k * p2, math.cos(0.5 * angle)
-    mx = q0w * hx + q0x * hw + q0y * hz - q0z * hy
-    my = q0w * hy - q0x * hz + q0y * hw + q0z * hx
-    mz = q0w * hz + q0x * hy - q0y * hx + q0z * hw
-    mw = q0w * hw - q0x * hx - q0y * hy - q0z * hz
+    hx, hy, hz, hw = from_rotation_vector(0.5 * d0, 0.5 * d1, 0.5 * d2)
+    mx, my, mz, mw = qmul(q0x, q0y, q0z, q0w, hx, hy, hz, hw)
     e0 = (v1n - v0n) / dt
     e1 = (v1e - v0e) / dt
     e2 = (v1d - v0d) / dt - gravity
-    # quat.rotate_inverse(q_mid, e): quat._rotate(-mx, -my, -mz, mw, e)
-    x, y, z, w = -mx, -my, -mz, mw
-    tx = 2.0 * (y * e2 - z * e1)
-    ty = 2.0 * (z * e0 - x * e2)
-    tz = 2.0 * (x * e1 - y * e0)
-    c0 = e0 + w * tx + (y * tz - z * ty)
-    c1 = e1 + w * ty + (z * tx - x * tz)
-    c2 = e2 + w * tz + (x * ty - y * tx)
+    # quat.rotate_inverse(q_mid, e)
+    c0, c1, c2 = rotate(-mx, -my, -mz, mw, e0, e1, e2)
     # the bias walks, then the white noises (draws 0:3, 3:6, 6:9, 9:12)
     g0 = pg * bg0 + sg * normals[i]
     g1 = pg * bg1 + sg * normals[i + 1]

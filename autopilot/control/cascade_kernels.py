@@ -55,6 +55,9 @@ from autopilot.control.position_smc import PositionSMCOutput
 from autopilot.control.types import AttitudeLaw, AttitudeReference, PositionSetpoint
 from autopilot.jit import njit, py_hypot
 from autopilot.mixer import ROTOR_COUNT, allocation_inverse
+from autopilot.quaternion_kernels import from_rotation_vector
+from autopilot.quaternion_kernels import qmul as _qmul
+from autopilot.quaternion_kernels import rotate as _rotate
 
 # --- vehicle state (vs) and setpoint (sp) layouts
 VS_POSITION = 0
@@ -303,24 +306,6 @@ def _max(a, b):
 def _wrap(angle_rad):
     """envelope._wrap: (angle + π) % 2π − π with Python's float %."""
     return (angle_rad + math.pi) % (2.0 * math.pi) - math.pi
-
-
-@njit
-def _qmul(ax, ay, az, aw, bx, by, bz, bw):
-    return (aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-            aw * bw - ax * bx - ay * by - az * bz)
-
-
-@njit
-def _rotate(x, y, z, w, v0, v1, v2):
-    tx = 2.0 * (y * v2 - z * v1)
-    ty = 2.0 * (z * v0 - x * v2)
-    tz = 2.0 * (x * v1 - y * v0)
-    return (v0 + w * tx + (y * tz - z * ty),
-            v1 + w * ty + (z * tx - x * tz),
-            v2 + w * tz + (x * ty - y * tx))
 
 
 @njit
@@ -964,13 +949,7 @@ def cascade_step(cstate, cparams, tick, vs, sp, out):
         phi0 = dt * w0
         phi1 = dt * w1
         phi2 = dt * w2
-        angle = math.sqrt(phi0 * phi0 + phi1 * phi1 + phi2 * phi2)
-        if angle < 1e-8:
-            kk = 0.5 - angle * angle / 48.0
-            ex, ey, ez, ew = kk * phi0, kk * phi1, kk * phi2, 1.0 - angle * angle / 8.0
-        else:
-            kk = math.sin(0.5 * angle) / angle
-            ex, ey, ez, ew = kk * phi0, kk * phi1, kk * phi2, math.cos(0.5 * angle)
+        ex, ey, ez, ew = from_rotation_vector(phi0, phi1, phi2)
         dx, dy, dz, dw = _qmul(ax, ay, az, aw, ex, ey, ez, ew)
     # AttitudeSMC.update(attitude, rate, q_d, Ω_d, Ω̇_d)
     qx, qy, qz, qw = _qmul(-dx, -dy, -dz, dw, vs[VS_ATTITUDE], vs[VS_ATTITUDE + 1],

@@ -31,6 +31,9 @@ import numpy as np
 
 from autopilot.estimation.eskf import TRANSITION_SOURCES
 from autopilot.jit import njit
+from autopilot.quaternion_kernels import from_rotation_vector
+from autopilot.quaternion_kernels import qmul as _qmul
+from autopilot.quaternion_kernels import rotate as _rotate
 
 NX = 20
 """Length of the nominal state x."""
@@ -40,24 +43,6 @@ N = 19
 _SRC = np.ascontiguousarray(TRANSITION_SOURCES.T)   # (8, 9): the source row of term k of row i
 
 
-@njit
-def _qmul(ax, ay, az, aw, bx, by, bz, bw):
-    """quaternion.multiply(a, b), scalar-last."""
-    return (aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-            aw * bw - ax * bx - ay * by - az * bz)
-
-
-@njit
-def _rotate(x, y, z, w, v0, v1, v2):
-    """quaternion.rotate((x, y, z, w), v)."""
-    tx = 2.0 * (y * v2 - z * v1)
-    ty = 2.0 * (z * v0 - x * v2)
-    tz = 2.0 * (x * v1 - y * v0)
-    return (v0 + w * tx + (y * tz - z * ty),
-            v1 + w * ty + (z * tx - x * tz),
-            v2 + w * tz + (x * ty - y * tx))
 
 
 @njit
@@ -170,13 +155,7 @@ def propagate(x, P, wm0, wm1, wm2, fm0, fm1, fm2, dt, gravity, phi, Q, y, P_out)
     p0 = h * w0
     p1 = h * w1
     p2 = h * w2
-    angle = math.sqrt(p0 * p0 + p1 * p1 + p2 * p2)
-    if angle < 1e-8:
-        k = 0.5 - angle * angle / 48.0
-        hx, hy, hz, hw = k * p0, k * p1, k * p2, 1.0 - angle * angle / 8.0
-    else:
-        k = math.sin(0.5 * angle) / angle
-        hx, hy, hz, hw = k * p0, k * p1, k * p2, math.cos(0.5 * angle)
+    hx, hy, hz, hw = from_rotation_vector(p0, p1, p2)
     mx, my, mz, mw = _qmul(qx, qy, qz, qw, hx, hy, hz, hw)       # q_mid
     ra0, ra1, ra2 = _rotate(mx, my, mz, mw, a0, a1, a2)          # R(q_mid)(a_m − b_a)
     acc0 = ra0
@@ -345,13 +324,7 @@ def update(x, P, r, idx, coef, R, gate_sigma, x_out, P_out, ratio, s_diag):
     p0 = dx[6]
     p1 = dx[7]
     p2 = dx[8]
-    angle = math.sqrt(p0 * p0 + p1 * p1 + p2 * p2)
-    if angle < 1e-8:
-        kk = 0.5 - angle * angle / 48.0
-        hx, hy, hz, hw = kk * p0, kk * p1, kk * p2, 1.0 - angle * angle / 8.0
-    else:
-        kk = math.sin(0.5 * angle) / angle
-        hx, hy, hz, hw = kk * p0, kk * p1, kk * p2, math.cos(0.5 * angle)
+    hx, hy, hz, hw = from_rotation_vector(p0, p1, p2)
     nx, ny, nz, nw = _qmul(x[6], x[7], x[8], x[9], hx, hy, hz, hw)
     n = math.sqrt(nx * nx + ny * ny + nz * nz + nw * nw)
     if not n > 0.0 or not math.isfinite(n):
