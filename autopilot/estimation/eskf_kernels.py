@@ -43,8 +43,6 @@ N = 19
 _SRC = np.ascontiguousarray(TRANSITION_SOURCES.T)   # (8, 9): the source row of term k of row i
 
 
-
-
 @njit
 def _rotation_matrix(x, y, z, w, R):
     """quaternion.rotation_matrix((x, y, z, w)) into R (3, 3)."""
