@@ -162,6 +162,7 @@ def random_update_case(rng, kind: str):
         m = E.mocap_position(x[0:3] + rng.normal(0.0, 0.01, 3), 0.01, 5.0)
     else:
         m = E.mocap_attitude(qt.normalize(tuple(rng.normal(size=4))), 0.01, 0.0)
+    random_update_case.last = m
     r, H = m.model(x)
     return x, P, r, H, m.R, m.gate_sigma
 
@@ -180,19 +181,81 @@ def test_update_kernel_equals_the_reference_on_random_inputs(numba, kind):
         assert ref[2].flags.c_contiguous and np.array_equal(ref[2], ref[2].T)
 
 
-def test_the_mag_models_entries_are_its_residual_and_h_without_the_dense_h():
-    """What the compiled update takes from ``mag`` (``Measurement.entries``): model's r and
-    h_structure(model's H), bit for bit, on random attitudes and fields."""
-    rng = np.random.default_rng(37)
-    for _ in range(200):
-        x, _, _ = random_case(rng)
-        m = E.mag(tuple(rng.normal(0.0, 0.5, 3)), tuple(rng.normal(0.0, 0.5, 3)), 0.01, 3.0)
-        r, H = m.model(x)
-        r2, idx, coef = m.entries(x)
-        idx_h, coef_h = E.h_structure(H)
-        assert np.array_equal(bits(r), bits(r2))
-        assert np.array_equal(idx, idx_h) and np.array_equal(bits(coef), bits(coef_h))
-        assert m.R.flags.writeable is False  # σ² I₃ is shared by every sample: read-only
+@pytest.mark.parametrize("kind", ["gps", "vel", "baro", "mag", "mocap"])
+def test_a_coded_measurement_fused_in_the_kernel_is_its_models_update(numba, kind):
+    """``fuse_coded`` computes the model's residual and H's entries itself (``Measurement.code``,
+    ``.data``): the reference's update of ``model(x)``, innovation included, bit for bit, on
+    random states, accepted and gated alike."""
+    rng = np.random.default_rng(41)
+    fast = E.Eskf(fast=True)
+    seen = set()
+    for _ in range(150):
+        x, P, r, H, R, gate = random_update_case(rng, kind)
+        m = random_update_case.last
+        assert m.code >= 0
+        for g in (gate, 0.0, 0.5):
+            ref = E.Eskf._update(x, P, r, H, R, g)
+            got = fast._apply(m, x, P, g)
+            assert_same_update(ref, got)
+            assert np.array_equal(bits(ref[0].innovation), bits(got[0].innovation))
+            seen.add(ref[0].accepted)
+    assert seen == {True, False}
+
+
+def _buffers_equal(a: E.Eskf, b: E.Eskf) -> None:
+    assert len(a.buffer) == len(b.buffer)
+    for k, (s, t) in enumerate(zip(a.buffer, b.buffer)):
+        assert s.time_usec == t.time_usec
+        assert np.array_equal(bits(s.x), bits(t.x)), (k, np.argwhere(bits(s.x) != bits(t.x)))
+        assert np.array_equal(bits(s.P), bits(t.P)), (k, np.argwhere(bits(s.P) != bits(t.P))[:3])
+
+
+def test_the_compiled_replay_is_the_references_every_buffered_step(numba):
+    """Delayed fusions of every coded model into the past, with corrections already at the
+    replayed steps, a reset and a mocap attitude among them (the Python loop replays those),
+    and a change of the IMU period: after each, every buffered x and P of the compiled filter
+    is the reference's, to the last bit."""
+    rng = np.random.default_rng(43)
+    ref, fast = E.Eskf(), E.Eskf(fast=True)
+    x, P, _ = random_case(rng)
+    P = P * 1e-4 + np.eye(E.N) * 1e-4
+    for f in (ref, fast):
+        f.initialise(0, x, P)
+    t = 0
+    compiled = []   # each replay's: True when the kernel replayed it
+    replay = fast._replay_compiled
+    fast._replay_compiled = lambda steps: compiled.append(replay(steps)) or compiled[-1]
+    for i in range(400):
+        dt = 0.002 if i < 300 else 0.0025
+        t += round(dt * 1e6)
+        imu = ImuSample(t, tuple(rng.normal(0.0, 0.5, 3) + (0.0, 0.0, -9.81)),
+                        tuple(rng.normal(0.0, 0.2, 3)), dt)
+        for f in (ref, fast):
+            f.predict(imu)
+        if i % 7 == 3:
+            back = int(rng.integers(0, 60)) * 2000
+            kind = ("gps", "vel", "baro", "mag", "mocap")[i % 5]
+            random_update_case(rng, kind)  # draws a model about a random state
+            m = random_update_case.last
+            z = fast.x  # a measurement near the estimate: accepted, mostly
+            if kind in ("gps", "mocap"):
+                m = (E.gps_position if kind == "gps" else E.mocap_position)(
+                    z[0:3] + rng.normal(0.0, 0.05, 3), 0.5, 5.0)
+            elif kind == "vel":
+                m = E.gps_velocity(z[3:6] + rng.normal(0.0, 0.05, 3), 0.1, 5.0)
+            elif kind == "baro":
+                m = E.baro(100.0 - z[2] + z[19] + rng.normal(0.0, 0.1), 100.0, 0.5, 5.0)
+            res = [f.fuse(t - back, [m]) for f in (ref, fast)]
+            assert [r is None or r.accepted for r in res[0]] == \
+                   [r is None or r.accepted for r in res[1]]
+        if i == 150:
+            for f in (ref, fast):
+                f.reset_states(t - 40_000, {"p": np.zeros(3)}, {"p": np.full(3, 0.5)})
+        if i == 200:
+            for f in (ref, fast):
+                f.fuse_one(t - 30_000, E.mocap_attitude(tuple(fast.x[6:10]), 0.05, 0.0))
+        _buffers_equal(ref, fast)
+    assert sum(compiled) > 30 and not all(compiled) and ref.counters == fast.counters
 
 
 WARM_CHECK = """

@@ -56,9 +56,10 @@ is always the newest buffered step.
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
@@ -77,6 +78,9 @@ N = 19
 
 I3 = np.eye(3)
 E3 = np.array([0.0, 0.0, 1.0])
+
+# the measurement models the compiled path computes itself (``Measurement.code``; -1: none)
+CODE_GPS_POS, CODE_GPS_VEL, CODE_BARO, CODE_MAG, CODE_MOCAP_POS = range(5)
 
 
 def skew(v) -> np.ndarray:
@@ -203,7 +207,7 @@ def h_structure(H: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     in increasing order, rows with fewer than k entries padded with (0, 0.0) (a zero
     coefficient adds nothing: the same sums). Remembered for the last few H objects (a
     measurement's H is reused at every replayed step; an H is never written after its model
-    made it; ``mag``'s model gives its H's entries)."""
+    made it; ``mag``'s model remembers the entries of each H it makes)."""
     hit = _STRUCTURES.get(id(H))
     if hit is not None and hit[0] is H:
         return hit[1], hit[2]
@@ -297,29 +301,53 @@ class EskfNoise:
     buffer_s: float = 0.3
 
 
-@dataclass
 class _Step:
-    """One buffered IMU step: the state after it (and after the corrections made at it)."""
+    """One buffered IMU step: the state after it (and after the corrections made at it).
 
-    time_usec: int
-    x: np.ndarray
-    P: np.ndarray
-    imu: ImuSample | None
-    corrections: list = field(default_factory=list)   # callables (x, P) -> (x, P)
+    row: the IMU sample as the compiled propagate takes it (ω_m (3), f_m (3), dt), or None
+    (the initial step; the reference path)."""
+
+    __slots__ = ("time_usec", "x", "P", "imu", "row", "corrections")
+
+    def __init__(self, time_usec: int, x: np.ndarray, P: np.ndarray, imu: ImuSample | None,
+                 row: tuple | None = None):
+        self.time_usec = time_usec
+        self.x = x
+        self.P = P
+        self.imu = imu
+        self.row = row
+        self.corrections: list = []   # callables (x, P) -> (x, P): _Refuse, or a reset
 
 
 @dataclass(frozen=True)
 class Measurement:
     """A measurement to fuse: ``model(x) -> (r, H)`` gives the residual z − h(x) and the
-    Jacobian with respect to δx at a nominal x; R its noise covariance; gate_sigma its gate."""
+    Jacobian with respect to δx at a nominal x; R its noise covariance; gate_sigma its gate.
+
+    code, data: the same model for the compiled path (``eskf_kernels.fuse_coded``), which
+    computes r and H's entries itself: one of the ``CODE_*`` and data (6,), z then the model's
+    constants; code -1 (the default): the compiled update takes model's r and H."""
 
     kind: str
     model: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
     R: np.ndarray
     gate_sigma: float
-    # model(x)'s r and H's non-zero entries (``h_structure``'s idx, coef) without the dense H:
-    # what the compiled update takes, for a model whose H changes with x (None: from model)
-    entries: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]] | None = None
+    code: int = -1
+    data: np.ndarray | None = None
+
+
+class _Refuse:
+    """A correction to re-apply when its step is replayed: ``m`` fused again without its gate.
+    A callable (x, P) -> (x, P), as every correction is; the compiled replay reads ``m``."""
+
+    __slots__ = ("m", "apply")
+
+    def __init__(self, m: Measurement, apply: Callable):
+        self.m = m
+        self.apply = apply
+
+    def __call__(self, x: np.ndarray, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return self.apply(self.m, x, P, 0.0)[1:]
 
 
 @dataclass(frozen=True)
@@ -348,20 +376,29 @@ class Eskf:
     time t."""
 
     def __init__(self, noise: EskfNoise = EskfNoise(), fast: bool = False):
-        """fast: predict and update with the compiled kernels (``eskf_kernels.propagate`` and
-        ``update``, needs numba to be fast; the same floats either way)."""
+        """fast: predict, update and replay with the compiled kernels (``eskf_kernels``'s
+        ``propagate``, ``update``, ``fuse_coded`` and ``replay``, needs numba to be fast; the
+        same floats either way)."""
         self.noise = noise
         self.fast = bool(fast)
+        self.buffer: deque[_Step] = deque()
+        self.counters: dict[str, int] = {"predicts": 0, "dropped_old": 0, "replayed_steps": 0,
+                                         "resets": 0}
+        self._q_cache: dict[float, np.ndarray] = {}
+        self._phi_cache: dict[float, float] = {}
+        self._buffer_us = (None, 0)   # (noise.buffer_s, its µs)
         if self.fast:
             from autopilot.estimation import eskf_kernels
             self._kernel = eskf_kernels.propagate
+            self._update_kernel = eskf_kernels.update
+            self._fuse_kernel = eskf_kernels.fuse_coded
+            self._replay_kernel = eskf_kernels.replay
             # the first call compiles the kernel or loads its cached machine code (0.3 s and
             # more): here, so that a flight's first predict does not stall on it
             x0 = np.zeros(NX)
             x0[9] = 1.0  # the identity attitude (x, y, z, w)
             self._kernel(x0, np.eye(N), 0.0, 0.0, 0.0, 0.0, 0.0, -9.81, 0.002, 9.81, 1.0,
                          np.zeros((N, N)), np.empty(NX), np.empty((N, N)))
-            self._update_kernel = eskf_kernels.update
             Hw = np.zeros((3, N))
             Hw[:, P_] = I3
             self._update_fast(x0, np.eye(N), np.zeros(3), Hw, np.eye(3), 0.0)
@@ -370,11 +407,13 @@ class Eskf:
             # here, not at a flight's first fusion of that kind (seconds of a stalled step)
             for m in _every_model():
                 self._apply(m, x0, np.eye(N), 0.0)
-        self.buffer: deque[_Step] = deque()
-        self.counters: dict[str, int] = {"predicts": 0, "dropped_old": 0, "replayed_steps": 0,
-                                         "resets": 0}
-        self._q_cache: dict[float, np.ndarray] = {}
-        self._phi_cache: dict[float, float] = {}
+            # and the replay, through a correction of every code
+            row = (0.0, 0.0, 0.0, 0.0, 0.0, -9.81, 0.002)
+            steps = [_Step(0, x0, np.eye(N), None)] + [
+                _Step(2000 * (i + 1), x0, np.eye(N), None, row) for i in range(2)]
+            steps[1].corrections = [_Refuse(m, self._apply) for m in _every_model()
+                                    if m.code >= 0]
+            self._replay_compiled(steps)
 
     # ---- state access ------------------------------------------------------------------------
     @property
@@ -514,23 +553,41 @@ class Eskf:
 
     def _propagate_fast(self, x: np.ndarray, P: np.ndarray, imu: ImuSample):
         """``_propagate`` by the compiled kernel (``eskf_kernels.propagate``): the same floats."""
-        dt = imu.dt_s
         wm, fm = imu.body_rate_rad_s, imu.specific_force_m_s2
+        return self._propagate_row(x, P, (float(wm[0]), float(wm[1]), float(wm[2]),
+                                          float(fm[0]), float(fm[1]), float(fm[2]),
+                                          float(imu.dt_s)))
+
+    def _propagate_row(self, x: np.ndarray, P: np.ndarray, row: tuple):
+        """``_propagate_fast`` of an IMU sample given as its ``_Step.row``."""
+        w0, w1, w2, f0, f1, f2, dt = row
         y = np.empty(NX)
         P_out = np.empty((N, N))
-        self._kernel(x, P, float(wm[0]), float(wm[1]), float(wm[2]), float(fm[0]),
-                    float(fm[1]), float(fm[2]), float(dt), float(self.noise.gravity_m_s2),
-                    self._gps_decay(dt), self._process_noise(dt), y, P_out)
+        self._kernel(x, P, w0, w1, w2, f0, f1, f2, dt, float(self.noise.gravity_m_s2),
+                     self._gps_decay(dt), self._process_noise(dt), y, P_out)
         return y, P_out
 
     def predict(self, imu: ImuSample) -> None:
-        last = self.buffer[-1]
-        x, P = self._propagate(last.x, last.P, imu)
-        self.buffer.append(_Step(int(imu.time_usec), x, P, imu))
-        self._count("predicts")
-        horizon = imu.time_usec - int(round(self.noise.buffer_s * 1e6))
-        while len(self.buffer) > 1 and self.buffer[1].time_usec <= horizon:
-            self.buffer.popleft()
+        buf = self.buffer
+        last = buf[-1]
+        row = None
+        if self.fast:
+            wm, fm = imu.body_rate_rad_s, imu.specific_force_m_s2
+            row = (float(wm[0]), float(wm[1]), float(wm[2]), float(fm[0]), float(fm[1]),
+                   float(fm[2]), float(imu.dt_s))
+            x, P = self._propagate_row(last.x, last.P, row)
+        else:
+            x, P = self._propagate(last.x, last.P, imu)
+        buf.append(_Step(int(imu.time_usec), x, P, imu, row))
+        self.counters["predicts"] += 1
+        buffer_s, buffer_us = self._buffer_us
+        if buffer_s != self.noise.buffer_s:
+            buffer_s = self.noise.buffer_s
+            buffer_us = int(round(buffer_s * 1e6))
+            self._buffer_us = (buffer_s, buffer_us)
+        horizon = imu.time_usec - buffer_us
+        while len(buf) > 1 and buf[1].time_usec <= horizon:
+            buf.popleft()
 
     # ---- update (§6) -------------------------------------------------------------------------
     @staticmethod
@@ -636,11 +693,19 @@ class Eskf:
         if not self.fast:
             r, H = m.model(x)
             return self._update(x, P, r, H, m.R, gate_sigma)
-        if m.entries is not None:
-            r, idx, coef = m.entries(x)
-        else:
-            r, H = m.model(x)
-            idx, coef = h_structure(H)
+        if m.code >= 0:  # the model computed in the kernel
+            rows = m.R.shape[0]
+            r = np.empty(rows)
+            ratio = np.empty(rows)
+            s_diag = np.empty(rows)
+            y = np.empty(NX)
+            P_out = np.empty((N, N))
+            if self._fuse_kernel(x, P, m.code, m.data, m.R, float(gate_sigma), r, y, P_out,
+                                 ratio, s_diag):
+                return UpdateResult(True, ratio, r, s_diag), y, P_out
+            return UpdateResult(False, ratio, r, s_diag), x, P
+        r, H = m.model(x)
+        idx, coef = h_structure(H)
         return self._update_entries(x, P, r, idx, coef, m.R, gate_sigma)
 
     def _update_entries(self, x: np.ndarray, P: np.ndarray, r: np.ndarray, idx: np.ndarray,
@@ -669,14 +734,62 @@ class Eskf:
 
     def _replay(self, j: int) -> None:
         """Recompute steps j+1.. from step j: predict from each IMU sample, re-apply each step's
-        own corrections."""
+        own corrections. The compiled path replays them in one kernel call when every
+        correction there is a coded measurement's (``_replay_compiled``)."""
         buf = self.buffer
+        if j + 1 >= len(buf):
+            return
+        if self.fast and self._replay_compiled(list(itertools.islice(buf, j, None))):
+            self.counters["replayed_steps"] += len(buf) - 1 - j
+            return
         for k in range(j + 1, len(buf)):
             x, P = self._propagate(buf[k - 1].x, buf[k - 1].P, buf[k].imu)
             for correct in buf[k].corrections:
                 x, P = correct(x, P)
             buf[k].x, buf[k].P = x, P
             self.counters["replayed_steps"] += 1
+
+    def _replay_compiled(self, steps: list[_Step]) -> bool:
+        """``_replay`` of steps[1:] from steps[0] by ``eskf_kernels.replay``: the same floats.
+        False (nothing done) when a correction there is not a coded measurement's (a reset's,
+        a mocap attitude's): the Python loop replays those."""
+        c_step, c_code, c_data, c_rows, fixes = [], [], [], [], []
+        for k in range(1, len(steps)):
+            for correct in steps[k].corrections:
+                m = getattr(correct, "m", None)
+                if m is None or m.code < 0:
+                    return False
+                c_step.append(k)
+                c_code.append(m.code)
+                c_data.append(m.data)
+                c_rows.append(m.R.shape[0])
+                fixes.append(m.R)
+        nc = len(c_step)
+        c_R = np.zeros((nc, 3, 3))
+        for c, R in enumerate(fixes):
+            if R.shape[0] == 3:
+                c_R[c] = R
+            else:
+                c_R[c, 0, 0] = R[0, 0]
+        n = len(steps) - 1
+        X = np.empty((n + 1, NX))
+        P = np.empty((n + 1, N, N))
+        X[0] = steps[0].x
+        P[0] = steps[0].P
+        imu = np.array([s.row for s in steps[1:]], dtype=float).reshape(n, 7)
+        dts: dict[float, int] = {}
+        q_index = np.array([dts.setdefault(s.row[6], len(dts)) for s in steps[1:]],
+                           dtype=np.intp)
+        phi = np.array([self._gps_decay(dt) for dt in dts], dtype=float)
+        Q = np.array([self._process_noise(dt) for dt in dts], dtype=float).reshape(-1, N, N)
+        self._replay_kernel(X, P, imu, phi, Q, q_index, float(self.noise.gravity_m_s2),
+                            np.array(c_step, dtype=np.intp), np.array(c_code, dtype=np.intp),
+                            np.array(c_data, dtype=float).reshape(nc, 6), c_R,
+                            np.array(c_rows, dtype=np.intp))
+        for k in range(1, n + 1):
+            steps[k].x = X[k]
+            steps[k].P = P[k]
+        return True
 
     def fuse(self, t_usec: int, measurements: list[Measurement]) -> list[UpdateResult | None]:
         """Fuse measurements of time t_usec, one after the other at the buffered step of that
@@ -699,11 +812,8 @@ class Eskf:
                 continue
             self._count(f"fused_{m.kind}")
 
-            def correct(x, P, m=m):
-                return apply(m, x, P, 0.0)[1:]
-
             step.x, step.P = x, P
-            step.corrections.append(correct)
+            step.corrections.append(_Refuse(m, apply))
         if any(res.accepted for res in results):
             self._replay(j)
         return results
@@ -755,6 +865,13 @@ def _every_model() -> list[Measurement]:
 # each returns a Measurement: model(x) -> (r = z − h(x), H = ∂h/∂δx at x), H = H_x X_δx (§6.1.1)
 
 
+def _data(z: np.ndarray) -> np.ndarray:
+    """``Measurement.data`` of a model with z (3,) and no constants."""
+    data = np.zeros(6)
+    data[0:3] = z
+    return data
+
+
 def gps_position(pos_ned, sigma_m, gate_sigma: float) -> Measurement:
     """z = p + b_gps + white (σ per axis ``sigma_m``)."""
     z = np.asarray(pos_ned, dtype=float)
@@ -763,7 +880,8 @@ def gps_position(pos_ned, sigma_m, gate_sigma: float) -> Measurement:
     H[:, BGPS] = I3
     _remember(H, *_GPS_POS, unit=True)
     R = np.diag(np.square(np.broadcast_to(sigma_m, (3,)).astype(float)))
-    return Measurement("gps_pos", lambda x: (z - x[X_P] - x[X_BGPS], H), R, gate_sigma)
+    return Measurement("gps_pos", lambda x: (z - x[X_P] - x[X_BGPS], H), R, gate_sigma,
+                       CODE_GPS_POS, _data(z))
 
 
 def gps_velocity(vel_ned, sigma_m_s, gate_sigma: float) -> Measurement:
@@ -773,7 +891,8 @@ def gps_velocity(vel_ned, sigma_m_s, gate_sigma: float) -> Measurement:
     H[:, V_] = I3
     _remember(H, *_GPS_VEL, unit=True)
     R = np.diag(np.square(np.broadcast_to(sigma_m_s, (3,)).astype(float)))
-    return Measurement("gps_vel", lambda x: (z - x[X_V], H), R, gate_sigma)
+    return Measurement("gps_vel", lambda x: (z - x[X_V], H), R, gate_sigma, CODE_GPS_VEL,
+                       _data(z))
 
 
 def baro(altitude_m: float, home_alt_m: float, sigma_m: float, gate_sigma: float) -> Measurement:
@@ -787,7 +906,8 @@ def baro(altitude_m: float, home_alt_m: float, sigma_m: float, gate_sigma: float
     def model(x):
         return np.array([altitude_m - (home_alt_m - x[2] + x[X_BBARO])]), H
 
-    return Measurement("baro", model, R, gate_sigma)
+    return Measurement("baro", model, R, gate_sigma, CODE_BARO,
+                       np.array((altitude_m, home_alt_m, 0.0, 0.0, 0.0, 0.0), dtype=float))
 
 
 def mag(field_body, field_ned, sigma_gauss: float, gate_sigma: float) -> Measurement:
@@ -815,12 +935,8 @@ def mag(field_body, field_ned, sigma_gauss: float, gate_sigma: float) -> Measure
         _remember(H, _MAG_IDX, np.array(((-p2, p1), (p2, -p0), (-p1, p0))), unit=False)
         return z - pred, H
 
-    def entries(x):  # model's r and H's entries (_MAG_IDX), the dense H not built
-        p0, p1, p2 = predicted(x)
-        return (np.array((z0 - p0, z1 - p1, z2 - p2)), _MAG_IDX,
-                np.array(((-p2, p1), (p2, -p0), (-p1, p0))))
-
-    return Measurement("mag", model, R, gate_sigma, entries)
+    return Measurement("mag", model, R, gate_sigma, CODE_MAG,
+                       np.array((z0, z1, z2, h0, h1, h2), dtype=float))
 
 
 def mocap_position(pos_ned, sigma_m: float, gate_sigma: float) -> Measurement:
@@ -830,7 +946,8 @@ def mocap_position(pos_ned, sigma_m: float, gate_sigma: float) -> Measurement:
     H[:, P_] = I3
     _remember(H, *_MOCAP_POS, unit=True)
     R = sigma_m * sigma_m * np.eye(3)
-    return Measurement("mocap_pos", lambda x: (z - x[X_P], H), R, gate_sigma)
+    return Measurement("mocap_pos", lambda x: (z - x[X_P], H), R, gate_sigma, CODE_MOCAP_POS,
+                       _data(z))
 
 
 def mocap_attitude(q_meas, sigma_rad: float, gate_sigma: float) -> Measurement:

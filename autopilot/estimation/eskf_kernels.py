@@ -29,6 +29,7 @@ import math
 
 import numpy as np
 
+from autopilot.estimation import eskf as _eskf
 from autopilot.estimation.eskf import TRANSITION_SOURCES
 from autopilot.jit import njit
 from autopilot.quaternion_kernels import from_rotation_vector
@@ -41,6 +42,15 @@ N = 19
 """Size of the error state (P is N × N)."""
 
 _SRC = np.ascontiguousarray(TRANSITION_SOURCES.T)   # (8, 9): the source row of term k of row i
+
+# the measurement models' codes (``Measurement.code``) and their H entries (``eskf.h_structure``)
+GPS_POS, GPS_VEL, BARO, MAG, MOCAP_POS = (_eskf.CODE_GPS_POS, _eskf.CODE_GPS_VEL,
+                                          _eskf.CODE_BARO, _eskf.CODE_MAG, _eskf.CODE_MOCAP_POS)
+_GPS_POS_IDX, _GPS_POS_COEF = _eskf._GPS_POS
+_GPS_VEL_IDX, _GPS_VEL_COEF = _eskf._GPS_VEL
+_BARO_IDX, _BARO_COEF = _eskf._BARO
+_MAG_IDX = _eskf._MAG_IDX
+_MOCAP_POS_IDX, _MOCAP_POS_COEF = _eskf._MOCAP_POS
 
 
 @njit
@@ -97,7 +107,7 @@ def transition_coefficients(R, u0, u1, u2, R_mid, R_step, dt, hdt2, C):
 @njit
 def _transition_rows(M, C, phi, out):
     """out ← F_x M (both (19, 19)): eskf._transition_rows's tree, element by element."""
-    for r in range(N):
+    for r in range(9, N):                    # the identity rows (the b_gps rows scaled below)
         for j in range(N):
             out[r, j] = M[r, j]
     for i in range(9):
@@ -118,18 +128,26 @@ def _transition_rows(M, C, phi, out):
 
 @njit
 def covariance_predict(P, C, phi, out):
-    """out ← F_x P F_xᵀ as eskf.covariance_predict: F_x (F_x P)ᵀ, transposed."""
+    """out ← F_x P F_xᵀ as eskf.covariance_predict: F_x (F_x P)ᵀ, transposed, i.e. (F_x P)'s
+    rows mixed by F_x's rows in place of its columns (the same products in the same tree, no
+    transposed copies)."""
     FP = np.empty((N, N))
     _transition_rows(P, C, phi, FP)
-    FPt = np.empty((N, N))
     for r in range(N):
-        for j in range(N):
-            FPt[r, j] = FP[j, r]
-    X = np.empty((N, N))
-    _transition_rows(FPt, C, phi, X)
-    for r in range(N):
-        for j in range(N):
-            out[r, j] = X[j, r]
+        for j in range(9, N):
+            out[r, j] = FP[r, j]
+        for j in range(9):
+            t0 = FP[r, _SRC[0, j]] * C[0, j]
+            t1 = FP[r, _SRC[1, j]] * C[1, j]
+            t2 = FP[r, _SRC[2, j]] * C[2, j]
+            t3 = FP[r, _SRC[3, j]] * C[3, j]
+            t4 = FP[r, _SRC[4, j]] * C[4, j]
+            t5 = FP[r, _SRC[5, j]] * C[5, j]
+            t6 = FP[r, _SRC[6, j]] * C[6, j]
+            t7 = FP[r, _SRC[7, j]] * C[7, j]
+            out[r, j] = ((t0 + t4) + (t2 + t6)) + ((t1 + t5) + (t3 + t7))
+        for j in range(15, 18):
+            out[r, j] = out[r, j] * phi
 
 
 @njit
@@ -190,14 +208,12 @@ def propagate(x, P, wm0, wm1, wm2, fm0, fm1, fm2, dt, gravity, phi, Q, y, P_out)
     _rotation_matrix(sx, sy, sz, sw, R_step)
     C = np.empty((8, 9))
     transition_coefficients(R, u0, u1, u2, R_mid, R_step, dt, hdt2, C)
-    F = np.empty((N, N))
-    covariance_predict(P, C, phi, F)
-    for i in range(N):
-        for j in range(N):
-            F[i, j] = F[i, j] + Q[i, j]                          # P += Q
-    for i in range(N):
-        for j in range(N):
-            P_out[i, j] = (F[i, j] + F[j, i]) * 0.5             # P += P.T; P *= 0.5
+    covariance_predict(P, C, phi, P_out)
+    for i in range(N):                                           # P += Q; P += P.T; P *= 0.5
+        for j in range(i, N):                                    # (a + b = b + a: one value)
+            v = ((P_out[i, j] + Q[i, j]) + (P_out[j, i] + Q[j, i])) * 0.5
+            P_out[i, j] = v
+            P_out[j, i] = v
 
 
 # ---- the update (Eskf._update) -----------------------------------------------------------------
@@ -363,3 +379,91 @@ def update(x, P, r, idx, coef, R, gate_sigma, x_out, P_out, ratio, s_diag):
             P_out[6 + i, 6 + j] = s
             P_out[6 + j, 6 + i] = s
     return 1
+
+
+# ---- a measurement by its code, and the replay of the buffer (Eskf._apply, Eskf._replay) -------
+
+@njit
+def fuse_coded(x, P, code, data, R, gate_sigma, r, x_out, P_out, ratio, s_diag):
+    """``update`` of a measurement given by its code and data (``Measurement.code``,
+    ``.data``): its model's residual r = z − h(x) (written to r, (m,)) and H's entries, as the
+    model computes them (``eskf.gps_position``, ``gps_velocity``, ``baro``, ``mag``,
+    ``mocap_position``). data (6,): z (3) then the model's constants (baro: z = data[0], the
+    home altitude data[1]; mag: the NED field h in data[3:6]). Returns ``update``'s 1 or 0."""
+    if code == GPS_POS:                      # z − p − b_gps
+        for i in range(3):
+            r[i] = (data[i] - x[i]) - x[16 + i]
+        return update(x, P, r, _GPS_POS_IDX, _GPS_POS_COEF, R, gate_sigma, x_out, P_out, ratio,
+                      s_diag)
+    if code == GPS_VEL:                      # z − v
+        for i in range(3):
+            r[i] = data[i] - x[3 + i]
+        return update(x, P, r, _GPS_VEL_IDX, _GPS_VEL_COEF, R, gate_sigma, x_out, P_out, ratio,
+                      s_diag)
+    if code == BARO:                         # z − (home − p_z + b_baro)
+        r[0] = data[0] - (data[1] - x[2] + x[19])
+        return update(x, P, r, _BARO_IDX, _BARO_COEF, R, gate_sigma, x_out, P_out, ratio,
+                      s_diag)
+    if code == MAG:                          # z − R(q)ᵀ h, H's δθ block [R(q)ᵀ h]×
+        Rq = np.empty((3, 3))
+        _rotation_matrix(x[6], x[7], x[8], x[9], Rq)
+        h0 = data[3]
+        h1 = data[4]
+        h2 = data[5]
+        p0 = Rq[0, 0] * h0 + Rq[1, 0] * h1 + Rq[2, 0] * h2
+        p1 = Rq[0, 1] * h0 + Rq[1, 1] * h1 + Rq[2, 1] * h2
+        p2 = Rq[0, 2] * h0 + Rq[1, 2] * h1 + Rq[2, 2] * h2
+        r[0] = data[0] - p0
+        r[1] = data[1] - p1
+        r[2] = data[2] - p2
+        coef = np.empty((3, 2))
+        coef[0, 0] = -p2
+        coef[0, 1] = p1
+        coef[1, 0] = p2
+        coef[1, 1] = -p0
+        coef[2, 0] = -p1
+        coef[2, 1] = p0
+        return update(x, P, r, _MAG_IDX, coef, R, gate_sigma, x_out, P_out, ratio, s_diag)
+    if code == MOCAP_POS:                    # z − p
+        for i in range(3):
+            r[i] = data[i] - x[i]
+        return update(x, P, r, _MOCAP_POS_IDX, _MOCAP_POS_COEF, R, gate_sigma, x_out, P_out,
+                      ratio, s_diag)
+    raise ValueError("fuse_coded: unknown measurement code")
+
+
+@njit
+def replay(X, P, imu, phi, Q, q_index, gravity, c_step, c_code, c_data, c_R, c_rows):
+    """Steps 1..n of X (n+1, 20) and P (n+1, 19, 19) recomputed from step 0 (Eskf._replay):
+    step k ``propagate``d from step k − 1 by its IMU sample imu[k − 1] (ω_m FRD rad/s (3),
+    f_m FRD m/s² (3), dt s), with i = q_index[k − 1] the index of its dt among the replay's
+    periods, phi[i] = e^{−dt/τ_gps} and Q[i] the process noise of dt; gravity (m/s²);
+    then the corrections made at step k, in order, fused again without their gates
+    (``fuse_coded`` with gate 0). Correction c (sorted by step): at step c_step[c], code
+    c_code[c], data c_data[c] (6,), R c_R[c, :m, :m] with m = c_rows[c]."""
+    n = X.shape[0] - 1
+    nc = c_step.shape[0]
+    x_t = np.empty(NX)
+    P_t = np.empty((N, N))
+    c = 0
+    for k in range(1, n + 1):
+        propagate(X[k - 1], P[k - 1], imu[k - 1, 0], imu[k - 1, 1], imu[k - 1, 2],
+                  imu[k - 1, 3], imu[k - 1, 4], imu[k - 1, 5], imu[k - 1, 6], gravity,
+                  phi[q_index[k - 1]], Q[q_index[k - 1]], X[k], P[k])
+        while c < nc and c_step[c] == k:
+            m = c_rows[c]
+            R = np.empty((m, m))
+            for a in range(m):
+                for b in range(m):
+                    R[a, b] = c_R[c, a, b]
+            r = np.empty(m)
+            ratio = np.empty(m)
+            s_diag = np.empty(m)
+            if fuse_coded(X[k], P[k], c_code[c], c_data[c], R, 0.0, r, x_t, P_t, ratio,
+                          s_diag):
+                for i in range(NX):
+                    X[k, i] = x_t[i]
+                for i in range(N):
+                    for j in range(N):
+                        P[k, i, j] = P_t[i, j]
+            c += 1
