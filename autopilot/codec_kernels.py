@@ -16,6 +16,10 @@ float32: a store of the float64 into a float32 array is the C cast CPython's ``s
 rounds to infinity), the kernel gives up and the caller takes the reference encoder, which
 raises it. ``tests/test_codec_kernels.py`` compares the bytes with the reference's.
 
+The sensor world's datagram at most ticks (the true ODOMETRY then HIL_SENSOR, no GPS fix or
+mocap pose) is decoded by ``decode_sensor_datagram`` in the same way (``SensorDecodeKernel``:
+``Codec.decode_sim_datagram``'s answer, the reference taking every other datagram).
+
 This module imports numba (through ``autopilot.jit``): only ``--fast`` processes load it.
 """
 
@@ -254,3 +258,108 @@ class StateDecodeKernel:
         v = self.out.tolist()
         return t, self._state((v[0], v[1], v[2]), (v[3], v[4], v[5]), (v[6], v[7], v[8], v[9]),
                               (v[10], v[11], v[12]))
+
+
+# --- the autopilot's side, the sensor world: the truth and HIL_SENSOR decoded ------------------
+
+_IMU_BITS = _codec.HIL_SENSOR_IMU
+_MAG_BITS = _codec.HIL_SENSOR_MAG
+_BARO_BITS = _codec.HIL_SENSOR_BARO
+
+
+@njit
+def _frame_ok(data, at, n, msg_id, crc_extra, table):
+    """The end of an intact, unsigned MAVLink 2 frame of ``msg_id`` at data[at:], or -1 (the
+    checks of ``codec._plain_frames``)."""
+    if n - at < _MIN or data[at] != _MAGIC or data[at + 2] != 0 or \
+            data[at + 7] != (msg_id & 0xFF) or data[at + 8] != ((msg_id >> 8) & 0xFF) or \
+            data[at + 9] != (msg_id >> 16):
+        return -1
+    end = at + _MIN + data[at + 1]
+    if end > n or _crc_bytes(data, at + 1, end - 2, crc_extra, table) != (
+            data[end - 2] | data[end - 1] << 8):
+        return -1
+    return end
+
+
+@njit
+def decode_sensor_datagram(data, out, f32, f32_bytes, table):
+    """``Codec.decode_sim_datagram(data, ...)`` for the datagram the plant sends at every tick
+    of the sensor world without a GPS fix or a mocap pose: the truth ODOMETRY (intact, frame
+    and child frame MAV_FRAME_LOCAL_NED, ``encode_true_odometry``) then an intact HIL_SENSOR
+    ending the datagram. Returns (True, the truth's time_usec, the HIL_SENSOR's time_usec, its
+    fields_updated) with out[0:13] the truth as decode_state_datagram gives it and
+    out[13:26] HIL_SENSOR's 13 floats (wire order: acc 3, gyro 3, mag 3, abs_pressure,
+    diff_pressure, pressure_alt, temperature); (False, 0, 0, 0) for any other datagram (the
+    caller asks the reference: a GPS fix, a mocap pose, a body-frame velocity, garbage)."""
+    n = len(data)
+    end = _frame_ok(data, 0, n, _ODOMETRY_ID, _ODOMETRY_CRC, table)
+    if end < 0:
+        return False, 0, 0, 0
+    if _frame_ok(data, end, n, _HIL_SENSOR_ID, _HIL_SENSOR_CRC, table) != n:
+        return False, 0, 0, 0
+    p0, p1 = 10, end - 2
+    s0, s1 = end + 10, n - 2
+    if _byte(data, p0, p1, 228) != _LOCAL_NED or _byte(data, p0, p1, 229) != _LOCAL_NED:
+        return False, 0, 0, 0
+    if _byte(data, p0, p1, 7) >= 0x80 or _byte(data, s0, s1, 7) >= 0x80:
+        return False, 0, 0, 0   # a time beyond int64
+    t = 0
+    ts = 0
+    for j in range(8):
+        t |= _byte(data, p0, p1, j) << (8 * j)
+        ts |= _byte(data, s0, s1, j) << (8 * j)
+    flags = 0
+    for j in range(4):
+        flags |= _byte(data, s0, s1, 60 + j) << (8 * j)
+    # ODOMETRY's wire order: x y z, q (w x y z), vx vy vz, rollspeed pitchspeed yawspeed
+    qw = _f32_at(data, p0, p1, 20, f32, f32_bytes)
+    qx = _f32_at(data, p0, p1, 24, f32, f32_bytes)
+    qy = _f32_at(data, p0, p1, 28, f32, f32_bytes)
+    qz = _f32_at(data, p0, p1, 32, f32, f32_bytes)
+    norm = np.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
+    if not norm > 0.0 or not np.isfinite(norm):
+        return False, 0, 0, 0
+    for k in range(3):
+        out[k] = _f32_at(data, p0, p1, 8 + 4 * k, f32, f32_bytes)
+        out[3 + k] = _f32_at(data, p0, p1, 36 + 4 * k, f32, f32_bytes)
+        out[10 + k] = _f32_at(data, p0, p1, 48 + 4 * k, f32, f32_bytes)
+    out[6], out[7], out[8], out[9] = qx / norm, qy / norm, qz / norm, qw / norm
+    for k in range(13):
+        out[13 + k] = _f32_at(data, s0, s1, 8 + 4 * k, f32, f32_bytes)
+    return True, t, ts, flags
+
+
+class SensorDecodeKernel:
+    """``Codec.decode_sim_datagram`` through ``decode_sensor_datagram``: the same (stamp, truth,
+    SensorFrame) or None, the reference answering every datagram the kernel leaves to it (a
+    GPS fix's, a mocap pose's, anything unusual)."""
+
+    def __init__(self) -> None:
+        from autopilot.control.types import VehicleState
+        from autopilot.estimation.samples import BaroSample, ImuSample, MagSample, SensorFrame
+        self._state = VehicleState
+        self._imu, self._mag, self._baro = ImuSample, MagSample, BaroSample
+        self._frame = SensorFrame
+        self.out = np.zeros(26)
+        self.f32 = np.zeros(1, dtype=np.float32)
+        self.f32_bytes = self.f32.view(np.uint8)
+        # the first call compiles the kernel or loads its machine code: here
+        decode_sensor_datagram(b"", self.out, self.f32, self.f32_bytes, _TABLE)
+
+    def decode(self, data: bytes, imu_dt_s: float, home=_codec.PX4_SITL_HOME):
+        ok, t, stamp, flags = decode_sensor_datagram(data, self.out, self.f32, self.f32_bytes,
+                                                     _TABLE)
+        if not ok:
+            return _codec.Codec.decode_sim_datagram(data, imu_dt_s, home)
+        v = self.out.tolist()
+        imu = mag = baro = None   # codec._hil_sensor_parts
+        if flags & _IMU_BITS == _IMU_BITS:
+            imu = self._imu(stamp, (v[13], v[14], v[15]), (v[16], v[17], v[18]), float(imu_dt_s))
+        if flags & _MAG_BITS == _MAG_BITS:
+            mag = self._mag(stamp, (v[19], v[20], v[21]))
+        if flags & _BARO_BITS == _BARO_BITS:
+            baro = self._baro(stamp, v[22], v[24], v[25])
+        truth = self._state((v[0], v[1], v[2]), (v[3], v[4], v[5]), (v[6], v[7], v[8], v[9]),
+                            (v[10], v[11], v[12]))
+        return stamp, truth, self._frame(imu, mag, baro, None, None)

@@ -147,11 +147,13 @@ class AutopilotProcess:
             if reason is not None:
                 raise ValueError(f"--fast: {reason}")
             self.cascade = cascade_kernels.FastCascade(config)
-            from autopilot.codec_kernels import StateDecodeKernel
+            from autopilot.codec_kernels import SensorDecodeKernel, StateDecodeKernel
             self.decode_state = StateDecodeKernel().decode  # the same answers, compiled
+            self.decode_sim = SensorDecodeKernel().decode
         else:
             self.cascade = Cascade(config)
             self.decode_state = Codec.decode_state_datagram
+            self.decode_sim = Codec.decode_sim_datagram
         trajectory = airframe.trajectory() if onboard_trajectory else None
         self.commander = Commander(self.params, self.base_config.mass_kg *
                                    self.base_config.gravity_m_s2,
@@ -695,7 +697,7 @@ class AutopilotProcess:
             if fast is not None:  # the plain case, without message objects
                 self.on_state(*fast)
                 return
-        sim = Codec.decode_sim_datagram(got[0], self.imu_dt_s)
+        sim = self.decode_sim(got[0], self.imu_dt_s)
         if sim is not None:  # the sensor world: the truth and the sensors' samples
             stamp, truth, frame = sim
             if truth is not None:

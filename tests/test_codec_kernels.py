@@ -152,3 +152,89 @@ def test_the_decode_kernel_reads_what_the_reference_reads():
         refused += want is None
     print(f"{answered} answered by the kernel, {refused} refused by the reference")
     assert answered > 400 and refused > 200   # both cases met, most by the kernel itself
+
+
+def _flat(x):
+    """A decoded answer as a list of comparable atoms: floats by their bits."""
+    import dataclasses
+    if x is None or isinstance(x, (bool, int, str)):
+        return [x]
+    if isinstance(x, float):
+        return [struct.pack("<d", x)]
+    if dataclasses.is_dataclass(x):
+        return [type(x).__name__] + _flat([getattr(x, f.name) for f in dataclasses.fields(x)])
+    return ["("] + [a for item in x for a in _flat(item)] + [")"]
+
+
+def _sensor_datagrams(rng: random.Random):
+    """The sensor world's datagrams (``sitl-plant`` in its sensor world sends the true
+    ODOMETRY then ``encode_sensor_frame``'s frames): every mix of parts, odd frames and
+    attitudes, times beyond int64, and damaged ones."""
+    from pymavlink.dialects.v20 import common as m
+    from autopilot.codec import encode_true_odometry
+    from autopilot.estimation.samples import (BaroSample, GpsSample, ImuSample, MagSample,
+                                              MocapSample, SensorFrame)
+    codec = Codec(1, 1)
+    for k in range(1500):
+        v = _values(rng)
+        if rng.random() < 0.6:  # a plausible, unit-ish attitude
+            v[3:7] = [rng.gauss(0.0, 1.0) for _ in range(4)]
+        if rng.random() < 0.03:
+            v[3:7] = [0.0, 0.0, 0.0, 0.0]   # no attitude: the reference refuses it
+        t = rng.choice((k * 2000, k * 2000, rng.getrandbits(64)))
+        ts = t if rng.random() < 0.9 else rng.getrandbits(64)
+        kind = rng.random()
+        if kind < 0.7:
+            truth = encode_true_odometry(codec, t, State(v))
+        elif kind < 0.9:
+            truth = _odometry(codec, t, v, rng.choice((m.MAV_FRAME_LOCAL_NED,
+                                                       m.MAV_FRAME_LOCAL_FRD)),
+                              rng.choice((m.MAV_FRAME_LOCAL_NED, m.MAV_FRAME_BODY_FRD)),
+                              rng.choice((0.0, 0.5)), rng.choice((0, 100)))
+        else:
+            truth = b""
+        parts = {}
+        if rng.random() < 0.95:
+            parts["imu"] = ImuSample(ts, tuple(v[13:16]), tuple(v[10:13]), 0.002)
+        if rng.random() < 0.3:
+            parts["mag"] = MagSample(ts, tuple(rng.gauss(0.0, 0.5) for _ in range(3)))
+        if rng.random() < 0.2:
+            parts["baro"] = BaroSample(ts, rng.uniform(900.0, 1000.0), rng.uniform(0.0, 900.0),
+                                       rng.choice((15.0, 0.0)))
+        if rng.random() < 0.05:
+            parts["gps"] = GpsSample(ts, tuple(v[0:3]), tuple(v[7:10]), 0.5, 0.8)
+        if rng.random() < 0.03:
+            parts["mocap"] = MocapSample(ts, tuple(v[0:3]), (0.0, 0.0, 0.0, 1.0), 0.01, 0.01)
+        try:
+            data = truth + codec.encode_sensor_frame(ts, SensorFrame(**parts))
+        except (ValueError, OverflowError, struct.error):
+            continue   # a part the wire cannot carry
+        if rng.random() < 0.1 and data:   # damaged: a flipped bit, a cut, a byte more
+            b = bytearray(data)
+            what = rng.random()
+            if what < 0.5:
+                b[rng.randrange(len(b))] ^= 1 << rng.randrange(8)
+            elif what < 0.8:
+                del b[rng.randrange(len(b)):]
+            else:
+                b.append(rng.randrange(256))
+            data = bytes(b)
+        yield data
+
+
+def test_the_sensor_decode_kernel_reads_what_the_reference_reads():
+    """Every sensor-world datagram: the same (stamp, truth, SensorFrame) to the bit, or None
+    for both; the kernel itself answers the usual ones (the truth and HIL_SENSOR alone)."""
+    from autopilot.codec_kernels import _TABLE, SensorDecodeKernel, decode_sensor_datagram
+    kernel = SensorDecodeKernel()
+    rng = random.Random(31)
+    answered = refused = 0
+    for data in _sensor_datagrams(rng):
+        for dt in (0.002, 0.004):
+            want = Codec.decode_sim_datagram(data, dt)
+            assert _flat(want) == _flat(kernel.decode(data, dt)), data.hex()
+        ok = decode_sensor_datagram(data, kernel.out, kernel.f32, kernel.f32_bytes, _TABLE)[0]
+        answered += ok
+        refused += want is None
+    print(f"{answered} answered by the kernel, {refused} refused by the reference")
+    assert answered > 500 and refused > 50   # both cases met, most by the kernel itself
