@@ -705,6 +705,12 @@ class SensorSuite:
         if config.mocap is not None:
             self.sensors["mocap"] = Mocap(config.mocap, hz)
         self._outages = {name: getattr(config, name).outages_s for name in self.sensors}
+        # what sample() walks each tick: each sensor's sample, its outages (None: never out)
+        # and its place among SensorFrame's fields
+        slots = [f.name for f in dataclasses.fields(SensorFrame)]
+        self._plan = tuple((sensor.sample, self._outages[name] or None, slots.index(name))
+                           for name, sensor in self.sensors.items())
+        self._frame_fields = len(slots)
         self._reset_tick: int | None = None
         self._last_tick: int | None = None
 
@@ -747,9 +753,9 @@ class SensorSuite:
                              "increase by one)")
         self._last_tick = tick
         time_s = tick / self.config.attitude_hz
-        out = {}
-        for name, sensor in self.sensors.items():
-            sample = sensor.sample(tick, state)
-            if sample is not None and not _in_outage(self._outages[name], time_s):
-                out[name] = sample
-        return SensorFrame(**out)
+        out = [None] * self._frame_fields
+        for sample_of, outages, slot in self._plan:
+            sample = sample_of(tick, state)
+            if sample is not None and not (outages and _in_outage(outages, time_s)):
+                out[slot] = sample
+        return SensorFrame(*out)
