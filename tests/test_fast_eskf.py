@@ -261,32 +261,43 @@ def test_the_compiled_replay_is_the_references_every_buffered_step(numba):
 WARM_CHECK = """
 import numpy as np
 from autopilot.estimation import eskf as E, eskf_kernels as K
+from autopilot.estimation.samples import ImuSample
 f = E.Eskf(E.EskfNoise(), fast=True)
-before = len(K.update.signatures)
+kernels = (K.propagate, K.update, K.fuse_coded, K.replay)
+before = [len(k.signatures) for k in kernels]
 x = np.zeros(E.NX)
 x[9] = 1.0
 f.initialise(0, x, np.eye(E.N) * 0.01)
 sv = np.array([0.05, 0.05, 0.08])  # as Estimator.on_gps passes them
-for m in (E.gps_position((0.1, 0.2, 0.3), 0.02, 5.0), E.gps_velocity((0.1, 0.0, 0.0), sv, 5.0),
-          E.baro(99.0, 100.0, 0.08, 5.0), E.mag((0.2, 0.01, 0.43), np.array([0.2, 0.0, 0.43]),
-                                              0.004, 3.0),
-          E.mocap_position((0.0, 0.0, 0.0), 0.01, 5.0),
-          E.mocap_attitude((0.0, 0.0, 0.0, 1.0), 0.01, 0.0)):
+def every_kind():
+    return (E.gps_position((0.1, 0.2, 0.3), 0.02, 5.0), E.gps_velocity((0.1, 0.0, 0.0), sv, 5.0),
+            E.baro(99.0, 100.0, 0.08, 5.0), E.mag((0.2, 0.01, 0.43), np.array([0.2, 0.0, 0.43]),
+                                                  0.004, 3.0),
+            E.mocap_position((0.0, 0.0, 0.0), 0.01, 5.0),
+            E.mocap_attitude((0.0, 0.0, 0.0, 1.0), 0.01, 0.0))
+for m in every_kind():
     f.fuse_one(f.time_usec, m)
-print(before, len(K.update.signatures))
+for i in range(1, 6):  # then into the past: replayed (the mocap attitude's by the Python loop)
+    f.predict(ImuSample(2000 * i, (0.0, 0.0, -9.81), (0.0, 0.0, 0.0), 0.002))
+for m in every_kind()[:5]:
+    f.fuse_one(f.time_usec - 6000, m)
+f.fuse_one(f.time_usec - 4000, every_kind()[5])
+print(" ".join(map(str, before)), " ".join(str(len(k.signatures)) for k in kernels))
 """
 
 
 def test_the_fast_filter_compiles_every_update_it_will_run_when_it_is_made(numba):
-    """In a fresh process (the autopilot's): after ``Eskf(fast=True)``, fusing each kind of
-    measurement needs no new specialisation of the update kernel (read-only constants among
-    the models' arrays make several), so no fusion stalls a step on a compile."""
+    """In a fresh process (the autopilot's): after ``Eskf(fast=True)``, predicting, fusing each
+    kind of measurement and replaying the buffer after a delayed one need no new
+    specialisation of a kernel (read-only constants among the models' arrays make several),
+    so no step stalls on a compile."""
     import subprocess
     import sys
     out = subprocess.run([sys.executable, "-c", WARM_CHECK], capture_output=True, text=True,
                          timeout=300, check=True)
-    before, after = map(int, out.stdout.split())
-    assert before >= 2 and after == before, (before, after)
+    counts = list(map(int, out.stdout.split()))
+    before, after = counts[:4], counts[4:]
+    assert before[1] >= 2 and min(before) >= 1 and after == before, (before, after)
 
 
 def test_update_kernel_on_uneven_and_two_row_h(numba):

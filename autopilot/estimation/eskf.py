@@ -804,6 +804,7 @@ class Eskf:
         step = self.buffer[j]
         apply = self._apply
         results: list[UpdateResult | None] = []
+        fused = False
         for m in measurements:
             res, x, P = apply(m, step.x, step.P, m.gate_sigma)
             results.append(res)
@@ -811,10 +812,10 @@ class Eskf:
                 self._count(f"rejected_{m.kind}")
                 continue
             self._count(f"fused_{m.kind}")
-
             step.x, step.P = x, P
             step.corrections.append(_Refuse(m, apply))
-        if any(res.accepted for res in results):
+            fused = True
+        if fused:
             self._replay(j)
         return results
 
@@ -895,16 +896,22 @@ def gps_velocity(vel_ned, sigma_m_s, gate_sigma: float) -> Measurement:
                        _data(z))
 
 
+_BARO_H = _constant(np.where(np.arange(N) == 2, -1.0, np.where(np.arange(N) == BBARO, 1.0, 0.0)
+                             ).reshape(1, N))   # ∂h/∂δx of every baro measurement: −δp_z + δb
+_remember(_BARO_H, *_BARO, unit=False)
+_BARO_R: dict[float, np.ndarray] = {}
+
+
 def baro(altitude_m: float, home_alt_m: float, sigma_m: float, gate_sigma: float) -> Measurement:
     """Pressure altitude above MSL: z = home_alt − p_z + b_baro (NED z is down)."""
-    H = np.zeros((1, N))
-    H[0, 2] = -1.0
-    H[0, BBARO] = 1.0
-    _remember(H, *_BARO, unit=False)
-    R = np.array([[sigma_m * sigma_m]])
+    R = _BARO_R.get(sigma_m)
+    if R is None:  # σ², read-only, remembered for the last few σ (a sensor's, every sample)
+        R = _constant([[sigma_m * sigma_m]])
+        if len(_BARO_R) < 16:
+            _BARO_R[sigma_m] = R
 
     def model(x):
-        return np.array([altitude_m - (home_alt_m - x[2] + x[X_BBARO])]), H
+        return np.array([altitude_m - (home_alt_m - x[2] + x[X_BBARO])]), _BARO_H
 
     return Measurement("baro", model, R, gate_sigma, CODE_BARO,
                        np.array((altitude_m, home_alt_m, 0.0, 0.0, 0.0, 0.0), dtype=float))
@@ -912,28 +919,20 @@ def baro(altitude_m: float, home_alt_m: float, sigma_m: float, gate_sigma: float
 
 def mag(field_body, field_ned, sigma_gauss: float, gate_sigma: float) -> Measurement:
     """z = R(q)ᵀ h_NED + white; ∂/∂δθ = [R̂ᵀ h]× (local error: Rᵀ ≈ (I − [δθ]×) R̂ᵀ)."""
-    z = np.asarray(field_body, dtype=float)
-    h = np.asarray(field_ned, dtype=float)
+    z0, z1, z2 = float(field_body[0]), float(field_body[1]), float(field_body[2])
+    h0, h1, h2 = float(field_ned[0]), float(field_ned[1]), float(field_ned[2])
     R = _isotropic(sigma_gauss)
 
-    h0, h1, h2 = h.tolist()
-    z0, z1, z2 = z.tolist()
-
-    def predicted(x):
+    def model(x):
         r0, r1, r2 = qt.rotation_matrix(tuple(x[X_Q].tolist()))
         p0 = r0[0] * h0 + r1[0] * h1 + r2[0] * h2                  # R(q)ᵀ h, explicit sums
         p1 = r0[1] * h0 + r1[1] * h1 + r2[1] * h2
         p2 = r0[2] * h0 + r1[2] * h1 + r2[2] * h2
-        return p0, p1, p2
-
-    def model(x):
-        p0, p1, p2 = predicted(x)
-        pred = np.array((p0, p1, p2))
         S = ((0.0, -p2, p1), (p2, 0.0, -p0), (-p1, p0, 0.0))       # [R̂ᵀ h]×
         H = np.zeros((3, N))
         H[:, TH] = S
         _remember(H, _MAG_IDX, np.array(((-p2, p1), (p2, -p0), (-p1, p0))), unit=False)
-        return z - pred, H
+        return np.array((z0, z1, z2)) - np.array((p0, p1, p2)), H
 
     return Measurement("mag", model, R, gate_sigma, CODE_MAG,
                        np.array((z0, z1, z2, h0, h1, h2), dtype=float))
