@@ -753,7 +753,7 @@ class Eskf:
         """``_replay`` of steps[1:] from steps[0] by ``eskf_kernels.replay``: the same floats.
         False (nothing done) when a correction there is not a coded measurement's (a reset's,
         a mocap attitude's): the Python loop replays those."""
-        c_step, c_code, c_data, c_rows, fixes = [], [], [], [], []
+        c_step, c_code, c_data, c_rows, noises = [], [], [], [], []
         for k in range(1, len(steps)):
             for correct in steps[k].corrections:
                 m = getattr(correct, "m", None)
@@ -763,10 +763,10 @@ class Eskf:
                 c_code.append(m.code)
                 c_data.append(m.data)
                 c_rows.append(m.R.shape[0])
-                fixes.append(m.R)
+                noises.append(m.R)
         nc = len(c_step)
         c_R = np.zeros((nc, 3, 3))
-        for c, R in enumerate(fixes):
+        for c, R in enumerate(noises):  # each R (1×1 or 3×3) in a 3×3 slot
             if R.shape[0] == 3:
                 c_R[c] = R
             else:
