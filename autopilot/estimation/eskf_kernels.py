@@ -2,6 +2,9 @@
 and ``Eskf._update``'s floats, bit for bit, without Python objects. ``update`` is ``_update``
 copied sum by sum (H by its entries from ``eskf.h_structure``, S⁻¹ in closed form, the
 symmetrised Joseph form through its thin factors, the inject, the reset on the δθ rows).
+``fuse_coded`` is ``update`` of a measurement whose model it computes itself (the residual and
+H's entries from ``Measurement.code`` and ``.data``), and ``replay`` is ``Eskf._replay``: a
+delayed fusion's later steps predicted again, each with its corrections, in one call.
 
 ``propagate`` is ``autopilot.estimation.eskf.Eskf._propagate`` (the reference) copied operation
 by operation: the nominal state through the same quaternion formulas (``autopilot.quaternion``'s
