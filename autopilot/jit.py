@@ -1,9 +1,10 @@
 """The compiled fast path's one switch: numba when it is installed, plain Python when not.
 
-Kernels (``sitl_plant.fast``, ``autopilot.control.fast``, ``autopilot.estimation.fast``) are
-ordinary Python functions of floats and float64 arrays, decorated with ``njit``. With numba
-(``pip install '.[fast]'``) they are compiled to machine code; without it the decorator returns
-them unchanged and they run as Python (slowly, but the same numbers), so the code has one form.
+Kernels (``sitl_plant.dynamics_kernels``, ``autopilot.control.cascade_kernels``,
+``autopilot.estimation.eskf_kernels`` and the other ``*_kernels`` modules) are ordinary Python
+functions of floats and float64 arrays, decorated with ``njit``. With numba (``pip install
+'.[fast]'``) they are compiled to machine code; without it the decorator returns them unchanged
+and they run as Python (slowly, but the same numbers), so the code has one form.
 
 Bit for bit with the pure-Python reference. The compiled kernels must give the floats the
 reference gives, so:
@@ -26,14 +27,22 @@ reference gives, so:
   ZeroDivisionError as in Python, never a silent inf.
 
 ``cache=True``: the machine code is kept in ``__pycache__`` beside the source, so only the first
-run on a machine pays the compilation (seconds); later processes load it.
+run on a machine pays the compilation (seconds); later processes load it. numba takes that code
+as fresh while the kernel's own file is unchanged; ``njit`` adds the files of the project modules
+the kernel's module imports to that check (``dependency_stamp``), since a kernel freezes their
+constants and inlines their kernels: an edit of any of them compiles it afresh.
 """
 
 from __future__ import annotations
 
 import ctypes
 import ctypes.util
+import hashlib
+import importlib.util
 import math
+import re
+import sys
+from pathlib import Path
 
 try:  # the optional extra: pip install '.[fast]'
     import numba as _numba
@@ -54,10 +63,124 @@ def require() -> None:
 
 
 def njit(func):
-    """Compile ``func`` with numba (no fastmath, cached), or return it unchanged without numba."""
+    """Compile ``func`` with numba (no fastmath, cached), or return it unchanged without numba.
+    Its cached machine code is kept only while its module and the project modules that module
+    imports are unchanged (``dependency_stamp``)."""
     if _numba is None:
         return func
-    return _numba.njit(cache=True, fastmath=False, nogil=True)(func)
+    kernel = _numba.njit(cache=True, fastmath=False, nogil=True)(func)
+    _stamp_cache(kernel, func.__module__)
+    return kernel
+
+
+# --- the cache's freshness --------------------------------------------------------------------
+# numba checks a cached kernel against its own source file only. A kernel reads other modules'
+# constants as compile-time constants (eskf's H entries, codec's message ids) and inlines the
+# kernels it calls from other files (quaternion_kernels'), so an edit of one of those left the
+# machine code of the old one in the cache. Each kernel's cache stamp therefore also covers the
+# project modules its module imports: the file of each one, and for one that defines kernels of
+# its own, what it imports in turn.
+
+PROJECT_PACKAGES = ("autopilot", "sitl_plant", "sitl", "gcs_tools")
+"""The top-level packages whose modules count as a kernel's dependencies (with the kernel's
+own top-level package)."""
+
+_DEPENDENCY_STAMPS: dict[str, str] = {}
+_IMPORT = re.compile(r"^[ \t]*(?:from[ \t]+(\.*[\w.]*)[ \t]+import[ \t]+(\([^)]*\)|[^\n#]*)"
+                     r"|import[ \t]+([^\n#]+))", re.MULTILINE)
+_IMPORTS: dict[str, frozenset[str]] = {}
+
+
+def _imported_modules(module_name: str, path: str) -> frozenset[str]:
+    """The dotted names of the modules ``path`` (module ``module_name``) imports anywhere in
+    it, as written: ``import a.b`` -> a.b; ``from a import b`` -> a, and a.b (which may be a
+    module). Read from the import statements' text (a parse of the whole file costs ten times
+    as much at every process's start)."""
+    found = _IMPORTS.get(path)
+    if found is not None:
+        return found
+    package = module_name if Path(path).name == "__init__.py" else module_name.rpartition(".")[0]
+    names: set[str] = set()
+    for match in _IMPORT.finditer(Path(path).read_text(encoding="utf-8")):
+        source, imported, plain = match.groups()
+        if plain is not None:
+            names.update(part.split()[0] for part in plain.split(",") if part.strip())
+            continue
+        level = len(source) - len(source.lstrip("."))
+        base = source[level:]
+        if level:
+            anchor = package.rsplit(".", level - 1)[0] if level > 1 else package
+            base = f"{anchor}.{base}" if base else anchor
+        names.add(base)
+        names.update(f"{base}.{part.split()[0]}" for part in imported.strip("()").split(",")
+                     if part.strip())
+    found = _IMPORTS[path] = frozenset(names)
+    return found
+
+
+def _module_file(name: str) -> str | None:
+    """The source file of module ``name``, or None (not a module, or not a .py file)."""
+    module = sys.modules.get(name)
+    path = getattr(module, "__file__", None) if module is not None else None
+    if path is None:
+        try:
+            spec = importlib.util.find_spec(name)
+        except (ImportError, ValueError):
+            return None
+        path = spec.origin if spec is not None else None
+    return path if path is not None and path.endswith(".py") else None
+
+
+def dependency_files(module_name: str) -> list[str]:
+    """The source files a kernel of module ``module_name`` depends on beyond its own: each
+    project module it imports, and for one that defines kernels (its source says ``njit``) what
+    that one imports in turn. Sorted, without ``module_name``'s own file."""
+    own = _module_file(module_name)
+    if own is None:
+        return []
+    packages = set(PROJECT_PACKAGES) | {module_name.partition(".")[0]}
+    files: set[str] = set()
+    todo = [(module_name, own)]
+    seen = {module_name}
+    while todo:
+        name, path = todo.pop()
+        for dep in sorted(_imported_modules(name, path)):
+            if dep in seen or dep.partition(".")[0] not in packages:
+                continue
+            seen.add(dep)
+            dep_path = _module_file(dep)
+            if dep_path is None or dep_path == own:
+                continue
+            files.add(dep_path)
+            if "njit" in Path(dep_path).read_text(encoding="utf-8"):
+                todo.append((dep, dep_path))
+    return sorted(files)
+
+
+def dependency_stamp(module_name: str) -> str:
+    """A digest of the names and contents of ``dependency_files(module_name)``, computed once
+    per process (about 5 ms for every kernel module of the project)."""
+    stamp = _DEPENDENCY_STAMPS.get(module_name)
+    if stamp is None:
+        digest = hashlib.sha256()
+        for path in dependency_files(module_name):
+            digest.update(Path(path).name.encode() + b"\0" + Path(path).read_bytes() + b"\0")
+        stamp = _DEPENDENCY_STAMPS[module_name] = digest.hexdigest()
+    return stamp
+
+
+def _stamp_cache(kernel, module_name: str) -> None:
+    """Make ``kernel``'s cache index carry ``dependency_stamp`` beside numba's own stamp of the
+    kernel's file: numba then takes a cached kernel as stale when either changed, and compiles
+    it afresh (tests/test_jit_cache.py edits a dependency and checks)."""
+    cache_file = getattr(getattr(kernel, "_cache", None), "_cache_file", None)
+    if cache_file is None or not hasattr(cache_file, "_source_stamp"):
+        return  # caching off (NUMBA_DISABLE_CACHE...) or a numba whose cache we do not know
+    try:
+        stamp = dependency_stamp(module_name)
+    except (OSError, UnicodeDecodeError):
+        return
+    cache_file._source_stamp = (cache_file._source_stamp, stamp)
 
 
 if _numba is not None:

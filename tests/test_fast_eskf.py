@@ -35,7 +35,8 @@ def random_case(rng):
     P = 0.5 * (P + P.T)
     scale = rng.choice([1e-9, 1e-4, 1.0])
     imu = ImuSample(int(rng.integers(0, 10**9)), tuple(rng.normal(0.0, 5.0, 3) + (0, 0, -9.81)),
-                    tuple(rng.normal(0.0, 2.0, 3) * scale), float(rng.choice([0.002, 0.004, 0.0025])))
+                    tuple(rng.normal(0.0, 2.0, 3) * scale),
+                    float(rng.choice([0.002, 0.004, 0.0025])))
     return x, P, imu
 
 
