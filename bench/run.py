@@ -38,6 +38,9 @@ the JSON; what each one measures and models is in ``bench/README.md``):
   processes stamping every step (``--timing``): each loop's period p50/p99/max, missed
   deadlines, state-to-actuator latency;
 - ``instances_speed_factor_N``: N pairs (onboard trajectory) side by side, aggregate.
+- ``floor_fraction_ceiling``, ``lockstep_ceiling_speed_factor`` (``_fast_``, ``_seed_gps``):
+  derived from the medians (``ceilings``): the most the pair on one CPU could reach if all it
+  did beyond the in-process flight cost nothing and its exchange cost the socket floor's.
 - ``host_python_ns``: ns per turn of a fixed pure-Python loop (none of this project's code), at
   the start and at the end of the run: how fast the host runs Python, to set figures from
   different machines side by side.
@@ -730,13 +733,25 @@ def ceilings(fig: dict) -> dict:
     commander, the ground-station server, the process loops, the logging) cost nothing and
     each exchange cost what the bare socket floor's does: a step then takes 1 / (500 x
     inprocess) + 1 / (500 x floor) of wall time, so the fraction is inprocess / (floor +
-    inprocess). An upper bound, from the medians; empty when a section did not run."""
+    inprocess). ``lockstep_ceiling_speed_factor`` (``_fast_``, ``_seed_gps``): that step's
+    speed factor, 1 / (1 / inprocess + 1 / floor), from ``inprocess_speed_factor`` (``_fast_``,
+    ``_seed_gps``): the most the pair could fly that scenario at, on that path, on one CPU.
+    Upper bounds, from the medians; empty when a section did not run."""
     out = {}
     inproc = fig.get("inprocess_speed_factor")
     for suffix in ("", "_unpinned"):
         floor = fig.get(f"socket_floor{suffix}_speed_factor")
         if inproc and floor:
             out[f"floor_fraction_ceiling{suffix}"] = inproc / (floor + inproc)
+    # the same bound as a speed factor, for each in-process flight the pair's are measured
+    # beside: what `sitl demo` (one CPU) could reach with a link that cost only the floor's
+    floor = fig.get("socket_floor_speed_factor")
+    for path in ("", "_fast"):
+        for world in ("", "_seed_gps"):
+            inproc = fig.get(f"inprocess{path}_speed_factor{world}")
+            if inproc and floor:
+                out[f"lockstep{path}_ceiling_speed_factor{world}"] = 1.0 / (1.0 / inproc
+                                                                             + 1.0 / floor)
     return out
 
 

@@ -129,8 +129,21 @@ def test_floor_fraction_ceiling_is_inprocess_over_floor_plus_inprocess(bench):
     fig = {"inprocess_speed_factor": 80.0, "socket_floor_speed_factor": 320.0,
            "socket_floor_unpinned_speed_factor": 40.0}
     assert bench.ceilings(fig) == {"floor_fraction_ceiling": 0.2,
-                                   "floor_fraction_ceiling_unpinned": 80.0 / 120.0}
+                                   "floor_fraction_ceiling_unpinned": 80.0 / 120.0,
+                                   "lockstep_ceiling_speed_factor": 64.0}
     assert bench.ceilings({"inprocess_speed_factor": 80.0}) == {}
+
+
+def test_the_lockstep_ceiling_is_the_in_process_step_plus_the_floor_s(bench):
+    fig = {"socket_floor_speed_factor": 160.0, "inprocess_speed_factor_seed_gps": 10.0,
+           "inprocess_fast_speed_factor": 4000.0, "inprocess_fast_speed_factor_seed_gps": 40.0}
+    out = bench.ceilings(fig)
+    assert out == {"lockstep_ceiling_speed_factor_seed_gps": 1.0 / (1 / 10.0 + 1 / 160.0),
+                   "lockstep_fast_ceiling_speed_factor": 1.0 / (1 / 4000.0 + 1 / 160.0),
+                   "lockstep_fast_ceiling_speed_factor_seed_gps": 32.0}
+    # each below both its in-process flight and the floor
+    assert all(v < min(160.0, fig[k.replace("lockstep", "inprocess").replace("_ceiling", "")])
+               for k, v in out.items())
 
 
 def _load(name):
