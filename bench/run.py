@@ -1,6 +1,7 @@
 """The speed and timing bench of the SITL pair (issue 5): one entry point, one table, one JSON.
 
     python bench/run.py [--quick] [--json PATH]
+    python bench/run.py --table PATH     # an earlier run's table, from its JSON
 
 Figures (each the median over repeated runs, with ``NAME_min`` and ``NAME_max`` beside it in
 the JSON; what each one measures and models is in ``bench/README.md``):
@@ -805,6 +806,20 @@ def _fmt(v) -> str:
     return f"{v:.4g}"
 
 
+def saved_table(path: str) -> str:
+    """The table of a run's ``--json`` file, with ``ceilings`` and the targets' checks computed
+    from its medians (a run made before a derived figure existed gets it too), then its
+    machine line."""
+    doc = json.loads(Path(path).read_text())
+    machine = doc.get("machine", {})
+    fig = {k: v for k, v in doc.items()
+           if isinstance(v, (int, float)) and not isinstance(v, bool)}
+    fig.update(ceilings(fig))
+    return (table(fig, _target_checks(fig)) + f"\n\n{machine.get('cpu', '?')}, "
+            f"{machine.get('cores', '?')} cores, Python {machine.get('python', '?')}; "
+            f"{machine.get('measured_at_utc', '?')}, commit {machine.get('git_commit', '?')}")
+
+
 def table(fig: dict, checks) -> str:
     targets = {name: (text, ok) for name, text, ok in checks}
     rows = ["| figure | median | min | max | target | result |", "|---|---|---|---|---|---|"]
@@ -849,7 +864,13 @@ def main(argv: list[str] | None = None) -> int:
                         "realtime,instances")
     p.add_argument("--keep-timing", metavar="DIR",
                    help="keep the real-time runs' --timing stamps (.npz) in DIR")
+    p.add_argument("--table", metavar="JSON",
+                   help="measure nothing: print the table of an earlier run's --json file, "
+                        "its derived figures (ceilings) and targets computed anew")
     args = p.parse_args(argv)
+    if args.table:
+        print(saved_table(args.table))
+        return 0
     sections = set(args.only.split(","))
     quick = args.quick
     repeats = {"lockstep": 2 if quick else 5, "inprocess": 3 if quick else 5,

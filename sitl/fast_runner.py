@@ -189,7 +189,8 @@ def warm_up() -> float:
     # the lockstep pair's message kernels (sitl-plant --fast, autopilot --fast): their
     # constructors call them once
     from autopilot.codec import Codec
-    from autopilot.codec_kernels import StateDatagramKernel, StateDecodeKernel
+    from autopilot.codec_kernels import SensorDecodeKernel, StateDatagramKernel, StateDecodeKernel
     StateDatagramKernel(Codec(1, 1), range(16))
     StateDecodeKernel()
+    SensorDecodeKernel()
     return time.perf_counter() - start

@@ -5,6 +5,7 @@ from them. The bench's figures themselves are not asserted here (speed belongs t
 from __future__ import annotations
 
 import importlib.util
+import json
 import math
 import os
 from pathlib import Path
@@ -144,6 +145,21 @@ def test_the_lockstep_ceiling_is_the_in_process_step_plus_the_floor_s(bench):
     # each below both its in-process flight and the floor
     assert all(v < min(160.0, fig[k.replace("lockstep", "inprocess").replace("_ceiling", "")])
                for k, v in out.items())
+
+
+def test_a_saved_run_s_table_gets_the_derived_figures_and_targets(bench, tmp_path):
+    path = tmp_path / "run.json"
+    path.write_text(json.dumps({
+        "lockstep_speed_factor": 25.0, "lockstep_speed_factor_min": 24.0,
+        "lockstep_speed_factor_max": 26.0, "inprocess_speed_factor": 80.0,
+        "socket_floor_speed_factor": 320.0, "machine": {"git_commit": "abc1234"}}))
+    rows = {line.split("|")[1].strip(" `"): line for line in
+            bench.saved_table(str(path)).splitlines() if line.startswith("| `")}
+    assert rows["lockstep_ceiling_speed_factor"].split("|")[2].strip() == "64"
+    assert "FAIL" in rows["lockstep_speed_factor"] and "| 24 | 26 |" in rows[
+        "lockstep_speed_factor"]
+    assert "lockstep_speed_factor_min" not in rows
+    assert "commit abc1234" in bench.saved_table(str(path))
 
 
 def _load(name):
