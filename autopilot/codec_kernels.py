@@ -39,7 +39,8 @@ _TABLE = np.array(_codec._MCRF4XX_TABLE, dtype=np.int64)
 
 @njit
 def _crc(buf, start, stop, extra, table):
-    """CRC-16/MCRF4XX of buf[start:stop] then the byte ``extra`` (MAVLink's frame checksum)."""
+    """CRC-16/MCRF4XX of buf[start:stop] then the byte ``extra`` (MAVLink's frame checksum);
+    buf a uint8 array (a datagram being filled in) or bytes (one received)."""
     crc = 0xFFFF
     for i in range(start, stop):
         crc = (crc >> 8) ^ table[(crc ^ buf[i]) & 0xFF]
@@ -161,14 +162,6 @@ _MIN = _codec._FRAME_MIN
 
 
 @njit
-def _crc_bytes(data, start, stop, extra, table):
-    crc = 0xFFFF
-    for i in range(start, stop):
-        crc = (crc >> 8) ^ table[(crc ^ data[i]) & 0xFF]
-    return (crc >> 8) ^ table[(crc ^ extra) & 0xFF]
-
-
-@njit
 def _byte(data, start, stop, i):
     """Payload byte i of a frame whose payload is data[start:stop] (trimmed: zeros beyond)."""
     return data[start + i] if start + i < stop else 0
@@ -194,7 +187,7 @@ def decode_state_datagram(data, out, f32, f32_bytes, table):
             data[8] != ((_ODOMETRY_ID >> 8) & 0xFF) or data[9] != (_ODOMETRY_ID >> 16):
         return False, 0
     end = _MIN + data[1]
-    if end > n or _crc_bytes(data, 1, end - 2, _ODOMETRY_CRC, table) != (
+    if end > n or _crc(data, 1, end - 2, _ODOMETRY_CRC, table) != (
             data[end - 2] | data[end - 1] << 8):
         return False, 0
     if end != n:  # the IMU-only HIL_SENSOR, the datagram's last frame
@@ -202,7 +195,7 @@ def decode_state_datagram(data, out, f32, f32_bytes, table):
                 data[end + 7] != (_HIL_SENSOR_ID & 0xFF) or \
                 data[end + 8] != ((_HIL_SENSOR_ID >> 8) & 0xFF) or \
                 data[end + 9] != (_HIL_SENSOR_ID >> 16) or _MIN + data[end + 1] != n - end or \
-                _crc_bytes(data, end + 1, n - 2, _HIL_SENSOR_CRC, table) != (
+                _crc(data, end + 1, n - 2, _HIL_SENSOR_CRC, table) != (
                     data[n - 2] | data[n - 1] << 8):
             return False, 0
         s0, s1 = end + 10, n - 2
@@ -276,7 +269,7 @@ def _frame_ok(data, at, n, msg_id, crc_extra, table):
             data[at + 9] != (msg_id >> 16):
         return -1
     end = at + _MIN + data[at + 1]
-    if end > n or _crc_bytes(data, at + 1, end - 2, crc_extra, table) != (
+    if end > n or _crc(data, at + 1, end - 2, crc_extra, table) != (
             data[end - 2] | data[end - 1] << 8):
         return -1
     return end
