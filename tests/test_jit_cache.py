@@ -24,33 +24,46 @@ ROOT = Path(__file__).resolve().parent.parent
 CALL_TIMEOUT_S = 120.0
 
 
-def _package(tmp_path: Path, scale: float, offset: float) -> Path:
-    """A package of a constant's module, a kernel module of its own, and a kernel module that
-    reads the constant and calls the other kernel (each file rewritten in place)."""
-    pkg = tmp_path / "jitdep"
-    pkg.mkdir(exist_ok=True)
-    (pkg / "__init__.py").write_text("")
-    (pkg / "consts.py").write_text(f"SCALE = {scale!r}\n")
-    (pkg / "helpers.py").write_text(textwrap.dedent(f"""
+KERNEL = textwrap.dedent("""
+    from autopilot.jit import njit
+    from jitdep import consts
+    from jitdep.helpers import shift
+
+    _SCALE = consts.SCALE
+
+
+    @njit
+    def f(x):
+        return shift(x * _SCALE)
+    """)
+
+
+def _consts(scale: float) -> str:
+    return f"SCALE = {scale!r}\n"
+
+
+def _helpers(offset: float) -> str:
+    return textwrap.dedent(f"""
         from autopilot.jit import njit
 
 
         @njit
         def shift(x):
             return x + {offset!r}
-        """))
-    (pkg / "kern.py").write_text(textwrap.dedent("""
-        from autopilot.jit import njit
-        from jitdep import consts
-        from jitdep.helpers import shift
-
-        _SCALE = consts.SCALE
+        """)
 
 
-        @njit
-        def f(x):
-            return shift(x * _SCALE)
-        """))
+def _package(tmp_path: Path, scale: float, offset: float) -> Path:
+    """A package of a constant's module, a kernel module of its own, and a kernel module
+    (``kern.f``) that reads the constant and calls the other kernel. Only the dependencies are
+    edited afterwards (``_write``): the kernel's own file keeps its bytes and its mtime, so
+    numba's own stamp of it (a content hash here, the mtime in older numba) stays fresh."""
+    pkg = tmp_path / "jitdep"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("")
+    (pkg / "consts.py").write_text(_consts(scale))
+    (pkg / "helpers.py").write_text(_helpers(offset))
+    (pkg / "kern.py").write_text(KERNEL)
     return pkg
 
 
@@ -67,14 +80,16 @@ def _run(tmp_path: Path) -> tuple[float, int]:
 
 
 def test_an_edited_constant_or_called_kernel_in_another_file_is_compiled_afresh(tmp_path):
-    _package(tmp_path, 2.0, 0.5)
+    pkg = _package(tmp_path, 2.0, 0.5)
+    kernel_stat = (pkg / "kern.py").stat()
     assert _run(tmp_path) == (2.5, 1)         # compiled, and cached
     assert _run(tmp_path) == (2.5, 0)         # loaded from the cache
-    _package(tmp_path, 3.0, 0.5)              # the constant's module edited
+    (pkg / "consts.py").write_text(_consts(3.0))      # the constant's module edited
     assert _run(tmp_path) == (3.5, 1)
-    _package(tmp_path, 3.0, 0.25)             # the called kernel's module edited
+    (pkg / "helpers.py").write_text(_helpers(0.25))   # the called kernel's module edited
     assert _run(tmp_path) == (3.25, 1)
     assert _run(tmp_path) == (3.25, 0)
+    assert (pkg / "kern.py").stat().st_mtime_ns == kernel_stat.st_mtime_ns  # never touched
 
 
 def test_the_project_kernels_depend_on_the_modules_whose_constants_they_freeze():
