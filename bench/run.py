@@ -10,7 +10,10 @@ the JSON; what each one measures and models is in ``bench/README.md``):
   ``gcs lissajous`` stream, its three processes on one CPU as ``--cpu auto`` puts them),
   simulated s per wall s from the first target on; ``lockstep_held_start_s`` the wall time t = 0
   was held before it (``gcs lissajous`` starting up); ``lockstep_unpinned_speed_factor`` the
-  same with ``--cpu none``;
+  same with ``--cpu none``. The bench's flights write no telemetry log (``--no-log``), which
+  the ``sitl demo`` command writes for its report: ``lockstep_logged_speed_factor`` (and
+  ``lockstep_fast_logged_speed_factor_seed_gps``, on sensors with the kernels) is the flight
+  with it;
 - ``socket_floor_speed_factor``: right after each demo run, a bare UDP ping-pong between
   processes with the pair's datagram sizes and exchange rate (and the ground-station stream),
   on one CPU like the flight; ``floor_fraction`` = lockstep / floor, per run pair; and the
@@ -493,7 +496,7 @@ class _Tail:
 
 
 def lockstep_run(cpu, scenario: str = "seed", fast: bool = False,
-                 busy_wait: bool = False, phases: bool = False) -> dict:
+                 busy_wait: bool = False, phases: bool = False, logged: bool = False) -> dict:
     """`sitl demo`'s flight of ``scenario``; ``cpu``: its processes pinned there (``sitl demo``'s
     default ``--cpu auto``), or None (unpinned, ``--cpu none``); ``fast``: ``sitl demo --fast``
     (the plant's physics and the autopilot's cascade and predict compiled); ``busy_wait``:
@@ -503,7 +506,8 @@ def lockstep_run(cpu, scenario: str = "seed", fast: bool = False,
     ``calm_speed_factor`` is the speed if every step took as long as those away from the fast
     telemetry's burst and the ground station's answer (``autopilot.timing.calm_step_us``),
     ``link_share`` the share of the wall time above that (what the ground-station link costs
-    the lockstep)."""
+    the lockstep). ``logged``: the autopilot writes its telemetry log, as the ``sitl demo``
+    command does for its report (the other flights of the bench run with ``--no-log``)."""
     from sitl.demo import run_demo
     from sitl_plant.scenario import load_scenario
     tail = _Tail()
@@ -512,7 +516,8 @@ def lockstep_run(cpu, scenario: str = "seed", fast: bool = False,
             # as `sitl demo` runs it: gcs lissajous off the pair's CPU when another is idle
             metrics, _ = run_demo(scenario, echo=tail, cpu=cpu, fast=fast, busy_wait=busy_wait,
                                   gcs_cpu="auto" if cpu is not None else None,
-                                  timing_dir=Path(tmp) if phases else None)
+                                  timing_dir=Path(tmp) if phases else None,
+                                  log_path=Path(tmp) / "flight.tlog" if logged else None)
         except Exception as exc:
             raise RuntimeError(f"{exc}; last output: " + " | ".join(tail.lines)) from exc
         if phases:
@@ -526,9 +531,9 @@ def lockstep_run(cpu, scenario: str = "seed", fast: bool = False,
 
 
 def lockstep_speed_factor(cpu, scenario: str = "seed", fast: bool = False,
-                          busy_wait: bool = False) -> float:
+                          busy_wait: bool = False, logged: bool = False) -> float:
     """``lockstep_run``'s speed factor."""
-    return float(lockstep_run(cpu, scenario, fast, busy_wait)["speed_factor"])
+    return float(lockstep_run(cpu, scenario, fast, busy_wait, logged=logged)["speed_factor"])
 
 
 def inprocess_speed_factor(name: str = "seed", fast: bool = False) -> float:
@@ -775,6 +780,8 @@ def _target_checks(fig: dict) -> list[tuple[str, str, bool | None]]:
     check("lockstep_speed_factor_seed_gps", ">= 20", lambda v: v >= 20)
     check("lockstep_fast_speed_factor", ">= 30", lambda v: v >= 30)
     check("lockstep_fast_speed_factor_seed_gps", ">= 20", lambda v: v >= 20)
+    check("lockstep_logged_speed_factor", ">= 30", lambda v: v >= 30)
+    check("lockstep_fast_logged_speed_factor_seed_gps", ">= 20", lambda v: v >= 20)
     check("lockstep_busy_speed_factor", ">= 30", lambda v: v >= 30)
     check("lockstep_fast_busy_speed_factor", ">= 30", lambda v: v >= 30)
     check("lockstep_fast_busy_speed_factor_seed_gps", ">= 20", lambda v: v >= 20)
@@ -918,6 +925,7 @@ def main(argv: list[str] | None = None) -> int:
                     run = lockstep_run(cpu0)                    # `sitl demo` (--cpu auto)
                     lock = float(run["speed_factor"])
                     fast = lockstep_speed_factor(cpu0, fast=True)  # `sitl demo --fast`
+                    logged = lockstep_speed_factor(cpu0, logged=True)  # with its tlog
                     loose = lockstep_speed_factor(None)        # `sitl demo --cpu none`
                     busy = busy_fast = None
                     if busy_pair is not None:                  # `sitl demo --busy-wait`
@@ -933,6 +941,7 @@ def main(argv: list[str] | None = None) -> int:
                 floor = socket_floor(traffic, floor_trips, with_gcs=True, cpus=(cpu0,) * 3)
                 add("lockstep_speed_factor", lock)
                 add("lockstep_fast_speed_factor", fast)
+                add("lockstep_logged_speed_factor", logged)
                 if busy is not None:
                     add("lockstep_busy_speed_factor", busy)
                     add("lockstep_fast_busy_speed_factor", busy_fast)
@@ -967,7 +976,7 @@ def main(argv: list[str] | None = None) -> int:
                              f"--fast, its socket floor "
                              f"{busy_floor['speed_factor']:.1f}x")
                 log(f"lockstep {i + 1}/{repeats['lockstep']}: {lock:.3f}x on one CPU, "
-                    f"{fast:.3f}x with --fast (t = 0 "
+                    f"{logged:.3f}x with its telemetry log, {fast:.3f}x with --fast (t = 0 "
                     f"held {run['held_start_s']:.3f} s before the first target), "
                     f"{loose:.3f}x unpinned; socket floor {one['speed_factor']:.1f}x on one "
                     f"CPU ({floor['round_trips_per_s']:.0f} round trips/s), "
@@ -1008,10 +1017,13 @@ def main(argv: list[str] | None = None) -> int:
             for i in range(repeats["estimator"]):
                 lock = lockstep_speed_factor(cpu0, "seed_gps")
                 lock_fast = lockstep_speed_factor(cpu0, "seed_gps", fast=True)
+                lock_fast_logged = lockstep_speed_factor(cpu0, "seed_gps", fast=True,
+                                                         logged=True)
                 inproc = inprocess_speed_factor("seed_gps")
                 inproc_fast = inprocess_speed_factor("seed_gps", fast=True)
                 add("lockstep_speed_factor_seed_gps", lock)
                 add("lockstep_fast_speed_factor_seed_gps", lock_fast)
+                add("lockstep_fast_logged_speed_factor_seed_gps", lock_fast_logged)
                 busy = ""
                 if busy_pair is not None:
                     lock_busy = lockstep_speed_factor(busy_pair, "seed_gps", fast=True,
@@ -1021,7 +1033,8 @@ def main(argv: list[str] | None = None) -> int:
                 add("inprocess_speed_factor_seed_gps", inproc)
                 add("inprocess_fast_speed_factor_seed_gps", inproc_fast)
                 log(f"estimator {i + 1}/{repeats['estimator']}: seed_gps over UDP {lock:.3f}x "
-                    f"({lock_fast:.3f}x with --fast{busy}), in-process {inproc:.2f}x "
+                    f"({lock_fast:.3f}x with --fast, {lock_fast_logged:.3f}x with its telemetry "
+                    f"log{busy}), in-process {inproc:.2f}x "
                     f"({inproc_fast:.2f}x with its kernels)")
         guarded("estimator", estimator)
 
