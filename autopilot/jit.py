@@ -73,6 +73,43 @@ def njit(func):
     return kernel
 
 
+_ANNOUNCER = None  # announce_compiles' listener, one per process
+
+
+def announce_compiles(prefix: str) -> None:
+    """Print one line (``prefix``: the process's name) when this process first compiles a
+    kernel rather than loading it from numba's cache: a machine's first run of the fast path
+    (or the first after an edit of a kernel or of what it reads) compiles for tens of seconds
+    before the flight starts, and says so instead of looking stuck. Nothing without numba, and
+    nothing when every kernel comes from the cache. A second call only changes the prefix."""
+    global _ANNOUNCER
+    if _numba is None:
+        return
+    from numba.core import event
+
+    class _FirstCompile(event.Listener):
+        said = False  # (never unregistered: numba iterates over its listeners as it calls them)
+
+        def __init__(self, name: str) -> None:
+            self.name = name
+
+        def on_start(self, ev) -> None:
+            if self.said:
+                return
+            self.said = True
+            print(f"{self.name}: --fast: compiling the kernels (the first run on this machine, "
+                  "or the first since a kernel's source changed: tens of seconds; numba keeps "
+                  "the machine code in __pycache__ for the next runs)", flush=True)
+
+        def on_end(self, ev) -> None:
+            pass
+
+    if _ANNOUNCER is None:
+        _ANNOUNCER = _FirstCompile(prefix)
+        event.register("numba:compile", _ANNOUNCER)
+    _ANNOUNCER.name = prefix
+
+
 # --- the cache's freshness --------------------------------------------------------------------
 # numba checks a cached kernel against its own source file only. A kernel reads other modules'
 # constants as compile-time constants (eskf's H entries, codec's message ids) and inlines the

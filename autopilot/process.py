@@ -141,8 +141,9 @@ class AutopilotProcess:
         self.fast = fast
         if fast:  # the compiled cascade (numba): the same commands bit for bit
             from autopilot import jit  # numba is loaded only here, never on the reference
-            from autopilot.control import cascade_kernels
             jit.require()
+            jit.announce_compiles("autopilot")
+            from autopilot.control import cascade_kernels
             reason = cascade_kernels.supports(config)
             if reason is not None:
                 raise ValueError(f"--fast: {reason}")

@@ -533,6 +533,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"sitl-plant: error: --fast: scenario {scenario.name}: {reason}",
                   file=sys.stderr)
             return 2
+        jit.announce_compiles("sitl-plant")
     kind = PlantProcess
     if args.px4_api and args.busy_wait:
         print("sitl-plant: error: --busy-wait works on this project's own UDP link, not "

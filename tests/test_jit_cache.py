@@ -69,14 +69,20 @@ def _package(tmp_path: Path, scale: float, offset: float) -> Path:
 
 def _run(tmp_path: Path) -> tuple[float, int]:
     """f(1.0) in a fresh process, and how many times it was compiled there (0: from the
-    cache)."""
-    code = ("import jitdep.kern as k; v = k.f(1.0); "
+    cache). The process announces its compiles (``jit.announce_compiles``): checked to say
+    so exactly when it compiled."""
+    code = ("from autopilot import jit; jit.announce_compiles('probe'); "
+            "import jitdep.kern as k; v = k.f(1.0); "
             "print(v, len(k.f.stats.cache_misses))")
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(tmp_path), str(ROOT)]))
     env.pop("NUMBA_DISABLE_CACHE", None)
-    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
-                         text=True, timeout=CALL_TIMEOUT_S, check=True).stdout.split()
-    return float(out[0]), int(out[1])
+    lines = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
+                           text=True, timeout=CALL_TIMEOUT_S, check=True).stdout.splitlines()
+    value, misses = lines[-1].split()
+    notices = [line for line in lines[:-1] if line.startswith("probe: --fast: compiling")]
+    assert len(notices) == (1 if int(misses) else 0), lines
+    assert len(lines) == 1 + len(notices), lines
+    return float(value), int(misses)
 
 
 def test_an_edited_constant_or_called_kernel_in_another_file_is_compiled_afresh(tmp_path):
