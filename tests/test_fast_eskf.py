@@ -290,15 +290,16 @@ print(" ".join(map(str, before)), " ".join(str(len(k.signatures)) for k in kerne
 def test_the_fast_filter_compiles_every_update_it_will_run_when_it_is_made(numba):
     """In a fresh process (the autopilot's): after ``Eskf(fast=True)``, predicting, fusing each
     kind of measurement and replaying the buffer after a delayed one need no new
-    specialisation of a kernel (read-only constants among the models' arrays make several),
-    so no step stalls on a compile."""
+    specialisation of a kernel, so no step stalls on a compile; and ``update`` has one (every
+    caller gives it writable arrays: read-only ones among the models' made five, compiled at
+    about a second each)."""
     import subprocess
     import sys
     out = subprocess.run([sys.executable, "-c", WARM_CHECK], capture_output=True, text=True,
                          timeout=300, check=True)
     counts = list(map(int, out.stdout.split()))
     before, after = counts[:4], counts[4:]
-    assert before[1] >= 2 and min(before) >= 1 and after == before, (before, after)
+    assert before[1] == 1 and min(before) >= 1 and after == before, (before, after)
 
 
 def test_update_kernel_on_uneven_and_two_row_h(numba):

@@ -234,6 +234,14 @@ def h_structure(H: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return idx, coef
 
 
+def _writable(a: np.ndarray) -> np.ndarray:
+    """``a`` as the compiled update takes every array: C-contiguous and writable (a read-only
+    one, a model's constant entries, copied), so that one compiled ``update`` serves every
+    caller (numba compiles one per combination of read-only and writable arguments)."""
+    a = np.ascontiguousarray(a)
+    return a if a.flags.writeable else a.copy()
+
+
 def _constant(a) -> np.ndarray:
     a = np.array(a)
     a.setflags(write=False)
@@ -402,9 +410,10 @@ class Eskf:
             Hw = np.zeros((3, N))
             Hw[:, P_] = I3
             self._update_fast(x0, np.eye(N), np.zeros(3), Hw, np.eye(3), 0.0)
-            # and through every measurement model: their H entries and R, read-only constants
-            # or not, make several specialisations of the kernel, each compiled (or loaded)
-            # here, not at a flight's first fusion of that kind (seconds of a stalled step)
+            # and through every measurement model: ``fuse_coded`` has one specialisation for a
+            # read-only R (the magnetometer's, the barometer's) and one for a writable one
+            # (the GPS's), each compiled (or loaded) here, not at a flight's first fusion of
+            # that kind (seconds of a stalled step); ``update`` has one (``_writable``)
             for m in _every_model():
                 self._apply(m, x0, np.eye(N), 0.0)
             # and the replay, through a correction of every code
@@ -716,9 +725,9 @@ class Eskf:
         s_diag = np.empty(m)
         y = np.empty(NX)
         P_out = np.empty((N, N))
-        ok = self._update_kernel(x, P, np.ascontiguousarray(r, dtype=float), idx, coef,
-                                 np.ascontiguousarray(R, dtype=float), float(gate_sigma), y,
-                                 P_out, ratio, s_diag)
+        ok = self._update_kernel(x, P, np.ascontiguousarray(r, dtype=float), _writable(idx),
+                                 _writable(coef), _writable(R), float(gate_sigma), y, P_out,
+                                 ratio, s_diag)
         if not ok:
             return UpdateResult(False, ratio, r, s_diag), x, P
         return UpdateResult(True, ratio, r, s_diag), y, P_out

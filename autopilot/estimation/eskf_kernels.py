@@ -392,22 +392,23 @@ def fuse_coded(x, P, code, data, R, gate_sigma, r, x_out, P_out, ratio, s_diag):
     ``.data``): its model's residual r = z − h(x) (written to r, (m,)) and H's entries, as the
     model computes them (``eskf.gps_position``, ``gps_velocity``, ``baro``, ``mag``,
     ``mocap_position``). data (6,): z (3) then the model's constants (baro: z = data[0], the
-    home altitude data[1]; mag: the NED field h in data[3:6]). Returns ``update``'s 1 or 0."""
+    home altitude data[1]; mag: the NED field h in data[3:6]). Returns ``update``'s 1 or 0.
+
+    ``update`` is called with writable copies of R and of the model's frozen entries (numba
+    freezes a global array read-only), as ``Eskf._update_entries`` calls it: every call has the
+    same types, so one compiled ``update`` serves every model and caller."""
     if code == GPS_POS:                      # z − p − b_gps
         for i in range(3):
             r[i] = (data[i] - x[i]) - x[16 + i]
-        return update(x, P, r, _GPS_POS_IDX, _GPS_POS_COEF, R, gate_sigma, x_out, P_out, ratio,
-                      s_diag)
-    if code == GPS_VEL:                      # z − v
+        idx, coef = _GPS_POS_IDX.copy(), _GPS_POS_COEF.copy()
+    elif code == GPS_VEL:                    # z − v
         for i in range(3):
             r[i] = data[i] - x[3 + i]
-        return update(x, P, r, _GPS_VEL_IDX, _GPS_VEL_COEF, R, gate_sigma, x_out, P_out, ratio,
-                      s_diag)
-    if code == BARO:                         # z − (home − p_z + b_baro)
+        idx, coef = _GPS_VEL_IDX.copy(), _GPS_VEL_COEF.copy()
+    elif code == BARO:                       # z − (home − p_z + b_baro)
         r[0] = data[0] - (data[1] - x[2] + x[19])
-        return update(x, P, r, _BARO_IDX, _BARO_COEF, R, gate_sigma, x_out, P_out, ratio,
-                      s_diag)
-    if code == MAG:                          # z − R(q)ᵀ h, H's δθ block [R(q)ᵀ h]×
+        idx, coef = _BARO_IDX.copy(), _BARO_COEF.copy()
+    elif code == MAG:                        # z − R(q)ᵀ h, H's δθ block [R(q)ᵀ h]×
         Rq = np.empty((3, 3))
         _rotation_matrix(x[6], x[7], x[8], x[9], Rq)
         h0 = data[3]
@@ -419,6 +420,7 @@ def fuse_coded(x, P, code, data, R, gate_sigma, r, x_out, P_out, ratio, s_diag):
         r[0] = data[0] - p0
         r[1] = data[1] - p1
         r[2] = data[2] - p2
+        idx = _MAG_IDX.copy()
         coef = np.empty((3, 2))
         coef[0, 0] = -p2
         coef[0, 1] = p1
@@ -426,13 +428,13 @@ def fuse_coded(x, P, code, data, R, gate_sigma, r, x_out, P_out, ratio, s_diag):
         coef[1, 1] = -p0
         coef[2, 0] = -p1
         coef[2, 1] = p0
-        return update(x, P, r, _MAG_IDX, coef, R, gate_sigma, x_out, P_out, ratio, s_diag)
-    if code == MOCAP_POS:                    # z − p
+    elif code == MOCAP_POS:                  # z − p
         for i in range(3):
             r[i] = data[i] - x[i]
-        return update(x, P, r, _MOCAP_POS_IDX, _MOCAP_POS_COEF, R, gate_sigma, x_out, P_out,
-                      ratio, s_diag)
-    raise ValueError("fuse_coded: unknown measurement code")
+        idx, coef = _MOCAP_POS_IDX.copy(), _MOCAP_POS_COEF.copy()
+    else:
+        raise ValueError("fuse_coded: unknown measurement code")
+    return update(x, P, r, idx, coef, R.copy(), gate_sigma, x_out, P_out, ratio, s_diag)
 
 
 @njit
