@@ -234,11 +234,12 @@ def h_structure(H: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return idx, coef
 
 
-def _writable(a: np.ndarray) -> np.ndarray:
-    """``a`` as the compiled update takes every array: C-contiguous and writable (a read-only
-    one, a model's constant entries, copied), so that one compiled ``update`` serves every
-    caller (numba compiles one per combination of read-only and writable arguments)."""
-    a = np.ascontiguousarray(a)
+def _writable(a: np.ndarray, dtype=None) -> np.ndarray:
+    """``a`` as the compiled update takes every array: C-contiguous, of ``dtype`` (None: its
+    own) and writable (a read-only one, a model's constant entries, copied), so that one
+    compiled ``update`` serves every caller (numba compiles one per combination of read-only
+    and writable arguments)."""
+    a = np.ascontiguousarray(a, dtype=dtype)
     return a if a.flags.writeable else a.copy()
 
 
@@ -726,8 +727,8 @@ class Eskf:
         y = np.empty(NX)
         P_out = np.empty((N, N))
         ok = self._update_kernel(x, P, np.ascontiguousarray(r, dtype=float), _writable(idx),
-                                 _writable(coef), _writable(R), float(gate_sigma), y, P_out,
-                                 ratio, s_diag)
+                                 _writable(coef, float), _writable(R, float), float(gate_sigma),
+                                 y, P_out, ratio, s_diag)
         if not ok:
             return UpdateResult(False, ratio, r, s_diag), x, P
         return UpdateResult(True, ratio, r, s_diag), y, P_out
