@@ -188,9 +188,8 @@ def default_rates_hz(telemetry_hz: float, gcs_link: bool) -> dict[int, float]:
 
 
 STREAMABLE = frozenset(default_rates_hz(1.0, True))
-ESTIMATOR_MESSAGES = frozenset((M.MAVLINK_MSG_ID_ESTIMATOR_STATUS, M.MAVLINK_MSG_ID_ODOMETRY,
-                                M.MAVLINK_MSG_ID_HIL_STATE_QUATERNION))
 MAX_PEERS_PER_LINK = 16
+DUE_TABLE_MAX = 4096  # Link.due remembers at most this many ticks' streams (one cycle's)
 
 
 def _upper_triangle(m) -> list[float]:
@@ -229,6 +228,9 @@ class Link:
 
     signing : on a signed link (``--signing-passphrase-file``), the ``SigningGate`` every
     received frame must pass before it is acted on, or even makes its sender a peer.
+
+    periods : msg id -> its stream's period in attitude ticks (0: off), read by ``due``;
+    change it only through ``set_period`` (which drops ``due``'s plan).
     """
 
     name: str
@@ -239,20 +241,42 @@ class Link:
     heard: dict[Address, float] = field(default_factory=dict)
     fixed: tuple[Address, ...] = ()
     signing: SigningGate | None = None  # a signed link: only frames this gate accepts count
-    _schedule: tuple[dict[int, int], int] | None = field(default=None, init=False, repr=False,
-                                                          compare=False)
+    # (gcd and lcm of the periods, {tick % lcm: the ids due} or None): ``due``'s plan
+    _schedule: tuple[int, int, dict | None] | None = field(default=None, init=False,
+                                                           repr=False, compare=False)
 
     def __post_init__(self) -> None:
         self.fixed = tuple(self.peers)
 
-    def tick_step(self) -> int:
-        """The gcd of the stream periods (ticks; 0: nothing streams): no stream is due at a
-        tick it does not divide. Recomputed whenever ``periods`` changes."""
+    def set_period(self, msg_id: int, period: int) -> None:
+        """Stream ``msg_id`` every ``period`` ticks (0: not at all). Change ``periods`` only
+        so: ``due`` plans from it."""
+        self.periods[msg_id] = period
+        self._schedule = None
+
+    def due(self, tick: int) -> tuple[int, ...]:
+        """The message ids due at attitude tick ``tick``, in ``periods``' order (empty at most
+        ticks: telemetry is slower than the attitude loop)."""
         schedule = self._schedule
-        if schedule is None or schedule[0] != self.periods:
-            step = math.gcd(*(p for p in self.periods.values() if p > 0))
-            schedule = self._schedule = (dict(self.periods), step)
-        return schedule[1]
+        if schedule is None:
+            streaming = [p for p in self.periods.values() if p > 0]
+            step = math.gcd(*streaming)  # no stream is due at a tick this does not divide
+            cycle = math.lcm(*streaming) if streaming else 0  # the pattern repeats after it
+            # remember each due tick's ids, unless the cycle is so long (periods a ground
+            # station set to odd values) that the table could grow large
+            table = {} if cycle and cycle // step <= DUE_TABLE_MAX else None
+            schedule = self._schedule = (step, cycle, table)
+        step, cycle, table = schedule
+        if step == 0 or tick % step:
+            return ()
+        if table is None:
+            return tuple(m for m, p in self.periods.items() if p > 0 and tick % p == 0)
+        phase = tick % cycle
+        ids = table.get(phase)
+        if ids is None:  # phase % p == tick % p: every p divides the cycle
+            ids = table[phase] = tuple(m for m, p in self.periods.items()
+                                       if p > 0 and phase % p == 0)
+        return ids
 
     def add_peer(self, addr: Address, now_s: float) -> bool:
         """Note that ``addr`` talked at wall time ``now_s``; True when it is new."""
@@ -318,7 +342,10 @@ class GroundStationServer:
             gcs_link = link.name != "api"
             link.defaults = {msg_id: self._period_ticks(hz) for msg_id, hz in
                              default_rates_hz(telemetry_hz, gcs_link).items()}
-            link.periods = dict(link.defaults)
+            link.periods = {}
+            for msg_id, period in link.defaults.items():
+                link.set_period(msg_id, period)
+        self._encoder_of = self._encoders()
         self._handlers = {
             M.MAVLINK_MSG_ID_COMMAND_LONG: self._on_command_long,
             M.MAVLINK_MSG_ID_COMMAND_INT: self._on_command_int,
@@ -413,118 +440,163 @@ class GroundStationServer:
         if rotors is not None:
             self.rotor_fraction = tuple(rotors)
             self.rotors_armed = self.commander.armed if armed is None else bool(armed)
-        cache: dict[int, bytes] = {}
+        ms = stamp_usec // 1000
+        encoders = self._encoder_of
+        log_link = self.links[0] if self.log is not None else None
+        cache: dict[int, tuple[bytes, ...]] = {}  # msg id -> its frames, for every link
         for link in self.links:
-            if not link.peers and (self.log is None or link is not self.links[0]):
+            if not link.peers and link is not log_link:
                 continue  # no one to send to and no log to write: nothing to encode
-            step = link.tick_step()
-            if step == 0 or tick % step:
-                continue  # nothing due on this link (most ticks: telemetry is slower)
-            data = []
-            for msg_id, period in link.periods.items():
-                if period <= 0 or tick % period or (only is not None and msg_id not in only):
+            frames: list[bytes] = []
+            for msg_id in link.due(tick):
+                if only is not None and msg_id not in only:
                     continue
-                if msg_id not in cache:
-                    cache[msg_id] = self._encode(msg_id, stamp_usec, state, setpoint, out)
-                if cache[msg_id]:  # b"": nothing to say (no SMC internals while disarmed)
-                    data.append(cache[msg_id])
-            if not data:
+                got = cache.get(msg_id)
+                if got is None:
+                    got = cache[msg_id] = encoders[msg_id](ms, stamp_usec, state, setpoint, out)
+                frames += got
+            if not frames:
                 continue
-            payload = b"".join(data)
-            if link.endpoint is not None:
+            if link.endpoint is not None and link.peers:
+                payload = b"".join(frames)
                 for peer in link.peers:
                     link.endpoint.send(payload, peer)
-            if link is self.links[0]:
-                self._log(payload)
+            if link is log_link:
+                self.log.write_frames(frames)
 
-    def _encode(self, msg_id: int, stamp_usec: int, state, setpoint, out) -> bytes:
+    def _encoders(self) -> dict:
+        """msg id -> its stream's encoder: (time_boot_ms, time_usec, state, setpoint, out) ->
+        the frames to send (a tuple of whole frames; empty: nothing to say now). See
+        ``on_step``'s arguments."""
+        return {
+            M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: self._local_position_ned,
+            M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: self._attitude_quaternion,
+            M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: self._position_target_local_ned,
+            M.MAVLINK_MSG_ID_ATTITUDE: self._attitude,
+            M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: self._global_position_int,
+            M.MAVLINK_MSG_ID_ATTITUDE_TARGET: self._attitude_target,
+            M.MAVLINK_MSG_ID_SYS_STATUS: self._sys_status,
+            M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: self._extended_sys_state,
+            M.MAVLINK_MSG_ID_BATTERY_STATUS: self._battery_status,
+            M.MAVLINK_MSG_ID_SYSTEM_TIME: self._system_time,
+            M.MAVLINK_MSG_ID_HOME_POSITION: self._home_position,
+            M.MAVLINK_MSG_ID_DEBUG_VECT: self._smc_vectors,
+            M.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT: self._smc_scalars,
+            M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: self._servo_output_raw,
+            M.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS: self._actuator_output_status,
+            M.MAVLINK_MSG_ID_ESTIMATOR_STATUS: self._estimator_status,
+            M.MAVLINK_MSG_ID_ODOMETRY: self._odometry,
+            M.MAVLINK_MSG_ID_HIL_STATE_QUATERNION: self._hil_state_quaternion,
+        }
+
+    def _local_position_ned(self, ms, usec, state, setpoint, out) -> tuple[bytes, ...]:
+        return (self.codec.encode_local_position_ned(ms, state.position_m, state.velocity_m_s),)
+
+    def _attitude_quaternion(self, ms, usec, state, setpoint, out) -> tuple[bytes, ...]:
+        return (self.codec.encode_attitude_quaternion(ms, state.attitude,
+                                                      state.body_rate_rad_s),)
+
+    def _position_target_local_ned(self, ms, usec, state, setpoint, out) -> tuple[bytes, ...]:
+        return (self.codec.encode_position_target_local_ned(ms, setpoint),)
+
+    def _attitude(self, ms, usec, state, setpoint, out) -> tuple[bytes, ...]:
+        return (self.codec.encode_attitude(ms, state.attitude, state.body_rate_rad_s),)
+
+    def _global_position_int(self, ms, usec, state, setpoint, out) -> tuple[bytes, ...]:
+        return (self.codec.encode_global_position_int(ms, state.position_m, state.velocity_m_s,
+                                                      state.attitude, self.home),)
+
+    def _attitude_target(self, ms, usec, state, setpoint, out) -> tuple[bytes, ...]:
+        if out is None:
+            return (self.codec.encode_attitude_target(ms, state.attitude, (0.0, 0.0, 0.0), 0.0),)
+        return (self.codec.encode_attitude_target(ms, out.desired_attitude,
+                                                  out.reference.body_rate_rad_s,
+                                                  out.thrust_N / self.thrust_total_N),)
+
+    def _sys_status(self, ms, usec, state, setpoint, out) -> tuple[bytes, ...]:
+        health = SENSORS
+        if not self.link_ok():
+            health = 0
+        elif self.commander.armed or not self._armable():
+            health &= ~M.MAV_SYS_STATUS_PREARM_CHECK
         c = self.codec
-        ms = stamp_usec // 1000
-        if msg_id == M.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
-            return c.encode_local_position_ned(ms, state.position_m, state.velocity_m_s)
-        if msg_id == M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
-            return c.encode_attitude_quaternion(ms, state.attitude, state.body_rate_rad_s)
-        if msg_id == M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED:
-            return c.encode_position_target_local_ned(ms, setpoint)
-        if msg_id == M.MAVLINK_MSG_ID_ATTITUDE:
-            return c.encode_attitude(ms, state.attitude, state.body_rate_rad_s)
-        if msg_id == M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
-            return c.encode_global_position_int(ms, state.position_m, state.velocity_m_s,
-                                                state.attitude, self.home)
-        if msg_id == M.MAVLINK_MSG_ID_ATTITUDE_TARGET:
-            if out is None:
-                return c.encode_attitude_target(ms, state.attitude, (0.0, 0.0, 0.0), 0.0)
-            return c.encode_attitude_target(ms, out.desired_attitude,
-                                            out.reference.body_rate_rad_s,
-                                            out.thrust_N / self.thrust_total_N)
-        if msg_id == M.MAVLINK_MSG_ID_SYS_STATUS:
-            health = SENSORS
-            if not self.link_ok():
-                health = 0
-            elif self.commander.armed or not self._armable():
-                health &= ~M.MAV_SYS_STATUS_PREARM_CHECK
-            return c.encode_sys_status(SENSORS, 0, round(BATTERY_VOLTAGE_V * 1000),
-                                       BATTERY_REMAINING_PCT, 0, c.rx_errors, health)
-        if msg_id == M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
-            return c.encode_extended_sys_state(self.commander.landed_state)
-        if msg_id == M.MAVLINK_MSG_ID_BATTERY_STATUS:
-            return c.encode_battery_status(BATTERY_VOLTAGE_V, BATTERY_REMAINING_PCT)
-        if msg_id == M.MAVLINK_MSG_ID_SYSTEM_TIME:
-            return c.encode_system_time(int(time.time() * 1e6), ms)
-        if msg_id == M.MAVLINK_MSG_ID_HOME_POSITION:
-            return c.encode_home_position(self.home, self.commander.home_m, stamp_usec)
-        if msg_id == M.MAVLINK_MSG_ID_DEBUG_VECT:
-            if out is None:
-                return b""
-            return (c.encode_debug_vect("SMC_S1", stamp_usec, out.position.sliding_m_s)
-                    + c.encode_debug_vect("SMC_S2", stamp_usec, out.attitude.sliding_rad_s)
-                    + c.encode_debug_vect("SMC_ETA_E", stamp_usec, out.attitude.error[:3])
-                    + c.encode_debug_vect("SMC_TAU", stamp_usec, out.torque_Nm))
-        if msg_id == M.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT:
-            if out is None:
-                return b""
-            return (c.encode_named_value_float("SMC_QE", ms, out.attitude.error[3])
-                    + c.encode_named_value_float("SMC_U1", ms, out.thrust_N))
-        if msg_id == M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW:
-            return c.encode_servo_output_raw(stamp_usec, self.rotor_fraction, self.rotors_armed)
-        if msg_id == M.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS:
-            return c.encode_actuator_output_status(stamp_usec, self.rotor_fraction,
-                                                   self.rotors_armed)
-        if msg_id in ESTIMATOR_MESSAGES:
-            return self._encode_estimator(msg_id, stamp_usec, state)
-        raise KeyError(msg_id)
+        return (c.encode_sys_status(SENSORS, 0, round(BATTERY_VOLTAGE_V * 1000),
+                                    BATTERY_REMAINING_PCT, 0, c.rx_errors, health),)
 
-    def _encode_estimator(self, msg_id: int, stamp_usec: int, state) -> bytes:
-        """ESTIMATOR_STATUS, ODOMETRY (the estimate with its covariance) and HIL_STATE_QUATERNION
-        (the ground truth, as PX4 SITL shows it): only when the vehicle flies on the
-        estimator (``estimator`` set); nothing on the true state."""
+    def _extended_sys_state(self, ms, usec, state, setpoint, out) -> tuple[bytes, ...]:
+        return (self.codec.encode_extended_sys_state(self.commander.landed_state),)
+
+    def _battery_status(self, ms, usec, state, setpoint, out) -> tuple[bytes, ...]:
+        return (self.codec.encode_battery_status(BATTERY_VOLTAGE_V, BATTERY_REMAINING_PCT),)
+
+    def _system_time(self, ms, usec, state, setpoint, out) -> tuple[bytes, ...]:
+        return (self.codec.encode_system_time(int(time.time() * 1e6), ms),)
+
+    def _home_position(self, ms, usec, state, setpoint, out) -> tuple[bytes, ...]:
+        return (self.codec.encode_home_position(self.home, self.commander.home_m, usec),)
+
+    def _smc_vectors(self, ms, usec, state, setpoint, out) -> tuple[bytes, ...]:
+        """DEBUG_VECT: the sliding variables s1 (m/s), s2 (rad/s), the attitude error's vector
+        part and the torque (N m); none while disarmed."""
+        if out is None:
+            return ()
+        c = self.codec
+        return (c.encode_debug_vect("SMC_S1", usec, out.position.sliding_m_s),
+                c.encode_debug_vect("SMC_S2", usec, out.attitude.sliding_rad_s),
+                c.encode_debug_vect("SMC_ETA_E", usec, out.attitude.error[:3]),
+                c.encode_debug_vect("SMC_TAU", usec, out.torque_Nm))
+
+    def _smc_scalars(self, ms, usec, state, setpoint, out) -> tuple[bytes, ...]:
+        """NAMED_VALUE_FLOAT: the attitude error's scalar part and u1 (N); none while
+        disarmed."""
+        if out is None:
+            return ()
+        c = self.codec
+        return (c.encode_named_value_float("SMC_QE", ms, out.attitude.error[3]),
+                c.encode_named_value_float("SMC_U1", ms, out.thrust_N))
+
+    def _servo_output_raw(self, ms, usec, state, setpoint, out) -> tuple[bytes, ...]:
+        return (self.codec.encode_servo_output_raw(usec, self.rotor_fraction,
+                                                   self.rotors_armed),)
+
+    def _actuator_output_status(self, ms, usec, state, setpoint, out) -> tuple[bytes, ...]:
+        return (self.codec.encode_actuator_output_status(usec, self.rotor_fraction,
+                                                         self.rotors_armed),)
+
+    # The onboard estimator's streams: ESTIMATOR_STATUS, ODOMETRY (the estimate with its
+    # covariance) and HIL_STATE_QUATERNION (the ground truth, as PX4 SITL shows it), only when
+    # the vehicle flies on the estimator (``estimator`` set); nothing on the true state.
+
+    def _estimator_status(self, ms, usec, state, setpoint, out) -> tuple[bytes, ...]:
         est = self.estimator
         if est is None:
-            return b""
-        c = self.codec
-        if msg_id == M.MAVLINK_MSG_ID_ESTIMATOR_STATUS:
-            st = est.status()
-            return c.encode_estimator_status(stamp_usec, st.flags, st.vel_ratio,
-                                             st.pos_horiz_ratio, st.pos_vert_ratio,
-                                             st.mag_ratio, 0.0, 0.0, st.pos_horiz_accuracy_m,
-                                             st.pos_vert_accuracy_m)
-        if msg_id == M.MAVLINK_MSG_ID_ODOMETRY:
-            ekf = est.filter
-            if not ekf.initialised:
-                return b""
-            pose, velocity = odometry_covariances(ekf.position_covariance(),
-                                                  ekf.attitude_covariance(),
-                                                  ekf.velocity_covariance())
-            # the counter itself, not status()'s copy (the whole status for one field)
-            return c.encode_odometry_estimate(stamp_usec, state, pose, velocity,
-                                              est.reset_counter)
+            return ()
+        st = est.status()
+        return (self.codec.encode_estimator_status(
+            usec, st.flags, st.vel_ratio, st.pos_horiz_ratio, st.pos_vert_ratio, st.mag_ratio,
+            0.0, 0.0, st.pos_horiz_accuracy_m, st.pos_vert_accuracy_m),)
+
+    def _odometry(self, ms, usec, state, setpoint, out) -> tuple[bytes, ...]:
+        est = self.estimator
+        if est is None or not est.filter.initialised:
+            return ()
+        ekf = est.filter
+        pose, velocity = odometry_covariances(ekf.position_covariance(),
+                                              ekf.attitude_covariance(),
+                                              ekf.velocity_covariance())
+        # the counter itself, not status()'s copy (the whole status for one field)
+        return (self.codec.encode_odometry_estimate(usec, state, pose, velocity,
+                                                    est.reset_counter),)
+
+    def _hil_state_quaternion(self, ms, usec, state, setpoint, out) -> tuple[bytes, ...]:
         truth = self.truth
-        if truth is None:
-            return b""
+        if self.estimator is None or truth is None:
+            return ()
         # and the true position in float (NED, m) beside it: HIL_STATE_QUATERNION's degE7 is
         # 1.1 cm, coarser than a flight on motion capture is good (``gcs report`` takes this)
-        return (c.encode_hil_state_quaternion(stamp_usec, truth, self.home)
-                + c.encode_debug_vect(TRUTH_POSITION_NAME, stamp_usec, truth.position_m))
+        c = self.codec
+        return (c.encode_hil_state_quaternion(usec, truth, self.home),
+                c.encode_debug_vect(TRUTH_POSITION_NAME, usec, truth.position_m))
 
     def _armable(self) -> bool:
         cmd = self.commander
@@ -554,7 +626,8 @@ class GroundStationServer:
             self.heartbeat(self.link_ok())
             if self.on_new_peer is not None:
                 self.on_new_peer()
-        self._log(bytes(msg.get_msgbuf()))
+        if self.log is not None:  # one whole frame, as received
+            self.log.write_frames((bytes(msg.get_msgbuf()),))
         handler = self._handlers.get(msg.get_msgId())
         if handler is None:
             self._unhandled(msg)
@@ -677,11 +750,11 @@ class GroundStationServer:
             if msg_id not in STREAMABLE:
                 return CommandResult(UNSUPPORTED, f"Message interval: {msg_id} not streamed")
             if interval_us == -1:
-                link.periods[msg_id] = 0
+                link.set_period(msg_id, 0)
             elif interval_us == 0:
-                link.periods[msg_id] = link.defaults.get(msg_id, 0)
+                link.set_period(msg_id, link.defaults.get(msg_id, 0))
             elif interval_us > 0 and math.isfinite(interval_us):
-                link.periods[msg_id] = max(1, round(interval_us * self.attitude_hz / 1e6))
+                link.set_period(msg_id, max(1, round(interval_us * self.attitude_hz / 1e6)))
             else:
                 return CommandResult(DENIED, f"Message interval: {interval_us!r} us")
             return CommandResult(ACCEPTED)
@@ -722,7 +795,9 @@ class GroundStationServer:
             return c.encode_home_position(self.home, cmd.home_m, round(cmd.now_s * 1e6))
         if msg_id in STREAMABLE and cmd.state is not None:
             stamp = round(cmd.now_s * 1e6)
-            return self._encode(msg_id, stamp, cmd.state, cmd.hold_setpoint(), None) or None
+            frames = self._encoder_of[msg_id](stamp // 1000, stamp, cmd.state,
+                                              cmd.hold_setpoint(), None)
+            return b"".join(frames) or None
         return None
 
     # --- parameters ----------------------------------------------------------------------------

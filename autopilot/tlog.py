@@ -39,6 +39,7 @@ from __future__ import annotations
 import os
 import struct
 import time
+from collections.abc import Sequence
 from pathlib import Path
 
 MAVLINK2_STX = 0xFD
@@ -128,10 +129,15 @@ class TlogWriter:
         """
         frames, dropped = split_frames(data)
         self.dropped_bytes += dropped
+        return self.write_frames(frames, wall_time_s)
+
+    def write_frames(self, frames: Sequence[bytes], wall_time_s: float | None = None) -> int:
+        """``write`` of frames already apart: each item one whole MAVLink frame (as the
+        autopilot's encoders return them), written as one record; return how many."""
         if frames:
             t_s = time.time() if wall_time_s is None else wall_time_s
             stamp = _TIMESTAMP.pack(int(t_s * 1e6) & ~LINK_BITS_MASK)
-            self._file.write(b"".join(stamp + f for f in frames))
+            self._file.write(stamp + stamp.join(frames))  # stamp, frame, stamp, frame, ...
             self.frames_written += len(frames)
         now = time.monotonic()
         if now - self._last_flush >= self.flush_period_s:

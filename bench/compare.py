@@ -1,7 +1,7 @@
 """Before and after: `sitl demo`'s speed at two commits, interleaved on this machine.
 
     python bench/compare.py BASE [HEAD] [--runs N] [--cpu auto|none] [--fast] [--busy-wait]
-                            [--scenario S]
+                            [--scenario S] [--log]
 
 Each commit is checked out into a temporary directory (``git archive``: the working tree is not
 touched); then, ``--runs`` times, the seed's `sitl demo` flight (``sitl.demo.run_demo``,
@@ -10,12 +10,14 @@ slows down or speeds up during the comparison affects both alike. ``HEAD`` defau
 working tree itself (uncommitted changes included). Prints each run's speed factor (simulated
 s per wall s) and the medians; exits 1 when a flight fails. ``--fast`` flies `sitl demo --fast`
 (both commits must have it), ``--busy-wait`` `sitl demo --busy-wait` (likewise; ``--cpu`` then
-as with it: auto, A,B or none), ``--scenario`` another scenario than the seed. The current
-environment's Python and packages run both; the commits' own code comes first on
-``PYTHONPATH``. With ``--fast`` one flight from each commit comes first, not counted: it
-compiles the kernels into the commit's own cache, as on a machine that has flown once (a cold
-first flight compiles them, seconds on a slow host, and before the fix of 2026-12-21 an
-autopilot compiled some while its plant waited at t = 0, which could end the flight).
+as with it: auto, A,B or none), ``--scenario`` another scenario than the seed, ``--log`` with
+the telemetry log the ``sitl demo`` command writes (the path of
+``lockstep_logged_speed_factor``). The current environment's Python and packages run both;
+the commits' own code comes first on ``PYTHONPATH``. With ``--fast`` one flight from each
+commit comes first, not counted: it compiles the kernels into the commit's own cache, as on a
+machine that has flown once (a cold first flight compiles them, seconds on a slow host, and
+before the fix of 2026-12-21 an autopilot compiled some while its plant waited at t = 0, which
+could end the flight).
 """
 
 from __future__ import annotations
@@ -34,6 +36,8 @@ ROOT = Path(__file__).resolve().parent.parent
 FLIGHT_TIMEOUT_S = 300.0
 FLY = """
 import sys
+import tempfile
+from pathlib import Path
 from sitl.demo import run_demo
 from sitl.supervisor import pick_cpu
 
@@ -44,7 +48,10 @@ if sys.argv[4] == "busy":
     extra["busy_wait"] = True
     cpu = busy_cpus(sys.argv[1])
 # the processes' lines to stderr: shown when the flight fails
-metrics, _ = run_demo(sys.argv[2], echo=sys.stderr, cpu=cpu, **extra)
+with tempfile.TemporaryDirectory() as tmp:
+    if sys.argv[5] == "log":
+        extra["log_path"] = Path(tmp) / "flight.tlog"
+    metrics, _ = run_demo(sys.argv[2], echo=sys.stderr, cpu=cpu, **extra)
 print(metrics["speed_factor"])
 """
 
@@ -60,12 +67,13 @@ def export(rev: str, into: Path) -> Path:
 
 
 def fly(tree: Path, cpu: str, scenario: str = "seed", fast: bool = False,
-        busy_wait: bool = False) -> float:
+        busy_wait: bool = False, log: bool = False) -> float:
     """One `sitl demo` flight from ``tree``; its speed factor."""
     env = {**os.environ, "PYTHONPATH": str(tree)}
     with tempfile.TemporaryDirectory(prefix="bench-compare-") as cwd:
         out = subprocess.run([sys.executable, "-c", FLY, cpu, scenario,
-                              "fast" if fast else "reference", "busy" if busy_wait else "sleep"],
+                              "fast" if fast else "reference", "busy" if busy_wait else "sleep",
+                              "log" if log else "no-log"],
                              capture_output=True, text=True,
                              cwd=cwd, env=env, timeout=FLIGHT_TIMEOUT_S)
     if out.returncode != 0:
@@ -77,7 +85,7 @@ def warm_up(tree: Path, args) -> None:
     """One flight from ``tree``, not counted: its kernels compiled into its numba cache (a
     failure is told and passed over: the compiled code is cached all the same)."""
     try:
-        fly(tree, args.cpu, args.scenario, args.fast, args.busy_wait)
+        fly(tree, args.cpu, args.scenario, args.fast, args.busy_wait, args.log)
     except (RuntimeError, subprocess.TimeoutExpired) as exc:
         print(f"compare: the warm-up flight from {tree} failed (not counted): "
               f"{str(exc)[-300:]}", file=sys.stderr)
@@ -94,6 +102,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--fast", action="store_true", help="fly `sitl demo --fast`")
     p.add_argument("--busy-wait", action="store_true", help="fly `sitl demo --busy-wait`")
     p.add_argument("--scenario", default="seed", help="the scenario (default seed)")
+    p.add_argument("--log", action="store_true",
+                   help="with the telemetry log, as the `sitl demo` command flies")
     args = p.parse_args(argv)
     with tempfile.TemporaryDirectory(prefix="bench-compare-trees-") as tmp:
         trees = {args.base: export(args.base, Path(tmp) / "base")}
@@ -107,7 +117,7 @@ def main(argv: list[str] | None = None) -> int:
             for i in range(args.runs):
                 for name, tree in trees.items():
                     speeds[name].append(fly(tree, args.cpu, args.scenario, args.fast,
-                                            args.busy_wait))
+                                            args.busy_wait, args.log))
                 print(f"run {i + 1}/{args.runs}: " + ", ".join(
                     f"{name} {v[-1]:.2f}x" for name, v in speeds.items()), flush=True)
         except (RuntimeError, subprocess.TimeoutExpired) as exc:

@@ -1,6 +1,7 @@
 """CPU time per 2 ms step of each process of ``sitl demo`` (plant, autopilot, ``gcs lissajous``).
 
     python bench/cpu_per_step.py [--scenario seed] [--runs 3] [--cpu auto|none|N] [--gcs-cpu N]
+                                 [--fast] [--log]
 
 Each process's CPU time (the kernel's ``/proc/PID/task/*/schedstat``, nanoseconds, all
 threads) is read whenever ``gcs lissajous`` prints a progress line (one per simulated second);
@@ -16,6 +17,7 @@ import os
 import re
 import statistics
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -45,7 +47,8 @@ def cpu_ns(pid: int) -> int:
     return total
 
 
-def one_run(scenario: str, cpu: int | None, gcs_cpu: int | None = None, fast: bool = False) -> dict:
+def one_run(scenario: str, cpu: int | None, gcs_cpu: int | None = None, fast: bool = False,
+            log: bool = False) -> dict:
     children: list[supervisor.Child] = []
     original_init = supervisor.Child.__init__
 
@@ -70,7 +73,9 @@ def one_run(scenario: str, cpu: int | None, gcs_cpu: int | None = None, fast: bo
     supervisor.Child.__init__ = init
     demo._show_progress = show_progress
     try:
-        metrics, _ = demo.run_demo(scenario, echo=False, cpu=cpu, gcs_cpu=gcs_cpu, fast=fast)
+        with tempfile.TemporaryDirectory(prefix="cpu-per-step-") as tmp:
+            metrics, _ = demo.run_demo(scenario, echo=False, cpu=cpu, gcs_cpu=gcs_cpu, fast=fast,
+                                       log_path=Path(tmp) / "flight.tlog" if log else None)
     finally:
         supervisor.Child.__init__ = original_init
     usable = samples[1:-1]
@@ -92,11 +97,14 @@ def main() -> None:
                     help="gcs lissajous on this CPU instead (the pair stays on --cpu)")
     ap.add_argument("--fast", action="store_true",
                     help="the pair on its compiled kernels (sitl demo --fast)")
+    ap.add_argument("--log", action="store_true",
+                    help="the autopilot writes the telemetry log, as the sitl demo command has "
+                         "it (default: --no-log, as the bench flies)")
     args = ap.parse_args()
     cpu = supervisor.pick_cpu(args.cpu)
     runs = []
     for i in range(args.runs):
-        r = one_run(args.scenario, cpu, args.gcs_cpu, fast=args.fast)
+        r = one_run(args.scenario, cpu, args.gcs_cpu, fast=args.fast, log=args.log)
         runs.append(r)
         print(f"run {i + 1}: " + ", ".join(f"{k} {v:.2f}" for k, v in r.items()), flush=True)
     print("median: " + ", ".join(f"{k} {statistics.median(r[k] for r in runs):.2f}"

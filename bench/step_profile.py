@@ -58,10 +58,13 @@ PROBES = {
         "autopilot.control.cascade_kernels:FastCascade.step_lean",
         "autopilot.control.cascade:Cascade.step",
         "autopilot.gcs_server:GroundStationServer.on_step",
-        "autopilot.gcs_server:GroundStationServer._encode",
         "autopilot.gcs_server:GroundStationServer.handle",
-        "autopilot.gcs_server:GroundStationServer._encode_estimator",
+        "autopilot.gcs_server:GroundStationServer._estimator_status",
+        "autopilot.gcs_server:GroundStationServer._odometry",
+        "autopilot.gcs_server:GroundStationServer._hil_state_quaternion",
+        "autopilot.gcs_server:GroundStationServer._smc_vectors",
         "autopilot.estimation.estimator:Estimator.status",
+        "autopilot.tlog:TlogWriter.write_frames",
         "autopilot.udp:UdpEndpoint.send",
         "autopilot.udp:UdpEndpoint.recv",
         "autopilot.udp:Readiness.wait",
@@ -153,6 +156,9 @@ def main() -> int:
                     help="sitl demo --busy-wait (each process on its own CPU, polling: the "
                          "waits' figures are then the CPU spent polling)")
     ap.add_argument("--cpu", default="auto", help="sitl demo --cpu")
+    ap.add_argument("--log", action="store_true",
+                    help="the autopilot writes the telemetry log, as the sitl demo command has "
+                         "it (the bench's flights and the default here: --no-log)")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory(prefix="step-profile-") as tmp:
         site = Path(tmp) / "site"
@@ -168,7 +174,8 @@ def main() -> int:
             cpu = (supervisor.busy_cpus(args.cpu) if args.busy_wait
                    else supervisor.pick_cpu(args.cpu))
             metrics, _ = demo.run_demo(args.scenario, echo=False, cpu=cpu, fast=args.fast,
-                                       busy_wait=args.busy_wait)
+                                       busy_wait=args.busy_wait,
+                                       log_path=Path(tmp) / "flight.tlog" if args.log else None)
         finally:
             for k, v in env_before.items():
                 if v is None:
@@ -176,7 +183,7 @@ def main() -> int:
                 else:
                     os.environ[k] = v
         print(f"sitl demo --scenario {args.scenario}{' --fast' if args.fast else ''}"
-              f"{' --busy-wait' if args.busy_wait else ''}: "
+              f"{' --busy-wait' if args.busy_wait else ''}{' (logged)' if args.log else ''}: "
               f"{metrics['speed_factor']:.2f}x with the probes; probe cost "
               f"{probe_cost_ns() / 1e3:.2f} µs a call (in a hot loop)")
         found = {role: json.loads((Path(tmp) / f"{role}.json").read_text())

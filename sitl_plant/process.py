@@ -26,7 +26,9 @@ to ``RESEND_S`` (50 ms, ``--resend``); the controller answers a repeated stamp f
 without stepping again. A resend whose step's first answer turns up after all was not needed,
 nor was one after the controller said it holds the state (a HEARTBEAT since the last send, as
 ``autopilot --hold-for-target`` sends for a held step): ``lost_datagrams`` in the summary counts
-the others (``resends`` all of them, ``needless_resends`` and ``held_resends`` the two kinds). After
+the others (``resends`` all of them, ``needless_resends`` and ``held_resends`` the two kinds;
+after the last step the plant waits up to ``RESEND_S`` for the late answers still owed to its
+resends, which would otherwise count as lost). After
 ``LINK_TIMEOUT_S`` without an answer the plant reports the controller lost and exits with status 3.
 A flight controller restarted within that time greets it (HEARTBEAT) from a new address: once the
 old one has been silent for ``PEER_SILENT_S`` (a live autopilot greets its plant every second, even
@@ -170,6 +172,7 @@ class PlantProcess:
             # record's row from the same arrays: position, attitude, u1, τ, on the ground
             self._row_index = (dk.S_POS, dk.S_ATT, dk.S_THRUST, dk.S_TORQUE, dk.S_ON_GROUND)
         self.wall_start = 0.0
+        self.wall_end = 0.0  # monotonic s the last step was answered (0: not yet)
         self.speed_start = 0.0  # monotonic s of the first step's answer: the speed clock's origin
         # --timing: wall-clock stamps per step (autopilot.timing); None when off
         self.timing = None
@@ -393,6 +396,8 @@ class PlantProcess:
             self.send_state(datagram)
             self.record()  # the step's samples row while the flight controller computes
             if last_tick is not None and self.tick >= last_tick:
+                self.wall_end = time.monotonic()
+                self.settle_resends()
                 break
             controls = self.await_actuators(self.time_usec(self.tick), datagram)
             if controls is None:
@@ -418,8 +423,27 @@ class PlantProcess:
             self.tick += 1
         return status
 
+    def settle_resends(self, timeout_s: float = RESEND_S) -> None:
+        """After the last step: wait (at most ``timeout_s``) for the answers still owed to steps
+        resent lately, so that a slow first answer's twin counts its resend needless rather
+        than lost, as it would have at the next step (``_duplicate``). Returns at once when no
+        resend is outstanding (the usual end)."""
+        deadline = time.monotonic() + timeout_s
+        endpoint = self.endpoint
+        while any(self._resent_usec.values()) and not self.stop_requested:
+            wait = deadline - time.monotonic()
+            if wait <= 0.0 or not wait_readable([endpoint], wait):
+                return
+            got = endpoint.recv()
+            while got is not None:
+                data, addr = got
+                fast = decode_actuators_fast(data) if addr == self.peer else None
+                if fast is not None and self._resent_usec.get(fast[0], 0) > 0:
+                    self._duplicate(fast[0])  # (the answer to the last state sent is not one)
+                got = endpoint.recv()
+
     def summary(self) -> dict:
-        end = time.monotonic()
+        end = self.wall_end or time.monotonic()
         wall = end - self.wall_start if self.wall_start else 0.0
         sim = self.tick / self.attitude_hz
         # the held start: from the controller's greeting to its answer to the first step (an

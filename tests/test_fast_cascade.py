@@ -17,6 +17,7 @@ import random
 import struct
 import zlib
 
+import numpy as np
 import pytest
 
 from autopilot.control import cascade_kernels as ck
@@ -173,6 +174,30 @@ def test_random_states_and_setpoints_are_bit_identical(name):
     if config.envelope is not None:
         assert GovernorMode.GOVERN in modes
         assert saturated > 0
+
+
+def test_step_lean_takes_a_setpoint_of_arrays_or_lists_as_its_tuples():
+    """``step_lean`` copies a setpoint of tuples in one concatenation and any other (numpy
+    arrays, lists, a mix) field by field: the kernel flies the same numbers either way."""
+    config = _config()
+    rng = random.Random(11)
+    tuples, others = ck.FastCascade(config), ck.FastCascade(config)
+    state = _random_state(rng, 0.3)
+    tuples.reset(state)
+    others.reset(state)
+    for tick in range(0, 200, 5):  # position ticks: each reads its setpoint
+        sp = _random_setpoint(rng, 1.0)
+        shaped = PositionSetpoint(np.array(sp.position_m), list(sp.velocity_m_s),
+                                  np.array(sp.acceleration_m_s2), sp.yaw_rad)
+        if tick % 10:
+            shaped = PositionSetpoint(list(sp.position_m), sp.velocity_m_s,
+                                      np.array(sp.acceleration_m_s2), sp.yaw_rad)
+        a = tuples.step_lean(tick, state, sp)
+        b = others.step_lean(tick, state, shaped)
+        assert _bits(a.rotor_thrust_N) == _bits(b.rotor_thrust_N), tick
+        assert _bits(tuples._sp.tolist()) == _bits(others._sp.tolist()), tick
+        assert tuples._sp.tolist() == [*sp.position_m, *sp.velocity_m_s,
+                                       *sp.acceleration_m_s2, sp.yaw_rad]
 
 
 def test_the_governor_blends_locks_governs_and_locks_again_bit_identically():

@@ -425,15 +425,19 @@ class _Captured:
         return True
 
 
-def _capture_log(sink: list):
-    """Stands in for the telemetry log (a TlogWriter): keeps every payload written to it."""
-    class Log:
-        def write(self, data: bytes) -> None:
-            sink.append(bytes(data))
-    return Log()
+def _logged_types(path) -> list[str]:
+    """The message types of a .tlog's records, in order (each record: 8-byte stamp, frame)."""
+    data, types, i = path.read_bytes(), [], 0
+    while i < len(data):
+        frame_len = 10 + data[i + 9] + 2  # MAVLink 2, unsigned: header, payload, CRC
+        msgs = Codec(255, 190).parse(data[i + 8:i + 8 + frame_len])
+        assert len(msgs) == 1, "one whole frame a record"
+        types.append(msgs[0].get_type())
+        i += 8 + frame_len
+    return types
 
 
-def test_telemetry_goes_only_where_it_is_sent_or_logged():
+def test_telemetry_goes_only_where_it_is_sent_or_logged(tmp_path):
     """A link without a peer encodes no telemetry (no one to send it to), except the first
     link's when there is a log (the telemetry log is that link's stream); a link with a peer
     gets its streams, and with the log the first link's are logged whether it has a peer or
@@ -443,21 +447,24 @@ def test_telemetry_goes_only_where_it_is_sent_or_logged():
     from autopilot.control.types import PositionSetpoint, VehicleState
     from autopilot.gcs_server import GroundStationServer, Link
     from autopilot.params import Parameters, build_table
+    from autopilot.tlog import TlogWriter
     from sitl_plant.scenario import load_scenario
     c = load_scenario("ground").controller
     state = VehicleState(position_m=(1.0, 2.0, -3.0))
     for logged in (False, True):
+        log = TlogWriter(tmp_path / "flight.tlog") if logged else None
         params = Parameters(build_table(c, VEHICLE_SYS))
         commander = Commander(params, c.mass_kg * c.gravity_m_s2)
         codec = Codec(VEHICLE_SYS, 1)
-        gcs_ep, api_ep, logged_frames = _Captured(), _Captured(), []
+        gcs_ep, api_ep = _Captured(), _Captured()
         links = [Link("gcs", gcs_ep, []), Link("api", api_ep, [])]
         server = GroundStationServer(codec, commander, params, links, c.attitude_hz, 50.0,
-                                     PX4_SITL_HOME, _capture_log(logged_frames) if logged else None)
+                                     PX4_SITL_HOME, log)
         every = c.attitude_hz // 50
         server.on_step(every, every * 2000, state, PositionSetpoint())
         assert gcs_ep.sent == [] and api_ep.sent == []
-        assert (codec._mav.seq > 0) == logged and bool(logged_frames) == logged
+        first = log.frames_written if logged else 0
+        assert (codec._mav.seq > 0) == logged and (first > 0) == logged
         seq = codec._mav.seq
         links[1].peers.append(("127.0.0.1", 14540))  # a peer on the API link only
         server.on_step(2 * every, 2 * every * 2000, state, PositionSetpoint())
@@ -465,7 +472,12 @@ def test_telemetry_goes_only_where_it_is_sent_or_logged():
         kinds = {m.get_type() for m in Codec(255, 190).parse(api_ep.sent[0])}
         assert "LOCAL_POSITION_NED" in kinds and "ACTUATOR_OUTPUT_STATUS" not in kinds
         assert codec._mav.seq != seq
-        assert len(logged_frames) == (2 if logged else 0)
+        if logged:  # the ground-station link's streams, both steps, one record a frame
+            log.close()
+            types = _logged_types(tmp_path / "flight.tlog")
+            assert len(types) == log.frames_written == 2 * first
+            assert types[:first] == types[first:]
+            assert {"LOCAL_POSITION_NED", "ACTUATOR_OUTPUT_STATUS"} <= set(types)
 
 
 def test_a_ground_station_silent_for_10_s_is_forgotten_and_the_remote_never(monkeypatch):
@@ -1235,3 +1247,34 @@ def test_full_flight_takeoff_offboard_loss_land_disarm(tmp_path):
     wall = time.monotonic() - t_start
     print(f"full flight over the link: {wall:.1f} s wall")
     assert wall < 45.0
+
+
+def test_link_due_is_every_stream_whose_period_divides_the_tick():
+    """``Link.due`` (the planned schedule, with and without its table of one cycle) against
+    the definition, across period changes: the ids whose period divides the tick, in
+    ``periods``' order."""
+    import random
+
+    from autopilot.gcs_server import DUE_TABLE_MAX, Link
+    rng = random.Random(7)
+    link = Link("gcs", None)
+    for msg_id, period in ((32, 10), (31, 10), (30, 50), (1, 500), (245, 250), (242, 1000)):
+        link.set_period(msg_id, period)
+    odd = (7919, 7907)  # coprime, far apart: a cycle too long for the table
+    assert odd[0] * odd[1] // 10 > DUE_TABLE_MAX
+
+    def expected(tick):
+        return tuple(m for m, p in link.periods.items() if p > 0 and tick % p == 0)
+
+    for change in range(12):
+        ticks = list(range(0, 3000)) + [rng.randrange(10**9) for _ in range(500)]
+        assert [link.due(t) for t in ticks] == [expected(t) for t in ticks], change
+        if change == 5:
+            link.set_period(9001, odd[0])
+            link.set_period(9002, odd[1])
+            assert link._schedule is None
+            link.due(0)
+            assert link._schedule[2] is None  # no table: computed at each due tick
+        else:
+            link.set_period(rng.choice(list(link.periods)), rng.choice((0, 1, 3, 10, 25, 500)))
+    assert Link("api", None).due(0) == ()  # nothing streams

@@ -128,7 +128,8 @@ def test_a_clock_held_at_t0_with_heartbeats_outlasts_the_link_timeout_and_not_la
 def test_a_slow_answer_makes_a_needless_resend_not_a_lost_datagram(tmp_path):
     """A controller that answers every state it receives 8 ms late: each step is resent at
     2, 4 and 6 ms, its first answer arrives at 8 ms, the answers to the resends after it. The
-    plant counts those resends as needless, not as lost datagrams."""
+    plant counts those resends as needless, not as lost datagrams: the last step's too, whose
+    later answers come after its flight has ended (``PlantProcess.settle_resends``)."""
     summary = tmp_path / "plant.json"
     plant, address = _plant("--duration", "0.1", "--summary", str(summary))
     ctl, codec = UdpEndpoint(), Codec(1, 1)
@@ -155,10 +156,7 @@ def test_a_slow_answer_makes_a_needless_resend_not_a_lost_datagram(tmp_path):
     print(f"8 ms answers: {s}")
     assert s["sim_time_s"] == 0.1
     assert s["resends"] > 0
-    # the last step's later answers come after the plant has ended: not seen, so not told
-    last_step = RESEND_QUICK
-    assert s["lost_datagrams"] <= last_step
-    assert s["needless_resends"] >= s["resends"] - last_step
+    assert s["lost_datagrams"] == 0 and s["needless_resends"] == s["resends"]
 
 
 def test_a_live_autopilot_holding_the_clock_keeps_the_plant_from_a_second_one(tmp_path):

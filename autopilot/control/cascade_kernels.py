@@ -1163,7 +1163,11 @@ class FastCascade:
         except ValueError:   # arrays (added, not concatenated: the wrong size) or a mix
             vehicle_state_array(state, vs)
         if setpoint is not self._last_setpoint:   # a position setpoint is held for its period
-            setpoint_array(setpoint, self._sp)
+            try:   # tuples (PositionSetpoint's): one concatenation, one copy
+                self._sp[:] = (setpoint.position_m + setpoint.velocity_m_s
+                               + setpoint.acceleration_m_s2 + (setpoint.yaw_rad,))
+            except (TypeError, ValueError):   # arrays or lists among them
+                setpoint_array(setpoint, self._sp)
             self._last_setpoint = setpoint
         cascade_step(self.cstate, self.cparams, tick, vs, self._sp, out)
         o = out.tolist()
