@@ -310,11 +310,13 @@ class Pair:
                 if code is not None:
                     self.stop()
                     return child.name, code
-            if stop_event is not None and stop_event.wait(0.1):
+            if stop_event is not None and stop_event.is_set():
                 self.stop()
                 return "sitl", 0
-            if stop_event is None:
-                time.sleep(0.1)
+            # not stop_event.wait(0.1): the stop handlers set the event from a signal handler,
+            # which runs in this thread, and Event.wait holds the event's (non-reentrant) lock
+            # at moments: a signal then would deadlock the supervisor. is_set takes no lock.
+            time.sleep(0.1)
 
     def stop(self) -> None:
         for child in reversed(self.children()):
@@ -325,6 +327,8 @@ class Pair:
 
 
 def install_stop_handlers(event: threading.Event) -> None:
+    """SIGTERM and SIGINT set ``event`` (``Pair.watch`` polls it with ``is_set``: never wait on
+    it in the main thread, where the handler runs)."""
     def handler(_signum, _frame):
         event.set()
     signal.signal(signal.SIGTERM, handler)

@@ -23,8 +23,9 @@ DEMO_LOST_MAX = 5
 """A clean loopback link loses no datagram: the plant's resends are answered from the
 autopilot's cache (counted needless) or made while it holds the state (counted held). Measured
 0 in every run (five, three of them beside three CPU hogs). The few allowed are resends that no
-later datagram can show needless or held: of the last step, whose late answers come after the
-plant has ended, or made before a loaded autopilot read a state it then held."""
+later datagram can show needless or held: made before a loaded autopilot read a state it then
+held. (The last step's late answers come after the flight has ended: the plant waits for them,
+``PlantProcess.settle_resends``.)"""
 
 
 @pytest.fixture(scope="module")
@@ -163,6 +164,30 @@ def test_sigterm_to_sitl_stops_both_cleanly():
             assert wait_gone(pid) or reap_zombie_free(pid)
     finally:
         sitl.stop()
+
+
+def test_the_supervisor_never_waits_on_its_stop_event():
+    """``sitl run``'s SIGTERM and SIGINT handlers set the stop event in the main thread, which
+    also runs ``Pair.watch``. ``Event.wait`` holds the event's non-reentrant lock at moments,
+    so a signal landing then would deadlock ``sitl`` in its handler's ``Event.set``.
+    ``watch`` polls ``is_set`` instead, which takes no lock; here an event that refuses to be
+    waited on stops it."""
+    import threading
+    from types import SimpleNamespace
+
+    class NoWait(threading.Event):
+        def wait(self, timeout=None):
+            raise AssertionError("Pair.watch waited on the stop event")
+
+    stop = NoWait()
+    stopped = []
+    pair = SimpleNamespace(children=lambda: [], stop=lambda: stopped.append(True))
+    timer = threading.Timer(0.3, stop.set)
+    timer.start()
+    try:
+        assert Pair.watch(pair, stop) == ("sitl", 0) and stopped == [True]
+    finally:
+        timer.cancel()
 
 
 def test_each_process_notices_the_other_die():
