@@ -5,8 +5,9 @@ bit for bit, without the Python tuples of its quaternion calls.
 Δθ = Log(q0⁻¹ ⊗ q1) through ``autopilot.quaternion``'s ``conjugate``, ``multiply``,
 ``positive_scalar`` and ``to_rotation_vector``; q_mid = q0 ⊗ Exp(Δθ/2) through
 ``from_rotation_vector`` and ``multiply``; the accelerometer's R(q_mid)ᵀ((v1 − v0)/dt − g e3)
-through ``rotate_inverse`` (the multiply, exp and rotation: ``autopilot.quaternion_kernels``); then the two bias walks and the white noises from the sample's 12
-normals, in the reference's draw order. Each formula is written out in the reference's order, and
+through ``rotate_inverse`` (the multiply, exp and rotation: ``autopilot.quaternion_kernels``);
+then the two bias walks and the white noises from the sample's 12 normals, in the reference's
+draw order. Each formula is written out in the reference's order, and
 ``njit`` compiles without fastmath (no fused multiply-add, the process's libm for sqrt, atan2,
 sin, cos: ``autopilot.jit``). ``tests/test_sensors.py`` holds it to the reference over random
 and edge-case states, ``tests/test_fast_path.py`` over whole flights on sensors.
@@ -24,13 +25,27 @@ IMU_OUT = 12
 then the walked biases, gyro (6:9) and accelerometer (9:12)."""
 
 
+IMU_MODEL = 8
+"""Length of ``imu_sample``'s ``model``: dt (s), gravity (m/s²), the gyro walk's decay and σ
+(pg, sg), the accelerometer walk's (pa, sa), the white σ of gyro and accelerometer (wg, wa):
+the IMU's constants, one array (the call passes 24 arguments, not 31)."""
+
+
 @njit
-def imu_sample(q0x, q0y, q0z, q0w, q1x, q1y, q1z, q1w, v0n, v0e, v0d, v1n, v1e, v1d, dt,
-               gravity, bg0, bg1, bg2, ba0, ba1, ba2, pg, sg, pa, sa, wg, wa, normals, i, out):
+def imu_sample(q0x, q0y, q0z, q0w, q1x, q1y, q1z, q1w, v0n, v0e, v0d, v1n, v1e, v1d,
+               bg0, bg1, bg2, ba0, ba1, ba2, model, normals, i, out):
     """One IMU sample over (t0, t1]: attitudes q0, q1 (x y z w, body FRD -> NED), NED
-    velocities v0, v1 (m/s) at both ends, dt (s), gravity (m/s²), the biases before the sample
-    (gyro bg rad/s, accelerometer ba m/s²), the walks' decay and σ (pg, sg; pa, sa), the white
-    σ (wg, wa) and the sample's normals ``normals[i:i + 12]``; writes ``out`` (``IMU_OUT``)."""
+    velocities v0, v1 (m/s) at both ends, the biases before the sample (gyro bg rad/s,
+    accelerometer ba m/s²), the IMU's ``model`` (``IMU_MODEL``) and the sample's normals
+    ``normals[i:i + 12]``; writes ``out`` (``IMU_OUT``)."""
+    dt = model[0]
+    gravity = model[1]
+    pg = model[2]
+    sg = model[3]
+    pa = model[4]
+    sa = model[5]
+    wg = model[6]
+    wa = model[7]
     # quat.multiply(quat.conjugate(q0), q1)
     rx, ry, rz, rw = qmul(-q0x, -q0y, -q0z, q0w, q1x, q1y, q1z, q1w)
     # quat.to_rotation_vector: positive_scalar, then the log

@@ -414,9 +414,9 @@ class Imu:
 
     so at rest on level ground it reads (0, 0, −g), in free flight the thrust and the
     disturbance force over m (unlike ``PlantState.specific_force_m_s2``, which leaves the
-    disturbance out), and a touchdown's stop as the impact it is. Draws per sample, in order: gyro bias walk (3), accel bias
-    walk (3), gyro white (3), accel white (3); at ``reset``: the turn-on biases, gyro (3),
-    accel (3).
+    disturbance out), and a touchdown's stop as the impact it is. Draws per sample, in order:
+    gyro bias walk (3), accel bias walk (3), gyro white (3), accel white (3); at ``reset``: the
+    turn-on biases, gyro (3), accel (3).
     """
 
     kind = SensorKind.IMU
@@ -450,18 +450,24 @@ class Imu:
             from sitl_plant import sensor_kernels
             self._kernel = sensor_kernels.imu_sample
             self._out = np.empty(sensor_kernels.IMU_OUT)
+            self._model = np.empty(sensor_kernels.IMU_MODEL)  # filled in at each reset
             self._block = np.empty(0)  # the block's draws as an array, for the kernel
             # the first call compiles the kernel or loads its machine code: here, not at the
             # flight's first step (a plant waiting on it would stall the lockstep)
             self._kernel(0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
-                         0.002, 9.81, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 1.0, 0.0, 0.0, 0.0,
-                         np.zeros(12), 0, self._out)
+                         0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+                         np.array([0.002, 9.81, 1.0, 0.0, 1.0, 0.0, 0.0, 0.0]), np.zeros(12),
+                         0, self._out)
 
     def reset(self, rng: np.random.Generator, state: PlantState, tick: int) -> None:
         self.rng = rng
         self._normals, self._next = [], 0  # the blocks start after the turn-on draws
         if self._kernel is not None:
             self._block = np.empty(0)
+            self._model[:] = (self.dt_s, self.gravity_m_s2, self.gyro_phi,
+                              self.gyro_walk_sigma_rad_s, self.accel_phi,
+                              self.accel_walk_sigma_m_s2, self.gyro_white_sigma_rad_s,
+                              self.accel_white_sigma_m_s2)
         c = self.config
         n = rng.standard_normal(6).tolist()
         sg, sa = c.gyro_turn_on_bias_sigma_rad_s, c.accel_turn_on_bias_sigma_m_s2
@@ -518,10 +524,8 @@ class Imu:
         bg, ba = self.gyro_bias_rad_s, self.accel_bias_m_s2
         out = self._out
         self._kernel(q0[0], q0[1], q0[2], q0[3], q1[0], q1[1], q1[2], q1[3], v0[0], v0[1], v0[2],
-                     v1[0], v1[1], v1[2], self.dt_s, self.gravity_m_s2, bg[0], bg[1], bg[2],
-                     ba[0], ba[1], ba[2], self.gyro_phi, self.gyro_walk_sigma_rad_s,
-                     self.accel_phi, self.accel_walk_sigma_m_s2, self.gyro_white_sigma_rad_s,
-                     self.accel_white_sigma_m_s2, self._block, i, out)
+                     v1[0], v1[1], v1[2], bg[0], bg[1], bg[2], ba[0], ba[1], ba[2],
+                     self._model, self._block, i, out)
         o = out.tolist()
         self.gyro_bias_rad_s = (o[6], o[7], o[8])
         self.accel_bias_m_s2 = (o[9], o[10], o[11])

@@ -464,7 +464,7 @@ class Estimator:
         res = self.filter.fuse_one(s.time_usec, E.mag(s.field_gauss, self._field_ned_gauss,
                                                       c.mag_sigma_gauss, c.mag_gate))
         if res is not None:
-            self.ratios["mag"] = float(np.max(res.test_ratio))
+            self.ratios["mag"] = float(res.test_ratio.max())  # np.max's value, half its call
 
     def on_baro(self, s: BaroSample) -> None:
         self._seen("baro", s.time_usec)
