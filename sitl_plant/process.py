@@ -140,6 +140,7 @@ class PlantProcess:
         self.duration_s = duration_s
         self.link_timeout_s = link_timeout_s
         self.resend_s = resend_s
+        self._first_wait_s = resend_wait_s(0, resend_s)  # await_actuators' at every step
         self.attitude_hz = scenario.controller.attitude_hz
         self.substeps = scenario.physics_steps_per_attitude_step
         self.thrust_scale_N = scenario.vehicle.thrust_max_N
@@ -237,7 +238,7 @@ class PlantProcess:
         last_heard = time.monotonic()
         last_sent = last_heard
         resent = 0
-        wait_s = resend_wait_s(0, self.resend_s)
+        wait_s = first_wait_s = self._first_wait_s
         endpoint = self.endpoint
         readable = (endpoint.sock,)  # select() on the socket itself: wait_readable's, leaner
         select = _select
@@ -284,7 +285,7 @@ class PlantProcess:
                                 self.adopt(addr, datagram)
                                 last_heard = last_sent = time.monotonic()
                                 resent, heard = 0, False
-                                wait_s = resend_wait_s(0, self.resend_s)
+                                wait_s = first_wait_s
                             else:
                                 self.refuse(addr)
                             continue
