@@ -28,6 +28,7 @@ from collections import deque
 from dataclasses import dataclass
 
 from autopilot.control.types import PositionSetpoint
+from autopilot.frozen import slot_init
 from autopilot.trajectory import Brake
 from autopilot.vec import Vec3
 
@@ -42,6 +43,7 @@ def _finite3(v: Vec3) -> bool:
     return math.isfinite(v[0]) and math.isfinite(v[1]) and math.isfinite(v[2])
 
 
+@slot_init
 @dataclass(frozen=True, slots=True)
 class Target:
     """A target valid at ``stamp_s`` (simulation time), NaN fields filled in."""

@@ -37,6 +37,7 @@ from dataclasses import dataclass
 
 from autopilot import quaternion as quat
 from autopilot.control.types import VehicleState
+from autopilot.frozen import slot_init
 from autopilot.quaternion import Quat
 from autopilot.vec import Vec3
 from sitl_plant.actuators import ActuatorModel
@@ -60,6 +61,7 @@ class Contact:
     tipped: bool
 
 
+@slot_init
 @dataclass(frozen=True, slots=True)
 class PlantState:
     """The plant's true state at ``time_s``. Frames as in ``VehicleState``.

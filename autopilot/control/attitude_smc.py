@@ -28,10 +28,12 @@ from dataclasses import dataclass
 from autopilot import quaternion as quat
 from autopilot import vec
 from autopilot.control.types import AttitudeLaw
+from autopilot.frozen import slot_init
 from autopilot.quaternion import Quat
 from autopilot.vec import Vec3
 
 
+@slot_init
 @dataclass(frozen=True, slots=True)
 class AttitudeSMCOutput:
     """torque_Nm : (3,) τ, FRD. sliding_rad_s : (3,) s2. error : (4,) Q̃ with q_e ≥ 0.

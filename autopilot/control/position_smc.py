@@ -19,9 +19,11 @@ from dataclasses import dataclass
 
 from autopilot import vec
 from autopilot.control.types import PositionSetpoint, VehicleState
+from autopilot.frozen import slot_init
 from autopilot.vec import Vec3
 
 
+@slot_init
 @dataclass(frozen=True, slots=True)
 class PositionSMCOutput:
     """force_N : (3,) F in NED; sliding_m_s : (3,) s1; error_m : (3,) e_p."""

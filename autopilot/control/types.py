@@ -9,10 +9,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 from enum import Enum
 
+from autopilot.frozen import slot_init
 from autopilot.quaternion import IDENTITY, Quat
 from autopilot.vec import ZERO, Vec3
 
 
+@slot_init
 @dataclass(frozen=True, slots=True)
 class VehicleState:
     """Rigid-body state as the controller sees it.
@@ -28,6 +30,7 @@ class VehicleState:
     body_rate_rad_s: Vec3 = ZERO
 
 
+@slot_init
 @dataclass(frozen=True, slots=True)
 class PositionSetpoint:
     """A point of a trajectory: p_d and its first two derivatives (NED), and the desired yaw.
@@ -42,6 +45,7 @@ class PositionSetpoint:
     yaw_rad: float = 0.0
 
 
+@slot_init
 @dataclass(frozen=True, slots=True)
 class AttitudeReference:
     """What the outer loop hands the attitude loop.

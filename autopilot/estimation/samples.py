@@ -11,10 +11,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from autopilot.frozen import slot_init
 from autopilot.quaternion import Quat
 from autopilot.vec import Vec3
 
 
+@slot_init
 @dataclass(frozen=True, slots=True)
 class ImuSample:
     """One accelerometer + gyroscope sample, integrated over the attitude period that ends at
@@ -32,6 +34,7 @@ class ImuSample:
     dt_s: float
 
 
+@slot_init
 @dataclass(frozen=True, slots=True)
 class MagSample:
     """Magnetometer: the earth field in the body frame. field_gauss : (3,) FRD, gauss."""
@@ -40,6 +43,7 @@ class MagSample:
     field_gauss: Vec3
 
 
+@slot_init
 @dataclass(frozen=True, slots=True)
 class BaroSample:
     """Barometer. pressure_hPa : static pressure (hPa = mbar); altitude_m : the pressure
@@ -51,6 +55,7 @@ class BaroSample:
     temperature_degC: float
 
 
+@slot_init
 @dataclass(frozen=True, slots=True)
 class GpsSample:
     """A GPS fix, delivered at ``time_usec`` and measured ``delay`` earlier (the receiver's
@@ -71,6 +76,7 @@ class GpsSample:
     satellites: int = 10
 
 
+@slot_init
 @dataclass(frozen=True, slots=True)
 class MocapSample:
     """A motion-capture pose, captured at ``time_usec`` (the stamp is the capture time; it
@@ -87,6 +93,7 @@ class MocapSample:
     attitude_sigma_rad: float
 
 
+@slot_init
 @dataclass(frozen=True, slots=True)
 class SensorFrame:
     """What the plant's sensors deliver with the state of one attitude tick: the IMU sample
