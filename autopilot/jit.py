@@ -73,6 +73,11 @@ def njit(func):
     return kernel
 
 
+COMPILING_LINE = "--fast: compiling the kernels"
+"""What ``announce_compiles`` prints (after the process's name) when a compile starts: a
+supervisor waiting for the process to come up gives it ``sitl.supervisor.COMPILE_TIMEOUT_S``
+from then instead of its start-up timeout."""
+
 _ANNOUNCER = None  # announce_compiles' listener, one per process
 
 
@@ -97,7 +102,7 @@ def announce_compiles(prefix: str) -> None:
             if self.said:
                 return
             self.said = True
-            print(f"{self.name}: --fast: compiling the kernels (the first run on this machine, "
+            print(f"{self.name}: {COMPILING_LINE} (the first run on this machine, "
                   "or the first since a kernel's source changed: tens of seconds; numba keeps "
                   "the machine code in __pycache__ for the next runs)", flush=True)
 

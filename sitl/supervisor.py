@@ -22,6 +22,14 @@ import time
 PR_SET_PDEATHSIG = 1
 STOP_GRACE_S = 5.0
 STARTUP_TIMEOUT_S = 30.0
+COMPILE_TIMEOUT_S = 600.0
+"""How long a child that announces a compile of the fast path's kernels
+(``autopilot.jit.COMPILING_LINE``: a machine's first ``--fast`` run) may take from then to come
+up, instead of ``STARTUP_TIMEOUT_S``, which on a slow 2-vCPU host the autopilot's compile
+beside the plant's on the same CPU came close to (README, "The compiled fast path")."""
+COMPILING_LINE = "--fast: compiling the kernels"
+"""``autopilot.jit.COMPILING_LINE`` (tests/test_supervisor.py holds them equal), not imported
+from there: importing ``autopilot.jit`` imports numba, a second's work this process needs not."""
 
 
 def die_with_parent() -> None:
@@ -164,6 +172,10 @@ class Child:
                 self._echo.flush()
 
     def wait_for_line(self, pattern: str, timeout_s: float = STARTUP_TIMEOUT_S) -> re.Match:
+        """The match of the first line of output matching ``pattern`` within ``timeout_s``
+        (TimeoutError after; RuntimeError when the child exits first). A child that announces
+        a compile of its kernels (``COMPILING_LINE``) gets ``COMPILE_TIMEOUT_S`` from that line
+        on, if that is longer."""
         regex = re.compile(pattern)
         deadline = time.monotonic() + timeout_s
         while True:
@@ -181,6 +193,9 @@ class Child:
             match = regex.search(line)
             if match:
                 return match
+            if COMPILING_LINE in line:
+                timeout_s = max(timeout_s, COMPILE_TIMEOUT_S)
+                deadline = max(deadline, time.monotonic() + COMPILE_TIMEOUT_S)
 
     def alive(self) -> bool:
         return self.proc.poll() is None
