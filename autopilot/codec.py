@@ -58,6 +58,8 @@ _VEL_BITS = (mavlink2.POSITION_TARGET_TYPEMASK_VX_IGNORE, mavlink2.POSITION_TARG
              mavlink2.POSITION_TARGET_TYPEMASK_VZ_IGNORE)
 _ACC_BITS = (mavlink2.POSITION_TARGET_TYPEMASK_AX_IGNORE, mavlink2.POSITION_TARGET_TYPEMASK_AY_IGNORE,
              mavlink2.POSITION_TARGET_TYPEMASK_AZ_IGNORE)
+_SETPOINT_BITS = sum(_POS_BITS + _VEL_BITS + _ACC_BITS) | FORCE_SET
+"""A type_mask without any of these uses position, velocity and acceleration whole."""
 
 HIL_SENSOR_ACCEL_GYRO = (mavlink2.HIL_SENSOR_UPDATED_XACC | mavlink2.HIL_SENSOR_UPDATED_YACC
                          | mavlink2.HIL_SENSOR_UPDATED_ZACC | mavlink2.HIL_SENSOR_UPDATED_XGYRO
@@ -1148,16 +1150,22 @@ class Codec:
         ``frame`` (MAV_FRAME), not converted.
         """
         mask = msg.type_mask
-
-        def pick(bits: tuple[int, int, int], values: tuple[float, float, float]) -> Vec3:
-            return tuple(_NAN if mask & bit else float(x) for bit, x in zip(bits, values))
-
-        acc_bits = (FORCE_SET,) * 3 if mask & FORCE_SET else _ACC_BITS
-        setpoint = PositionSetpoint(
-            position_m=pick(_POS_BITS, (msg.x, msg.y, msg.z)),
-            velocity_m_s=pick(_VEL_BITS, (msg.vx, msg.vy, msg.vz)),
-            acceleration_m_s2=pick(acc_bits, (msg.afx, msg.afy, msg.afz)),
-            yaw_rad=_NAN if mask & YAW_IGNORE else float(msg.yaw))
+        nan = _NAN
+        if not mask & _SETPOINT_BITS:  # all nine used (a full stream's every target), in line
+            position = (float(msg.x), float(msg.y), float(msg.z))
+            velocity = (float(msg.vx), float(msg.vy), float(msg.vz))
+            accel = (float(msg.afx), float(msg.afy), float(msg.afz))
+        else:  # per field: NaN where the mask ignores it
+            (px, py, pz), (vx, vy, vz), (ax, ay, az) = _POS_BITS, _VEL_BITS, _ACC_BITS
+            position = (nan if mask & px else float(msg.x), nan if mask & py else float(msg.y),
+                        nan if mask & pz else float(msg.z))
+            velocity = (nan if mask & vx else float(msg.vx), nan if mask & vy else float(msg.vy),
+                        nan if mask & vz else float(msg.vz))
+            accel = ((nan, nan, nan) if mask & FORCE_SET else
+                     (nan if mask & ax else float(msg.afx), nan if mask & ay else float(msg.afy),
+                      nan if mask & az else float(msg.afz)))
+        setpoint = PositionSetpoint(position, velocity, accel,
+                                    nan if mask & YAW_IGNORE else float(msg.yaw))
         return msg.time_boot_ms, setpoint, mask, msg.coordinate_frame
 
     # --- telemetry: LOCAL_POSITION_NED, ATTITUDE_QUATERNION ------------------------------------

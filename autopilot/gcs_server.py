@@ -140,6 +140,12 @@ def nonfinite_target_fields(msg, mask: int, setpoint: PositionSetpoint) -> list[
     ignores comes back NaN there, one it uses as sent, so a NaN in a used field is the
     sender's. With FORCE_SET the afx.. fields (forces, not decoded) and yaw_rate (not part of a
     setpoint) are checked on the message itself."""
+    # A used field's value is the message's own, so when every one of the message's fields is
+    # finite none is bad: their sum is then finite (a NaN or an inf among them never gives a
+    # finite sum; finite ones that overflow to inf only take the field-by-field path below).
+    if math.isfinite(msg.x + msg.y + msg.z + msg.vx + msg.vy + msg.vz + msg.afx + msg.afy
+                     + msg.afz + msg.yaw + msg.yaw_rate):
+        return []
     bad = []
     for names, bits, values in ((("x", "y", "z"), _POS_BITS, setpoint.position_m),
                                 (("vx", "vy", "vz"), _VEL_BITS, setpoint.velocity_m_s)):

@@ -44,6 +44,10 @@ would be whatever the rounding left (1e38 rad is no heading at all)."""
 
 def _norm_set(values: Sequence[float]) -> float | None:
     """The Euclidean norm of the components that are set (not NaN); None when none is."""
+    if len(values) == 3:  # (3,), the one shape used: in line, the same sum of the same squares
+        a, b, c = values
+        if not (math.isnan(a) or math.isnan(b) or math.isnan(c)):
+            return math.sqrt(sum((a * a, b * b, c * c)))
     parts = [v * v for v in values if not math.isnan(v)]
     return math.sqrt(sum(parts)) if parts else None
 
@@ -57,7 +61,8 @@ def out_of_range(home_m: Sequence[float], position_m: Sequence[float],
     m/s^2, yaw_rad (rad) : the target's, NED, NaN for a component not set (it is not checked).
     The distance from home is over the position components that are set.
     """
-    offset = [t - h for t, h in zip(position_m, home_m)]  # NaN where not set
+    offset = (position_m[0] - home_m[0], position_m[1] - home_m[1],
+              position_m[2] - home_m[2])  # NaN where not set
     distance, speed, accel = (_norm_set(offset), _norm_set(velocity_m_s),
                               _norm_set(acceleration_m_s2))
     if distance is not None and distance > MAX_TARGET_DISTANCE_M:

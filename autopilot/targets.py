@@ -100,13 +100,22 @@ class TargetTracker:
 
     def _activate(self, target: Target, now_s: float) -> None:
         sp = target.setpoint
-        previous = self._extrapolate(target.stamp_s) if self.active is not None else None
-        velocity = sp.velocity_m_s if _finite3(sp.velocity_m_s) else (0.0, 0.0, 0.0)
-        accel = sp.acceleration_m_s2 if _finite3(sp.acceleration_m_s2) else (0.0, 0.0, 0.0)
-        position = sp.position_m
+        position, velocity, accel, yaw = (sp.position_m, sp.velocity_m_s, sp.acceleration_m_s2,
+                                          sp.yaw_rad)
+        whole = _finite3(position) and math.isfinite(yaw)
+        if whole and _finite3(velocity) and _finite3(accel):
+            self.active = target  # nothing to fill in (a full stream's every target)
+            return
+        # the active target carried to this one's time gives what this one does not set
+        previous = None
+        if not whole and self.active is not None:
+            previous = self._extrapolate(target.stamp_s)
+        if not _finite3(velocity):
+            velocity = (0.0, 0.0, 0.0)
+        if not _finite3(accel):
+            accel = (0.0, 0.0, 0.0)
         if not _finite3(position):
             position = previous.position_m if previous is not None else (0.0, 0.0, 0.0)
-        yaw = sp.yaw_rad
         if not math.isfinite(yaw):
             yaw = previous.yaw_rad if previous is not None else 0.0
         self.active = Target(target.stamp_s, PositionSetpoint(position, velocity, accel, yaw))
