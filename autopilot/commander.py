@@ -103,6 +103,7 @@ LIFTOFF_COS_TILT_MIN = math.cos(math.radians(LIFTOFF_TILT_MAX_DEG))
 FORCE_MAGIC = 21196  # MAV_CMD_COMPONENT_ARM_DISARM param2: skip the checks, as PX4
 TAKEOFF_LOCKDOWN_S = 1.0 + 3.0  # PX4: COM_SPOOLUP_TIME (default 1 s) + 3 s after arming
 CBRK_FLIGHTTERM_KEY = 121212  # CBRK_FLIGHTTERM: this value disables flight termination
+_OFFBOARD = FlightMode.OFFBOARD  # the same member (``is`` holds), without the Enum's lookup
 
 
 @dataclass(frozen=True, slots=True)
@@ -295,29 +296,77 @@ class Commander:
             self._landed_z_m = state.position_m[2]
             self.targets.hold(state.position_m, _yaw(state), now_s)
             self._enter(self.mode)
-        self.failure = self.failure_detector.update(now_s, state.attitude,
-                                                    self._failure_limits())
-        if self.failure.failure:
+        # The rest runs at every attitude step (500 Hz), so a steady flight's common cases are
+        # taken inline: each does what the helper named beside it does in that case, and the
+        # helper itself runs whenever the case is not the common one (its rare branches stay
+        # in one place).
+        cached = self._failure_limits_of  # self._failure_limits(), its cache hit inline
+        limits = (cached[1] if cached is not None and cached[0] == self.params.version
+                  else self._failure_limits())
+        failure = self.failure = self.failure_detector.update(now_s, state.attitude, limits)
+        if failure.roll or failure.pitch:  # failure.failure
             if self.armed:
                 self._attitude_failure(now_s)
         else:
             self._failure_warned = False
-        self._detect_landing(now_s, state, thrust_N)
-        if self.armed:
+        if self.landed:
+            self._detect_landing(now_s, state, thrust_N)
+        else:
+            # _detect_landing airborne, its test inline (vec.norm written out): clearly flying,
+            # the countdown is cleared; slow on low thrust, the helper (which repeats the test)
+            # counts down and detects the landing
+            v = state.velocity_m_s
+            slow = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]) < LAND_SPEED_MAX_M_S
+            x, y, z, w = state.attitude
+            lift_N = thrust_N * (w * w - x * x - y * y + z * z)
+            low_thrust = (not self.armed) or lift_N < LAND_THRUST_FRACTION * self.hover_thrust_N
+            if slow and low_thrust:
+                self._detect_landing(now_s, state, thrust_N)
+            else:
+                self._maybe_landed_since = None
+        if self.armed and self.landed:  # _auto_disarm returns at once when not landed
             self._auto_disarm(now_s)
         if self.armed:
             # What the current mode flies now: a failsafe switch brakes from it, at this very
             # time (a setpoint one step old is v·T away: millimetres the boundary layer's gain
             # turns into a torque spike).
             mode = self.mode
-            current = self._last_setpoint = self._setpoint(now_s, state)
-            self._offboard_failsafe(now_s)
-            if self._gcs_heard_s is not None:
-                self._data_link_failsafe(now_s)
+            trajectory = self.trajectory
+            if mode is _OFFBOARD:  # self._setpoint's OFFBOARD branch
+                current = (self.targets.setpoint(now_s) if trajectory is None
+                           else trajectory.setpoint(now_s))
+            else:
+                current = self._setpoint(now_s, state)
+            self._last_setpoint = current
+            cached = self._loss_timeouts_of  # self._loss_timeouts(), its cache hit inline
+            if cached is None or cached[0] != self.params.version:
+                # a parameter changed: the helpers, which read the timeouts anew
+                self._offboard_failsafe(now_s)
+                if self._gcs_heard_s is not None:
+                    self._data_link_failsafe(now_s)
+            else:
+                of_loss_s, dl_loss_s = cached[1]
+                # self._offboard_failsafe(now_s) when it acts: in OFFBOARD on targets, when a
+                # stream there has been and is lost, not yet announced; else when a failsafe
+                # action is pending. (Its test reads self.mode after the setpoint: the same
+                # as ``mode`` here, as a setpoint changes the mode only from AUTO.TAKEOFF.)
+                if mode is _OFFBOARD and trajectory is None:
+                    times = self._target_times
+                    if times and now_s - times[-1] > of_loss_s and not self._offboard_lost:
+                        self._offboard_failsafe(now_s)
+                elif self._failsafe_at is not None:
+                    self._offboard_failsafe(now_s)
+                # self._data_link_failsafe(now_s) when it acts: a ground station was heard,
+                # the loss is not yet announced and the silence is not within COM_DL_LOSS_T
+                # (its very test, so a NaN acts as there)
+                heard = self._gcs_heard_s
+                if heard is not None and not self.data_link_lost and \
+                        not (now_s - heard <= dl_loss_s):
+                    self._data_link_failsafe(now_s)
         if not self.armed:
             self._last_setpoint = None
             return None
-        if mode is FlightMode.OFFBOARD and self.mode is mode:
+        if mode is _OFFBOARD and self.mode is mode:
             # Still OFFBOARD: a second call would give the same values (a function of now_s
             # once the first call has activated the targets now due), so keep the first.
             setpoint = current
