@@ -114,16 +114,20 @@ class Readiness:
     resend, a paced step) sleeps after ``BUSY_SPIN_S``, and so does a process whose peer has
     lost its CPU to other work. For a lockstep pair at full speed with a CPU for each process
     (``sitl demo --busy-wait``); with the peer on the same CPU it is slower than sleeping.
+
+    epoll : the ``select.epoll`` the endpoints are registered with (None without epoll): its
+    ``poll(timeout_s)`` is ``wait``'s answer as (fd, events) pairs, for a loop that needs only
+    to know whether anything is readable (the plant's wait for its one peer).
     """
 
     def __init__(self, endpoints, busy: bool = False) -> None:
         self.endpoints = list(endpoints)
         self.busy = busy
-        self._epoll = None
+        self.epoll = None
         if hasattr(select, "epoll"):
-            self._epoll = select.epoll()
+            self.epoll = select.epoll()
             for endpoint in self.endpoints:
-                self._epoll.register(endpoint.fileno(), select.EPOLLIN)
+                self.epoll.register(endpoint.fileno(), select.EPOLLIN)
 
     def wait(self, timeout_s: float) -> set[int] | list:
         """The file descriptors (``fileno()``) of the endpoints with a datagram waiting, after
@@ -133,10 +137,10 @@ class Readiness:
         return self._poll(timeout_s)
 
     def _poll(self, timeout_s: float) -> set[int] | tuple:
-        if self._epoll is None:
+        if self.epoll is None:
             return {e.fileno() for e in wait_readable(self.endpoints, timeout_s)}
         try:
-            events = self._epoll.poll(max(0.0, timeout_s))
+            events = self.epoll.poll(max(0.0, timeout_s))
         except InterruptedError:
             return ()
         if len(events) == 1:
@@ -164,5 +168,5 @@ class Readiness:
         return poll(left) if left > 0.0 else ready
 
     def close(self) -> None:
-        if self._epoll is not None:
-            self._epoll.close()
+        if self.epoll is not None:
+            self.epoll.close()

@@ -64,7 +64,6 @@ import argparse
 import collections
 import json
 import math
-import select
 import signal
 import sys
 import time
@@ -98,7 +97,6 @@ PEER_SILENT_S = 1.5
 its plant every second (HEARTBEAT), even while it holds the clock for a ground station."""
 LINK_TIMEOUT_S = 5.0
 EXIT_LINK_LOST = 3
-_select = select.select
 TOUCHDOWNS_LISTED = 20
 """The summary lists this many touchdowns (the first ones); it counts them all."""
 
@@ -124,7 +122,7 @@ class PlantProcess:
         self.lag_s = 0.0
         self.pace_start = 0.0
         self.scenario = scenario
-        self._readiness = None  # --busy-wait's, made at the first wait
+        self._readiness = None  # await_actuators' (on the endpoint), made at its first wait
         self.fast = fast
         self.plant = make_plant(scenario, fast=fast)  # fast: the compiled kernel, same floats
         self.codec = Codec(PLANT_SYSTEM_ID, PLANT_COMPONENT_ID)
@@ -240,21 +238,24 @@ class PlantProcess:
         resent = 0
         wait_s = first_wait_s = self._first_wait_s
         endpoint = self.endpoint
-        readable = (endpoint.sock,)  # select() on the socket itself: wait_readable's, leaner
-        select = _select
+        # -> what is readable (empty: nothing) after at most the timeout given, s: epoll on the
+        # endpoint, registered once (no descriptor sets built per wait, as select builds
+        # them), or --busy-wait's polling, or select where the system has no epoll
+        readiness = self._readiness
+        if readiness is None:
+            readiness = self._readiness = Readiness([endpoint], busy=self.busy_wait)
         if self.busy_wait:  # --busy-wait: poll, do not sleep
-            readiness = self._readiness
-            if readiness is None:
-                readiness = self._readiness = Readiness([endpoint], busy=True)
-
-            def select(_r, _w, _x, timeout_s):
-                return (readiness.wait(timeout_s),)
+            ready_within = readiness.wait
+        elif readiness.epoll is not None:
+            ready_within = readiness.epoll.poll
+        else:
+            ready_within = readiness.wait
         heard = False  # a HEARTBEAT from the controller since the state last went out
         while not self.stop_requested:
             now = time.monotonic()
             wait = min(last_sent + wait_s, last_heard + self.link_timeout_s) - now
             try:
-                ready = select(readable, (), (), wait if wait > 0.0 else 0.0)[0]
+                ready = ready_within(wait if wait > 0.0 else 0.0)
             except InterruptedError:
                 ready = ()
             if ready:
