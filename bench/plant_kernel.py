@@ -3,9 +3,11 @@
     .venv/bin/python bench/plant_kernel.py [--scenario seed] [--steps 10000] [--cold]
 
 Prints, for the scenario's plant under the rotor commands of its own in-process flight (the
-first ``--steps`` physics steps): the reference ``Plant.step``; ``FastPlant.step`` (the drop-in,
-a PlantState built per step); ``FastPlant.advance``
-(two steps held, as ``sitl-plant --fast`` steps it: the state built on read only); ``plant_step`` called from Python on the arrays; and the compiled
+first ``--steps`` physics steps): the reference ``Plant.step`` and ``Plant.advance`` (two steps
+held, as ``sitl-plant`` steps them: one PlantState, after the second); ``FastPlant.step`` (the
+drop-in, a PlantState built per step); ``FastPlant.advance`` (two steps held, as ``sitl-plant
+--fast`` steps it: the state built on read only); ``plant_step`` called from Python on the
+arrays; and the compiled
 loop ``plant_run`` over the same commands (what a compiled flight loop pays per step). Each the
 best of 5. ``--cold`` first deletes this module's numba cache (``sitl_plant/__pycache__/
 dynamics_kernels.*.nbi/.nbc``) and reports the first call's compile time.
@@ -62,6 +64,11 @@ def main() -> None:
         def step(self, command):
             commands.append(tuple(command))
             return self.plant.step(command)
+
+        def advance(self, command, steps):  # the runner's call: each step recorded
+            for _ in range(steps):
+                st = self.step(command)
+            return st
     sitl.runner.make_plant = lambda sc: Recorder(real(sc))
     sitl.runner.run_inprocess(scenario)
     sitl.runner.make_plant = real
@@ -89,6 +96,11 @@ def main() -> None:
 
     pairs = commands[::2]
 
+    def reference_advance():
+        p = make_plant(scenario)
+        for c in pairs:
+            p.advance(c, 2)
+
     def fast_advance():
         p = K.FastPlant(make_plant(scenario))
         for c in pairs:
@@ -104,10 +116,12 @@ def main() -> None:
         pr, st = K.plant_arrays(make_plant(scenario))
         K.plant_run(st, pr, array, 1)
     print(f"{args.scenario}, {n} physics steps, µs per step (best of 5):")
-    for name, run in (("reference Plant.step", reference), ("FastPlant.step", fast_plant),
+    for name, run in (("reference Plant.step", reference),
+                      ("reference Plant.advance(c, 2)", reference_advance),
+                      ("FastPlant.step", fast_plant),
                       ("FastPlant.advance(c, 2)", fast_advance),
                       ("plant_step from Python", kernel), ("plant_run (compiled loop)", loop)):
-        print(f"  {name:28s} {best(run):8.3f}")
+        print(f"  {name:30s} {best(run):8.3f}")
 
 
 if __name__ == "__main__":

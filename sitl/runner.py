@@ -193,9 +193,7 @@ def run_inprocess(scenario: Scenario, trajectory: Trajectory | None = None,
             log.append_estimate(flown, error_record(estimator, state))
         if tick == steps:
             break
-        rotors = out.rotor_thrust_N
-        for _ in range(substeps):
-            plant.step(rotors)
+        plant.advance(out.rotor_thrust_N, substeps)
         if progress is not None and tick % attitude_hz == 0:
             progress(time_s)
     wall = time.perf_counter() - start

@@ -61,9 +61,24 @@ class _Allocation:
 class IdealActuators(_Allocation):
     name = "ideal"
 
+    def __init__(self, vehicle: VehicleParams) -> None:
+        super().__init__(vehicle)
+        self._wrench_of: Rotors | None = None  # the command of the cached wrench, and it
+        self._wrench: tuple[float, Vec3] = (0.0, (0.0, 0.0, 0.0))
+
     def step(self, command_N: Rotors, dt_s: float) -> tuple[float, Vec3]:
         self._rotors = command_N
-        return self.wrench(command_N)
+        # the wrench is a function of the command alone: the physics steps of one attitude
+        # step hold the very same tuple, so its wrench is computed once (a tuple only: a list
+        # could have changed in place)
+        if command_N is not self._wrench_of:
+            self._wrench = self.wrench(command_N)
+            self._wrench_of = command_N if type(command_N) is tuple else None
+        return self._wrench
+
+    def reset(self, rotor_thrust_N: Rotors) -> None:
+        super().reset(rotor_thrust_N)
+        self._wrench_of = None
 
 
 class QuadXActuators(_Allocation):

@@ -146,107 +146,124 @@ class Plant:
         return _rates(s[3], s[4], s[5], s[6], s[7], s[8], s[9], s[10], s[11], s[12], u1, tau,
                       force, torque, veh.mass_kg, veh.gravity_m_s2, *veh.inertia_kg_m2)
 
-    def _free_acceleration_down(self, u1: float, t: float) -> float:
-        """NED z acceleration the vehicle would have with no ground (for lift-off)."""
-        x, y, z, w = self.state.attitude
+    def _free_acceleration_down(self, u1: float, t: float, attitude: Quat) -> float:
+        """NED z acceleration the vehicle at ``attitude`` would have with no ground (for
+        lift-off)."""
+        x, y, z, w = attitude
         force, _ = self._wrench(t)
         m = self.vehicle.mass_kg
         return self.vehicle.gravity_m_s2 - u1 / m * (w * w - x * x - y * y + z * z) + force[2] / m
 
     def _wrench(self, t: float):
-        """The disturbance at ``t``, from the cache when it holds ``t`` (see ``step``)."""
+        """The disturbance at ``t``, from the cache when it holds ``t`` (see ``advance``)."""
         dist = self.disturbance
         if getattr(dist, "pure", False) and t == self._wrench_t and dist is self._wrench_of:
             return self._wrench_value
         return dist.wrench(t)
 
     def step(self, rotor_command_N) -> PlantState:
-        """Advance one physics step with the rotor commands (N, (4,)) held over it.
+        """Advance one physics step with the rotor commands (N, (4,)) held over it."""
+        return self.advance(rotor_command_N, 1)
+
+    def advance(self, rotor_command_N, steps: int) -> PlantState:
+        """Advance ``steps`` physics steps (the steps of one attitude period) with the rotor
+        commands (N, (4,)) held over them; the state after the last.
 
         Classical RK4, unrolled for speed: the same operations in the same order as
         ``a + h * k`` over the 13-vector with ``_derivative`` (see ``_rates``) at each stage,
         so the floats are those of the plain form. Stage positions are not formed: the
-        derivative does not read them.
+        derivative does not read them. The steps' constants are read once and the state
+        between steps stays in locals: one PlantState is built, after the last (the one that
+        ``steps`` calls of ``step`` end with, to the bit: tests/test_plant.py).
         """
+        command = tuple(rotor_command_N)
         dt = self.dt_s
-        u1, tau = self.actuators.step(tuple(rotor_command_N), dt)
-        self.last_thrust_N, self.last_torque_Nm = u1, tau
-        st = self.state
-        t0 = self.tick * dt
-        self.tick += 1
-        t1 = self.tick * dt
+        actuators = self.actuators
         veh = self.vehicle
         m = veh.mass_kg
-        specific = (0.0, 0.0, -u1 / m)
-        if st.on_ground and (self.tipped or self._free_acceleration_down(u1, t0) >= 0.0):
-            # Resting (or lying toppled): the ground carries the weight; nothing moves.
-            self.state = PlantState(t1, st.position_m, (0.0, 0.0, 0.0), st.attitude,
-                                    (0.0, 0.0, 0.0), True, (0.0, 0.0, 0.0), st.contact)
-            return self.state
         g = veh.gravity_m_s2
         jx, jy, jz = veh.inertia_kg_m2
-        px, py, pz = st.position_m
-        vx, vy, vz = st.velocity_m_s
-        x, y, z, w = st.attitude
-        p, q, r = st.body_rate_rad_s
         h = 0.5 * dt
-        tm = t0 + h
-        dist = self.disturbance
-        if getattr(dist, "pure", False):
-            # A function of time alone: once per distinct time. k2 and k3 share t0 + h, and
-            # this step's t1 is the next step's t0 (both tick * dt), so it is kept.
-            w0 = self._wrench(t0)
-            w2 = w3 = dist.wrench(tm)
-            w1 = dist.wrench(t1)
-            self._wrench_t, self._wrench_of, self._wrench_value = t1, dist, w1
-        else:  # one call per stage, in the stages' order
-            w0, w2, w3, w1 = dist.wrench(t0), dist.wrench(tm), dist.wrench(tm), dist.wrench(t1)
-        rates = _rates
-        # k = (v, a, Q̇, Ω̇): the position rate of each stage is that stage's velocity
-        a1 = rates(vx, vy, vz, x, y, z, w, p, q, r, u1, tau, *w0, m, g, jx, jy, jz)
-        v1x, v1y, v1z, a1x, a1y, a1z, d1x, d1y, d1z, d1w, d1p, d1q, d1r = a1
-        a2 = rates(vx + h * a1x, vy + h * a1y, vz + h * a1z,
-                   x + h * d1x, y + h * d1y, z + h * d1z, w + h * d1w,
-                   p + h * d1p, q + h * d1q, r + h * d1r, u1, tau, *w2, m,
-                   g, jx, jy, jz)
-        v2x, v2y, v2z, a2x, a2y, a2z, d2x, d2y, d2z, d2w, d2p, d2q, d2r = a2
-        a3 = rates(vx + h * a2x, vy + h * a2y, vz + h * a2z,
-                   x + h * d2x, y + h * d2y, z + h * d2z, w + h * d2w,
-                   p + h * d2p, q + h * d2q, r + h * d2r, u1, tau, *w3, m,
-                   g, jx, jy, jz)
-        v3x, v3y, v3z, a3x, a3y, a3z, d3x, d3y, d3z, d3w, d3p, d3q, d3r = a3
-        a4 = rates(vx + dt * a3x, vy + dt * a3y, vz + dt * a3z,
-                   x + dt * d3x, y + dt * d3y, z + dt * d3z, w + dt * d3w,
-                   p + dt * d3p, q + dt * d3q, r + dt * d3r, u1, tau, *w1, m,
-                   g, jx, jy, jz)
-        v4x, v4y, v4z, a4x, a4y, a4z, d4x, d4y, d4z, d4w, d4p, d4q, d4r = a4
         c = dt / 6.0
-        position = (px + c * (v1x + 2.0 * v2x + 2.0 * v3x + v4x),
-                    py + c * (v1y + 2.0 * v2y + 2.0 * v3y + v4y),
-                    pz + c * (v1z + 2.0 * v2z + 2.0 * v3z + v4z))
-        velocity = (vx + c * (a1x + 2.0 * a2x + 2.0 * a3x + a4x),
-                    vy + c * (a1y + 2.0 * a2y + 2.0 * a3y + a4y),
-                    vz + c * (a1z + 2.0 * a2z + 2.0 * a3z + a4z))
-        x = x + c * (d1x + 2.0 * d2x + 2.0 * d3x + d4x)
-        y = y + c * (d1y + 2.0 * d2y + 2.0 * d3y + d4y)
-        z = z + c * (d1z + 2.0 * d2z + 2.0 * d3z + d4z)
-        w = w + c * (d1w + 2.0 * d2w + 2.0 * d3w + d4w)
-        rate = (p + c * (d1p + 2.0 * d2p + 2.0 * d3p + d4p),
-                q + c * (d1q + 2.0 * d2q + 2.0 * d3q + d4q),
-                r + c * (d1r + 2.0 * d2r + 2.0 * d3r + d4r))
-        # quat.normalize, inlined (same sum, same divisions)
-        n = math.sqrt(x * x + y * y + z * z + w * w)
-        if not n > 0.0 or not math.isfinite(n):
-            quat.normalize((x, y, z, w))  # raises its ValueError
-        attitude = (x / n, y / n, z / n, w / n)
-        on_ground = False
-        contact = st.contact
-        if position[2] >= self.ground_z_m:
-            if not st.on_ground:
-                contact, attitude = self._touchdown(t1, velocity[2], attitude)
-            position = (position[0], position[1], self.ground_z_m)
-            velocity = rate = (0.0, 0.0, 0.0)
-            on_ground = True
+        dist = self.disturbance
+        pure = getattr(dist, "pure", False)
+        ground_z = self.ground_z_m
+        rates = _rates
+        st = self.state
+        position, velocity, attitude, rate = (st.position_m, st.velocity_m_s, st.attitude,
+                                              st.body_rate_rad_s)
+        on_ground, specific, contact = st.on_ground, st.specific_force_m_s2, st.contact
+        t1 = st.time_s
+        for _ in range(steps):
+            u1, tau = actuators.step(command, dt)
+            self.last_thrust_N, self.last_torque_Nm = u1, tau
+            t0 = self.tick * dt
+            self.tick += 1
+            t1 = self.tick * dt
+            if on_ground and (self.tipped or self._free_acceleration_down(u1, t0, attitude)
+                              >= 0.0):
+                # Resting (or lying toppled): the ground carries the weight; nothing moves.
+                velocity = rate = specific = (0.0, 0.0, 0.0)
+                continue
+            specific = (0.0, 0.0, -u1 / m)
+            px, py, pz = position
+            vx, vy, vz = velocity
+            x, y, z, w = attitude
+            p, q, r = rate
+            tm = t0 + h
+            if pure:
+                # A function of time alone: once per distinct time. k2 and k3 share t0 + h, and
+                # this step's t1 is the next step's t0 (both tick * dt), so it is kept.
+                w0 = self._wrench(t0)
+                w2 = w3 = dist.wrench(tm)
+                w1 = dist.wrench(t1)
+                self._wrench_t, self._wrench_of, self._wrench_value = t1, dist, w1
+            else:  # one call per stage, in the stages' order
+                w0, w2, w3, w1 = dist.wrench(t0), dist.wrench(tm), dist.wrench(tm), dist.wrench(t1)
+            # k = (v, a, Q̇, Ω̇): the position rate of each stage is that stage's velocity
+            a1 = rates(vx, vy, vz, x, y, z, w, p, q, r, u1, tau, *w0, m, g, jx, jy, jz)
+            v1x, v1y, v1z, a1x, a1y, a1z, d1x, d1y, d1z, d1w, d1p, d1q, d1r = a1
+            a2 = rates(vx + h * a1x, vy + h * a1y, vz + h * a1z,
+                       x + h * d1x, y + h * d1y, z + h * d1z, w + h * d1w,
+                       p + h * d1p, q + h * d1q, r + h * d1r, u1, tau, *w2, m,
+                       g, jx, jy, jz)
+            v2x, v2y, v2z, a2x, a2y, a2z, d2x, d2y, d2z, d2w, d2p, d2q, d2r = a2
+            a3 = rates(vx + h * a2x, vy + h * a2y, vz + h * a2z,
+                       x + h * d2x, y + h * d2y, z + h * d2z, w + h * d2w,
+                       p + h * d2p, q + h * d2q, r + h * d2r, u1, tau, *w3, m,
+                       g, jx, jy, jz)
+            v3x, v3y, v3z, a3x, a3y, a3z, d3x, d3y, d3z, d3w, d3p, d3q, d3r = a3
+            a4 = rates(vx + dt * a3x, vy + dt * a3y, vz + dt * a3z,
+                       x + dt * d3x, y + dt * d3y, z + dt * d3z, w + dt * d3w,
+                       p + dt * d3p, q + dt * d3q, r + dt * d3r, u1, tau, *w1, m,
+                       g, jx, jy, jz)
+            v4x, v4y, v4z, a4x, a4y, a4z, d4x, d4y, d4z, d4w, d4p, d4q, d4r = a4
+            position = (px + c * (v1x + 2.0 * v2x + 2.0 * v3x + v4x),
+                        py + c * (v1y + 2.0 * v2y + 2.0 * v3y + v4y),
+                        pz + c * (v1z + 2.0 * v2z + 2.0 * v3z + v4z))
+            velocity = (vx + c * (a1x + 2.0 * a2x + 2.0 * a3x + a4x),
+                        vy + c * (a1y + 2.0 * a2y + 2.0 * a3y + a4y),
+                        vz + c * (a1z + 2.0 * a2z + 2.0 * a3z + a4z))
+            x = x + c * (d1x + 2.0 * d2x + 2.0 * d3x + d4x)
+            y = y + c * (d1y + 2.0 * d2y + 2.0 * d3y + d4y)
+            z = z + c * (d1z + 2.0 * d2z + 2.0 * d3z + d4z)
+            w = w + c * (d1w + 2.0 * d2w + 2.0 * d3w + d4w)
+            rate = (p + c * (d1p + 2.0 * d2p + 2.0 * d3p + d4p),
+                    q + c * (d1q + 2.0 * d2q + 2.0 * d3q + d4q),
+                    r + c * (d1r + 2.0 * d2r + 2.0 * d3r + d4r))
+            # quat.normalize, inlined (same sum, same divisions)
+            n = math.sqrt(x * x + y * y + z * z + w * w)
+            if not n > 0.0 or not math.isfinite(n):
+                quat.normalize((x, y, z, w))  # raises its ValueError
+            attitude = (x / n, y / n, z / n, w / n)
+            if position[2] >= ground_z:
+                if not on_ground:
+                    contact, attitude = self._touchdown(t1, velocity[2], attitude)
+                position = (position[0], position[1], ground_z)
+                velocity = rate = (0.0, 0.0, 0.0)
+                on_ground = True
+            else:
+                on_ground = False
         self.state = PlantState(t1, position, velocity, attitude, rate, on_ground, specific,
                                 contact)
         return self.state

@@ -417,11 +417,9 @@ class PlantProcess:
                 self.bad_actuators += 1
             if rotors[0] or rotors[1] or rotors[2] or rotors[3]:
                 self.rotors_last_on_s = self.tick / self.attitude_hz
-            if self.fast:  # the kernel's steps, no PlantState between them
-                self.plant.advance(rotors, self.substeps)
-            else:
-                for _ in range(self.substeps):
-                    self.plant.step(rotors)
+            # the attitude period's physics steps (no PlantState between them; --fast: the
+            # kernel's)
+            self.plant.advance(rotors, self.substeps)
             self.tick += 1
         return status
 

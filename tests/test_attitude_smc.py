@@ -233,3 +233,68 @@ def test_the_seed_flown_from_the_antipodal_quaternion_is_the_same_flight_bit_for
     assert np.all(raw > 0.0) and np.all(raw_anti < 0.0)
     assert np.array_equal(p_anti.view(np.uint8), p.view(np.uint8))
     assert np.array_equal(q_anti.view(np.uint8), (-q).view(np.uint8))
+
+
+def _plain_update(smc, attitude, body_rate, desired, desired_rate, desired_accel):
+    """``AttitudeSMC.update`` as first written, with the quaternion and vector helpers: the
+    written-out update must give these very floats."""
+    err = smc.error_quaternion(attitude, desired)
+    eta, q_e = err[:3], err[3]
+    j, lam = smc.inertia, smc.lam
+    rate_d_body = quat.rotate_inverse(err, desired_rate)
+    rate_error = vec.sub(body_rate, rate_d_body)
+    eta_cross = vec.cross(eta, rate_error)
+    eta_dot = tuple(0.5 * (q_e * rate_error[i] + eta_cross[i]) for i in range(3))
+    s2 = tuple(rate_error[i] + lam[i] * eta[i] for i in range(3))
+    if smc.law is AttitudeLaw.CONSISTENT:
+        accel_ff = quat.rotate_inverse(err, desired_accel)
+        kq_term = tuple(-smc.k_q * eta[i] for i in range(3))
+    else:
+        accel_ff = desired_accel
+        kq_term = tuple(smc.k_q * j[i] * eta[i] for i in range(3))
+    gyro = vec.cross(body_rate, vec.mul(j, body_rate))
+    transport = vec.cross(rate_error, rate_d_body)
+    switching = smc.rho2 / (vec.norm(s2) + smc.eps2)
+    torque = tuple(gyro[i] + j[i] * (accel_ff[i] - transport[i]) - j[i] * lam[i] * eta_dot[i]
+                   - (smc.k_omega[i] + switching) * s2[i] + kq_term[i] for i in range(3))
+    return torque, s2, err, rate_error
+
+
+@pytest.mark.parametrize("law", list(AttitudeLaw))
+def test_written_out_update_is_bit_identical_to_the_plain_form(law):
+    smc = seed_attitude_smc(law)
+    cases = [random_attitude_state() for _ in range(2000)]
+    # and the edges: q_e = ±0 and negative before the short-rotation choice, zero rates
+    q = quat.from_euler_zyx(0.3, -0.2, 1.1)
+    cases += [(q, (0.0, 0.0, 0.0), q, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)),
+              (q, (0.1, -0.2, 0.3), quat.negate(q), (0.0, 0.4, 0.0), (1.0, 0.0, -1.0)),
+              (quat.IDENTITY, (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), (0.5, 0.0, 0.0),
+               (0.0, 0.0, 0.0)),
+              (quat.IDENTITY, (0.0, 0.0, 0.0), (-1.0, 0.0, 0.0, -0.0), (0.0, 0.0, 0.0),
+               (0.0, 0.0, 0.0))]
+    for case in cases:
+        out = smc.update(*case)
+        got = (out.torque_Nm, out.sliding_rad_s, out.error, out.rate_error_rad_s)
+        want = _plain_update(smc, *case)
+        # repr: the same floats to the last bit, -0.0 told from 0.0
+        assert repr(got) == repr(tuple(tuple(v) for v in want)), case
+
+
+def test_written_out_propagate_is_bit_identical_to_the_plain_form():
+    """``propagate`` (Q_d advanced with Ω_d between position steps) against the helpers it
+    writes out, on both branches of the rotation vector (the Taylor series below 1e-8 rad)."""
+    from autopilot.control.attitude_reference import propagate
+    from autopilot.control.types import AttitudeReference
+    checked = 0
+    for scale in (1.0, 1e-3, 1e-7, 1e-9):
+        for _ in range(500):
+            q_d = tuple(Rotation.random(random_state=RNG).as_quat())
+            rate = tuple(RNG.normal(0.0, 2.0, 3) * scale)
+            ref = AttitudeReference(attitude=q_d, body_rate_rad_s=rate, time_s=0.25)
+            for time_s in (0.25, 0.252, 0.258):
+                dt = time_s - ref.time_s
+                want = (q_d if dt == 0.0 else
+                        quat.multiply(q_d, quat.from_rotation_vector(vec.scale(dt, rate))))
+                assert repr(propagate(ref, time_s)) == repr(want)
+                checked += 1
+    assert checked == 6000

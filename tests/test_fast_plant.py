@@ -112,6 +112,11 @@ class _Recorder:
         self.states.append(st)
         return st
 
+    def advance(self, command, steps):  # the runner's call: its steps one by one, recorded
+        for _ in range(steps):
+            st = self.step(command)
+        return st
+
 
 @pytest.mark.parametrize("name", GOLDEN)
 def test_a_golden_flight_replayed_through_the_kernel_is_the_same_flight(name, monkeypatch):

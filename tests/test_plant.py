@@ -154,13 +154,24 @@ def test_force_disturbance_acts_in_the_inertial_frame():
 
 def _reference_step(plant, rotor_command_N):
     """Plant.step as first written: RK4 over the 13-tuple with ``_derivative`` at each stage
-    (the disturbance called at every stage). The unrolled step must give these very floats."""
+    (the disturbance called at every stage), then the ground. The unrolled step must give
+    these very floats."""
     dt = plant.dt_s
     u1, tau = plant.actuators.step(tuple(rotor_command_N), dt)
+    plant.last_thrust_N, plant.last_torque_Nm = u1, tau
     st = plant.state
     t0 = plant.tick * dt
     plant.tick += 1
     t1 = plant.tick * dt
+    m, zero = plant.vehicle.mass_kg, (0.0, 0.0, 0.0)
+    if st.on_ground:
+        x, y, z, w = st.attitude
+        force = plant.disturbance.wrench(t0)[0]
+        down = plant.vehicle.gravity_m_s2 - u1 / m * (w * w - x * x - y * y + z * z) + force[2] / m
+        if plant.tipped or down >= 0.0:  # resting: nothing moves
+            plant.state = type(st)(t1, st.position_m, zero, st.attitude, zero, True, zero,
+                                   st.contact)
+            return plant.state
     s0 = st.position_m + st.velocity_m_s + st.attitude + st.body_rate_rad_s
     h = 0.5 * dt
     f = plant._derivative
@@ -171,8 +182,14 @@ def _reference_step(plant, rotor_command_N):
     c = dt / 6.0
     s1 = tuple(a + c * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
                for a, b1, b2, b3, b4 in zip(s0, k1, k2, k3, k4))
-    plant.state = type(st)(t1, s1[0:3], s1[3:6], quat.normalize(s1[6:10]), s1[10:13], False,
-                           (0.0, 0.0, -u1 / plant.vehicle.mass_kg))
+    position, velocity, rate = s1[0:3], s1[3:6], s1[10:13]
+    attitude, contact, on_ground = quat.normalize(s1[6:10]), st.contact, False
+    if position[2] >= plant.ground_z_m:  # touchdown (recorded once), or still on the ground
+        if not st.on_ground:
+            contact, attitude = plant._touchdown(t1, velocity[2], attitude)
+        position, velocity, rate, on_ground = (*position[:2], plant.ground_z_m), zero, zero, True
+    plant.state = type(st)(t1, position, velocity, attitude, rate, on_ground, (0.0, 0.0, -u1 / m),
+                           contact)
     return plant.state
 
 
@@ -214,3 +231,56 @@ def test_unrolled_rk4_is_bit_identical_to_the_plain_form(actuator, kind):
                                                      b.time_s)
     if kind == "counting":
         assert dist_a.calls == dist_b.calls  # the same calls, in the same order
+
+
+def test_ideal_actuators_compute_a_commands_wrench_once_and_never_a_stale_one():
+    """The physics steps of one attitude step pass the same command tuple: its wrench is kept;
+    another tuple, equal or not, or a list changed in place, is computed anew."""
+    act = IdealActuators(VEHICLE)
+    command = (3.0, 4.0, 5.0, 6.0)
+    first = act.step(command, 0.001)
+    assert first == act.wrench(command)
+    assert act.step(command, 0.001) is first  # kept
+    other = (6.0, 5.0, 4.0, 3.0)
+    assert act.step(other, 0.001) == act.wrench(other) != first
+    listed = [3.0, 4.0, 5.0, 6.0]
+    assert act.step(listed, 0.001) == first
+    listed[0] = 7.0
+    assert act.step(listed, 0.001) == act.wrench((7.0, 4.0, 5.0, 6.0)) != first
+    act.reset((0.0, 0.0, 0.0, 0.0))
+    assert act.step(command, 0.001) == first and act.rotor_thrust_N == command
+
+
+@pytest.mark.parametrize("actuator", ["ideal", "quad_x"])
+@pytest.mark.parametrize("tilt_deg", [5.0, 60.0])
+def test_advance_is_its_steps_one_by_one_through_touchdowns_rests_and_lift_offs(actuator,
+                                                                               tilt_deg):
+    """``advance(command, n)`` keeps the state between its steps in locals: it must end where
+    ``n`` steps of the plain form end, to the bit, as the vehicle falls, touches down (tipping
+    beyond the angle), rests and lifts off again, the seed's disturbance cached across them."""
+    start = quat.from_euler_zyx(0.2, math.radians(tilt_deg), 0.0)
+    seed_dist = {"kind": "seed"}
+    together, alone = (make_plant(0.0, actuator, disturbances.from_config(seed_dist))
+                       for _ in range(2))
+    for p in (together, alone):
+        p.reset((0.1, -0.2, -0.4), (0.3, 0.0, 0.5), start, (0.2, -0.1, 0.3))
+    rng = np.random.default_rng(5)
+    grounded = lifted = 0
+    for k in range(600):
+        scale = 0.2 if k < 150 else 1.6 if k % 200 < 60 else 0.9
+        command = tuple(float(x) for x in HOVER_N / 4 * scale + rng.normal(0.0, 0.3, 4))
+        steps = int(rng.integers(1, 4))
+        a = together.advance(command, steps)
+        for _ in range(steps):
+            b = _reference_step(alone, command)
+        assert a == b and a is together.state
+        assert (together.tick, together.tipped, together.contacts, together.last_thrust_N,
+                together.last_torque_Nm) == (alone.tick, alone.tipped, alone.contacts,
+                                             alone.last_thrust_N, alone.last_torque_Nm)
+        grounded += a.on_ground
+        lifted += bool(together.contacts) and not a.on_ground
+    assert together.contacts and grounded  # the flight reached the ground and rested there
+    if tilt_deg < 45.0:  # an upright touchdown, then it took off again
+        assert not together.contacts[0].tipped and lifted
+    else:
+        assert together.contacts[0].tipped and together.tipped

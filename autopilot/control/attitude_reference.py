@@ -129,4 +129,19 @@ def propagate(reference: AttitudeReference, time_s: float) -> Quat:
     rate = reference.body_rate_rad_s
     if dt == 0.0 or rate == vec.ZERO:
         return reference.attitude
-    return quat.multiply(reference.attitude, quat.from_rotation_vector(vec.scale(dt, rate)))
+    # quat.multiply(Q_d, quat.from_rotation_vector(vec.scale(dt, Ω_d))), written out (it runs
+    # at every attitude step): the same operations in the same order
+    p0, p1, p2 = dt * rate[0], dt * rate[1], dt * rate[2]
+    angle = math.sqrt(p0 * p0 + p1 * p1 + p2 * p2)
+    if angle < 1e-8:  # from_rotation_vector's Taylor series
+        k = 0.5 - angle * angle / 48.0
+        bw = 1.0 - angle * angle / 8.0
+    else:
+        k = math.sin(0.5 * angle) / angle
+        bw = math.cos(0.5 * angle)
+    bx, by, bz = k * p0, k * p1, k * p2
+    ax, ay, az, aw = reference.attitude
+    return (aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+            aw * bw - ax * bx - ay * by - az * bz)

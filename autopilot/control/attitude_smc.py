@@ -23,6 +23,7 @@ is free of chattering only while (K_Ω + ρ2/ε2) T / J < 2.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from autopilot import quaternion as quat
@@ -92,41 +93,65 @@ class AttitudeSMC:
 
     def update(self, attitude: Quat, body_rate_rad_s: Vec3, desired: Quat,
                desired_rate_rad_s: Vec3, desired_accel_rad_s2: Vec3) -> AttitudeSMCOutput:
-        err = self.error_quaternion(attitude, desired)
-        eta = (err[0], err[1], err[2])
-        q_e = err[3]
-        omega = body_rate_rad_s
-        j = self.inertia
-        lam = self.lam
-        # Ω_d expressed in the body frame: R̃ᵀ Ω_d
-        rate_d_body = quat.rotate_inverse(err, desired_rate_rad_s)
-        rate_error = vec.sub(omega, rate_d_body)
-        # η̇_e = ½ (q_e I + η_e×) Ω̃
-        eta_cross = vec.cross(eta, rate_error)
-        eta_dot = (0.5 * (q_e * rate_error[0] + eta_cross[0]),
-                   0.5 * (q_e * rate_error[1] + eta_cross[1]),
-                   0.5 * (q_e * rate_error[2] + eta_cross[2]))
-        s2 = (rate_error[0] + lam[0] * eta[0], rate_error[1] + lam[1] * eta[1],
-              rate_error[2] + lam[2] * eta[2])
+        """τ for the attitude ``attitude`` (body FRD -> NED, scalar-last), the body rate
+        ``body_rate_rad_s`` (FRD, rad/s) and the desired attitude, rate and angular
+        acceleration (the reference's Q_d, Ω_d and Ω̇_d, in the desired body frame).
+
+        The law of the module doc, written out for speed (it runs at every attitude step): the
+        same operations in the same order as with ``error_quaternion``, ``quat.rotate_inverse``
+        and the ``vec`` helpers, so the floats are theirs (tests/test_attitude_smc.py holds it
+        to that plain form, bit for bit)."""
+        # Q̃ = Q_d⁻¹ ⊗ Q (quat.multiply(quat.conjugate(desired), attitude)), taken with q_e ≥ 0
+        cx, cy, cz, cw = -desired[0], -desired[1], -desired[2], desired[3]
+        bx, by, bz, bw = attitude
+        ex = cw * bx + cx * bw + cy * bz - cz * by
+        ey = cw * by - cx * bz + cy * bw + cz * bx
+        ez = cw * bz + cx * by - cy * bx + cz * bw
+        q_e = cw * bw - cx * bx - cy * by - cz * bz
+        if not q_e >= 0.0:  # quat.positive_scalar
+            ex, ey, ez, q_e = -ex, -ey, -ez, -q_e
+        # R̃ᵀ v is quat.rotate_inverse(Q̃, v): v + q_e t + η' × t with t = 2 η' × v, η' = −η_e
+        nx, ny, nz = -ex, -ey, -ez
+        # Ω_d in the body frame, R̃ᵀ Ω_d
+        v0, v1, v2 = desired_rate_rad_s
+        tx, ty, tz = 2.0 * (ny * v2 - nz * v1), 2.0 * (nz * v0 - nx * v2), 2.0 * (nx * v1 - ny * v0)
+        d0 = v0 + q_e * tx + (ny * tz - nz * ty)
+        d1 = v1 + q_e * ty + (nz * tx - nx * tz)
+        d2 = v2 + q_e * tz + (nx * ty - ny * tx)
+        # Ω̃ = Ω − R̃ᵀ Ω_d
+        w0, w1, w2 = body_rate_rad_s
+        r0, r1, r2 = w0 - d0, w1 - d1, w2 - d2
+        # η̇_e = ½ (q_e Ω̃ + η_e × Ω̃)
+        eta_dot0 = 0.5 * (q_e * r0 + (ey * r2 - ez * r1))
+        eta_dot1 = 0.5 * (q_e * r1 + (ez * r0 - ex * r2))
+        eta_dot2 = 0.5 * (q_e * r2 + (ex * r1 - ey * r0))
+        # s2 = Ω̃ + Λ η_e
+        l0, l1, l2 = self.lam
+        s0, s1, s2 = r0 + l0 * ex, r1 + l1 * ey, r2 + l2 * ez
+        j0, j1, j2 = self.inertia
+        k_q = self.k_q
         if self.law is AttitudeLaw.CONSISTENT:
-            accel_ff = quat.rotate_inverse(err, desired_accel_rad_s2)
-            kq_term = (-self.k_q * eta[0], -self.k_q * eta[1], -self.k_q * eta[2])
-        else:
-            accel_ff = desired_accel_rad_s2
-            kq_term = (self.k_q * j[0] * eta[0], self.k_q * j[1] * eta[1], self.k_q * j[2] * eta[2])
-        gyro = vec.cross(omega, vec.mul(j, omega))
-        transport = vec.cross(rate_error, rate_d_body)
-        switching = self.rho2 / (vec.norm(s2) + self.eps2)
-        k_om = self.k_omega
-        # per axis i: gyro + J (ff − transport) − J Λ η̇_e − (K_Ω + switching) s2 + kq_term,
-        # written out for speed (same operations, same order)
-        torque = (
-            gyro[0] + j[0] * (accel_ff[0] - transport[0]) - j[0] * lam[0] * eta_dot[0]
-            - (k_om[0] + switching) * s2[0] + kq_term[0],
-            gyro[1] + j[1] * (accel_ff[1] - transport[1]) - j[1] * lam[1] * eta_dot[1]
-            - (k_om[1] + switching) * s2[1] + kq_term[1],
-            gyro[2] + j[2] * (accel_ff[2] - transport[2]) - j[2] * lam[2] * eta_dot[2]
-            - (k_om[2] + switching) * s2[2] + kq_term[2],
-        )
-        return AttitudeSMCOutput(torque_Nm=torque, sliding_rad_s=s2, error=err,  # type: ignore[arg-type]
-                                 rate_error_rad_s=rate_error)
+            # the feedforward R̃ᵀ Ω̇_d, and − k_q η_e
+            v0, v1, v2 = desired_accel_rad_s2
+            tx, ty, tz = (2.0 * (ny * v2 - nz * v1), 2.0 * (nz * v0 - nx * v2),
+                          2.0 * (nx * v1 - ny * v0))
+            f0 = v0 + q_e * tx + (ny * tz - nz * ty)
+            f1 = v1 + q_e * ty + (nz * tx - nx * tz)
+            f2 = v2 + q_e * tz + (nx * ty - ny * tx)
+            kq0, kq1, kq2 = -k_q * ex, -k_q * ey, -k_q * ez
+        else:  # printed: Ω̇_d unrotated, and + k_q J η_e
+            f0, f1, f2 = desired_accel_rad_s2
+            kq0, kq1, kq2 = k_q * j0 * ex, k_q * j1 * ey, k_q * j2 * ez
+        # Ω × JΩ (the gyroscopic term) and the transport term Ω̃ × R̃ᵀ Ω_d
+        h0, h1, h2 = j0 * w0, j1 * w1, j2 * w2
+        g0, g1, g2 = w1 * h2 - w2 * h1, w2 * h0 - w0 * h2, w0 * h1 - w1 * h0
+        p0, p1, p2 = r1 * d2 - r2 * d1, r2 * d0 - r0 * d2, r0 * d1 - r1 * d0
+        switching = self.rho2 / (math.sqrt(s0 * s0 + s1 * s1 + s2 * s2) + self.eps2)
+        o0, o1, o2 = self.k_omega
+        # per axis i: gyro + J (ff − transport) − J Λ η̇_e − (K_Ω + switching) s2 + kq_term
+        torque = (g0 + j0 * (f0 - p0) - j0 * l0 * eta_dot0 - (o0 + switching) * s0 + kq0,
+                  g1 + j1 * (f1 - p1) - j1 * l1 * eta_dot1 - (o1 + switching) * s1 + kq1,
+                  g2 + j2 * (f2 - p2) - j2 * l2 * eta_dot2 - (o2 + switching) * s2 + kq2)
+        # positional (torque_Nm, sliding_rad_s, error, rate_error_rad_s): a class called with
+        # keywords builds a dict of them first
+        return AttitudeSMCOutput(torque, (s0, s1, s2), (ex, ey, ez, q_e), (r0, r1, r2))
