@@ -446,15 +446,18 @@ class GroundStationServer:
         if rotors is not None:
             self.rotor_fraction = tuple(rotors)
             self.rotors_armed = self.commander.armed if armed is None else bool(armed)
-        ms = stamp_usec // 1000
-        encoders = self._encoder_of
         log_link = self.links[0] if self.log is not None else None
-        cache: dict[int, tuple[bytes, ...]] = {}  # msg id -> its frames, for every link
+        cache: dict[int, tuple[bytes, ...]] | None = None  # msg id -> its frames, every link's
         for link in self.links:
             if not link.peers and link is not log_link:
                 continue  # no one to send to and no log to write: nothing to encode
+            due = link.due(tick)
+            if not due:
+                continue  # most ticks: telemetry is slower than the attitude loop
+            if cache is None:
+                cache, encoders, ms = {}, self._encoder_of, stamp_usec // 1000
             frames: list[bytes] = []
-            for msg_id in link.due(tick):
+            for msg_id in due:
                 if only is not None and msg_id not in only:
                     continue
                 got = cache.get(msg_id)
