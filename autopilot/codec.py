@@ -394,7 +394,6 @@ def _mocap(time_usec, frame_id, x, y, z, q_wxyz, pose_covariance) -> MocapSample
 
 
 _ODOMETRY_UNPACK = _ODOMETRY.unpacker.unpack
-_HIL_SENSOR_FLAGS = struct.Struct("<I")  # HIL_SENSOR's fields_updated, at payload offset 60
 _HIL_SENSOR_UNPACK = _HIL_SENSOR.unpacker.unpack
 _HIL_GPS_UNPACK = _HIL_GPS.unpacker.unpack
 _FRAME_LOCAL_NED = mavlink2.MAV_FRAME_LOCAL_NED
@@ -724,10 +723,12 @@ class Codec:
                     _mcrf4xx(_HIL_SENSOR_EXTRA, _mcrf4xx(data[end + 1:n - 2], 0xFFFF)) != (
                         data[n - 2] | data[n - 1] << 8):
                 return None
-            sensor = data[end + _V2_HEADER_LEN:n - 2]
-            if len(sensor) < _HIL_SENSOR_SIZE:  # trailing zeros trimmed on the wire
-                sensor += bytes(_HIL_SENSOR_SIZE - len(sensor))
-            if _HIL_SENSOR_FLAGS.unpack_from(sensor, 60)[0] & ~HIL_SENSOR_ACCEL_GYRO:
+            # fields_updated (uint32 at payload offset 60) read in the datagram: the wire trims
+            # trailing zeros, so its high bytes (all of them, if none is set) may be missing,
+            # as the plant's accel-and-gyro flags always are (0x3F, one byte)
+            flags_at = end + _V2_HEADER_LEN + 60
+            top = flags_at + 4 if flags_at + 4 < n - 2 else n - 2
+            if int.from_bytes(data[flags_at:top], "little") & ~HIL_SENSOR_ACCEL_GYRO:
                 return None  # a magnetometer or barometer sample: the sensor world's
         if end - _FRAME_MIN < _ODOMETRY_SIZE:  # trailing zeros trimmed on the wire
             payload = data[_V2_HEADER_LEN:end - 2]

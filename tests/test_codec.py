@@ -460,7 +460,17 @@ def test_state_datagram_takes_every_odometry_decode_odometry_takes(plant, autopi
     mag = plant._pack(mav.hil_sensor_encode(1, 0.0, 0.0, -9.8, 0.0, 0.0, 0.0, 0.2, 0.0, 0.4,
                                             0.0, 0.0, 0.0, 0.0, cd.HIL_SENSOR_ACCEL_GYRO
                                             | mavlink2.HIL_SENSOR_UPDATED_XMAG))
+    # a HIL_SENSOR whose fields_updated is itself cut short on the wire (its high bytes zero):
+    # nothing flagged is the plain datagram, a flag past accel and gyro is the sensor world's
+    quiet = plant._pack(mav.hil_sensor_encode(1, 0.0, 0.0, -9.8, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+                                              0.0, 0.0, 0.0, 25.0, 0))
+    warm = plant._pack(mav.hil_sensor_encode(1, 0.0, 0.0, -9.8, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+                                             0.0, 0.0, 0.0, 25.0,
+                                             mavlink2.HIL_SENSOR_UPDATED_TEMPERATURE))
+    assert len(quiet) < len(hil) < len(warm)  # every one trimmed into its flags
+    assert Codec.decode_state_datagram(good + quiet) == Codec.decode_state_datagram(good)
     for name, data in (("bad_crc_hil", good + bytes(bad_hil)), ("mag", good + mag),
+                       ("flag_trimmed", good + warm),
                        ("three", good + hil + hil), ("short_hil", good + hil[:-1]),
                        ("hil_then_byte", good + hil + b"\x00"),
                        ("wrong_frame", plant._pack(mav.odometry_encode(
