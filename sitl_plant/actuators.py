@@ -63,8 +63,8 @@ class IdealActuators(_Allocation):
 
     def __init__(self, vehicle: VehicleParams) -> None:
         super().__init__(vehicle)
-        self._wrench_of: Rotors | None = None  # the command of the cached wrench, and it
-        self._wrench: tuple[float, Vec3] = (0.0, (0.0, 0.0, 0.0))
+        self._wrench_of: Rotors | None = None  # the command whose wrench is kept, and that
+        self._wrench: tuple[float, Vec3] = (0.0, (0.0, 0.0, 0.0))  # wrench (u1, τ)
 
     def step(self, command_N: Rotors, dt_s: float) -> tuple[float, Vec3]:
         self._rotors = command_N

@@ -305,7 +305,7 @@ class Cascade:
             saturated = allocator.saturated
         # the fields in order (rotor_thrust_N, thrust_N, torque_Nm, reference,
         # desired_attitude, position, attitude, position_updated, setpoint, saturated):
-        # positional, as a class called with keywords builds a dict of them first (0.7 µs)
+        # positional, as a class called with keywords builds a dict of them first
         return CascadeOutput(rotors, reference.thrust_N, att.torque_Nm, reference, q_d,
                              self._position_out, att, updated,  # type: ignore[arg-type]
                              self._setpoint, saturated)
