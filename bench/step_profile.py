@@ -75,6 +75,7 @@ PROBES = {
         "sitl_plant.process:PlantProcess.send_state",
         "sitl_plant.process:PlantProcess.await_actuators",
         "sitl_plant.dynamics_kernels:FastPlant.advance",
+        "sitl_plant.dynamics:Plant.advance",
         "sitl_plant.dynamics:Plant.step",
         "sitl_plant.sensors:SensorSuite.sample",
         "autopilot.codec:Codec.encode_sensor_frame",
