@@ -174,7 +174,9 @@ class Plant:
         so the floats are those of the plain form. Stage positions are not formed: the
         derivative does not read them. The steps' constants are read once and the state
         between steps stays in locals: one PlantState is built, after the last (the one that
-        ``steps`` calls of ``step`` end with, to the bit: tests/test_plant.py).
+        ``steps`` steps of the plain form end with, to the bit: tests/test_plant.py). The
+        ValueError of a quaternion that cannot be normalised leaves ``state`` as it was at
+        the call.
         """
         command = tuple(rotor_command_N)
         dt = self.dt_s
