@@ -142,9 +142,9 @@ class Plant:
         """d/dt of the 13-vector (p, v, Q, Ω) as a flat tuple: the plain form of what ``step``
         computes unrolled (tests/test_plant.py holds the two to the same bits)."""
         veh = self.vehicle
-        force, torque = self.disturbance.wrench(t)
+        jx, jy, jz = veh.inertia_kg_m2
         return _rates(s[3], s[4], s[5], s[6], s[7], s[8], s[9], s[10], s[11], s[12], u1, tau,
-                      force, torque, veh.mass_kg, veh.gravity_m_s2, *veh.inertia_kg_m2)
+                      self.disturbance.wrench(t), veh.mass_kg, veh.gravity_m_s2, jx, jy, jz)
 
     def _free_acceleration_down(self, u1: float, t: float, attitude: Quat) -> float:
         """NED z acceleration the vehicle at ``attitude`` would have with no ground (for
@@ -223,21 +223,21 @@ class Plant:
             else:  # one call per stage, in the stages' order
                 w0, w2, w3, w1 = dist.wrench(t0), dist.wrench(tm), dist.wrench(tm), dist.wrench(t1)
             # k = (v, a, Q̇, Ω̇): the position rate of each stage is that stage's velocity
-            a1 = rates(vx, vy, vz, x, y, z, w, p, q, r, u1, tau, *w0, m, g, jx, jy, jz)
+            a1 = rates(vx, vy, vz, x, y, z, w, p, q, r, u1, tau, w0, m, g, jx, jy, jz)
             v1x, v1y, v1z, a1x, a1y, a1z, d1x, d1y, d1z, d1w, d1p, d1q, d1r = a1
             a2 = rates(vx + h * a1x, vy + h * a1y, vz + h * a1z,
                        x + h * d1x, y + h * d1y, z + h * d1z, w + h * d1w,
-                       p + h * d1p, q + h * d1q, r + h * d1r, u1, tau, *w2, m,
+                       p + h * d1p, q + h * d1q, r + h * d1r, u1, tau, w2, m,
                        g, jx, jy, jz)
             v2x, v2y, v2z, a2x, a2y, a2z, d2x, d2y, d2z, d2w, d2p, d2q, d2r = a2
             a3 = rates(vx + h * a2x, vy + h * a2y, vz + h * a2z,
                        x + h * d2x, y + h * d2y, z + h * d2z, w + h * d2w,
-                       p + h * d2p, q + h * d2q, r + h * d2r, u1, tau, *w3, m,
+                       p + h * d2p, q + h * d2q, r + h * d2r, u1, tau, w3, m,
                        g, jx, jy, jz)
             v3x, v3y, v3z, a3x, a3y, a3z, d3x, d3y, d3z, d3w, d3p, d3q, d3r = a3
             a4 = rates(vx + dt * a3x, vy + dt * a3y, vz + dt * a3z,
                        x + dt * d3x, y + dt * d3y, z + dt * d3z, w + dt * d3w,
-                       p + dt * d3p, q + dt * d3q, r + dt * d3r, u1, tau, *w1, m,
+                       p + dt * d3p, q + dt * d3q, r + dt * d3r, u1, tau, w1, m,
                        g, jx, jy, jz)
             v4x, v4y, v4z, a4x, a4y, a4z, d4x, d4y, d4z, d4w, d4p, d4q, d4r = a4
             position = (px + c * (v1x + 2.0 * v2x + 2.0 * v3x + v4x),
@@ -308,10 +308,16 @@ def _resting_attitude(attitude: Quat) -> Quat:
                                                                    0.0)), attitude))
 
 
-def _rates(vx, vy, vz, x, y, z, w, p, q, r, u1, tau, force, torque, m, g, jx, jy, jz):
+def _rates(vx, vy, vz, x, y, z, w, p, q, r, u1, tau, wrench, m, g, jx, jy, jz):
     """d/dt of (p, v, Q, Ω) at velocity v, attitude Q = (x, y, z, w) and rate Ω = (p, q, r),
-    with thrust u1, torque tau (3,) and the disturbance (force (3,), torque (3,)); mass m,
-    gravity g, J = diag(jx, jy, jz). Returns the flat 13-tuple (v, p̈, Q̇, Ω̇)."""
+    with thrust u1, torque tau (3,) and the disturbance's wrench (force (3,), torque (3,));
+    mass m, gravity g, J = diag(jx, jy, jz). Returns the flat 13-tuple (v, p̈, Q̇, Ω̇).
+
+    Called with plain positional arguments only: a call with ``*`` (the wrench unpacked into
+    force and torque, as this took them before) is CPython's generic call, which builds an
+    argument tuple, where a plain call of a Python function is specialised; about 0.1 µs of
+    ~0.9 a call, eight calls an attitude period (a timeit, 2026-12-25)."""
+    force, torque = wrench
     a = u1 / m
     # R(Q) e3: the body z axis in NED (third column of the consistent R)
     bz0 = 2.0 * (x * z + w * y)
