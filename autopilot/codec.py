@@ -409,6 +409,7 @@ _ODOMETRY_EXTRA = bytes((_ODOMETRY.crc_extra,))
 _HIL_SENSOR_EXTRA = bytes((_HIL_SENSOR.crc_extra,))
 _ODOMETRY_SIZE = _ODOMETRY.unpacker.size
 _HIL_ACTUATOR_CONTROLS_4 = struct.Struct("<QQ4f48xB")  # time, flags, 4 controls, 12 x 0.0, mode
+_HIL_ACTUATOR_CONTROLS_FRAME_4 = struct.Struct("<BBBBBBBHB" + _HIL_ACTUATOR_CONTROLS_4.format[1:])
 _ODOMETRY_HEAD = struct.Struct("<Q13f")  # time_usec, x y z, q (w x y z), vx vy vz, rates
 _HIL_SENSOR_SIZE = _HIL_SENSOR.unpacker.size
 
@@ -998,6 +999,17 @@ class Codec:
             # the autopilot's reply at every step: four rotors, the twelve zeros as pad bytes
             # (0.0 is all zero bits), so the same bytes as below
             c0, c1, c2, c3 = controls
+            if mode:  # armed: the last byte is not zero, nothing trimmed (_pack_payload's
+                # framing in one pack: header, then payload)
+                mav = self._mav
+                seq = mav.seq
+                frame = _HIL_ACTUATOR_CONTROLS_FRAME_4.pack(
+                    253, _HIL_ACTUATOR_CONTROLS_4.size, 0, 0, seq, mav.srcSystem,
+                    mav.srcComponent, 93, 0, int(time_usec), flags, float(c0), float(c1),
+                    float(c2), float(c3), mode)
+                mav.seq = (seq + 1) % 256
+                return frame + _CRC.pack(_mcrf4xx(_HIL_ACTUATOR_CONTROLS_CRC_EXTRA,
+                                                  _mcrf4xx(frame[1:], 0xFFFF)))
             return self._pack_payload(_HIL_ACTUATOR_CONTROLS, _HIL_ACTUATOR_CONTROLS_4.pack(
                 int(time_usec), flags, float(c0), float(c1), float(c2), float(c3), mode))
         padded = [float(c) for c in controls] + [0.0] * (HIL_ACTUATOR_CHANNELS - len(controls))
@@ -1776,6 +1788,15 @@ _HIL_SENSOR_HEAD = struct.Struct("<Qffffff")  # time_usec, accel, gyro
 _HIL_SENSOR_TAIL = struct.Struct("<7fIB").pack(*(0.0,) * 7, HIL_SENSOR_ACCEL_GYRO, 0)
 assert _ODOMETRY_HEAD.size + len(_ODOMETRY_TAIL) == _ODOMETRY.unpacker.size
 assert _HIL_SENSOR_HEAD.size + len(_HIL_SENSOR_TAIL) == _HIL_SENSOR.unpacker.size
+# The state datagram's frames up to their constant tails in one pack each: the V2 header
+# (_V2_HEADER's fields) then the payload's head. Their lengths never change: ODOMETRY's last
+# byte (quality 100) is not zero, so nothing is trimmed; HIL_SENSOR's trailing zeros trimmed on
+# the wire (the flags' high bytes and the sensor id) are cut from its tail once, here.
+_ODOMETRY_FRAME_HEAD = struct.Struct("<BBBBBBBHB" + _ODOMETRY_HEAD.format[1:])
+_HIL_SENSOR_FRAME_HEAD = struct.Struct("<BBBBBBBHB" + _HIL_SENSOR_HEAD.format[1:])
+_HIL_SENSOR_WIRE_TAIL = _HIL_SENSOR_TAIL.rstrip(b"\x00")
+_HIL_SENSOR_WIRE_LEN = _HIL_SENSOR_HEAD.size + len(_HIL_SENSOR_WIRE_TAIL)
+assert _ODOMETRY_TAIL[-1] != 0 and _HIL_SENSOR_WIRE_TAIL[-1] != 0
 _ODOMETRY_CRC_EXTRA = bytes((_ODOMETRY.crc_extra,))
 _HIL_SENSOR_CRC_EXTRA = bytes((_HIL_SENSOR.crc_extra,))
 _HIL_ACTUATOR_CONTROLS_CRC_EXTRA = bytes((_HIL_ACTUATOR_CONTROLS.crc_extra,))
@@ -1797,17 +1818,16 @@ def encode_state_datagram(codec: Codec, time_usec: int, state) -> bytes:
     a = state.specific_force_m_s2
     mav = codec._mav
     seq, src, comp = mav.seq, mav.srcSystem, mav.srcComponent
-    header, crc16, crc_pack = _V2_HEADER.pack, _mcrf4xx, _CRC.pack
-    # ODOMETRY (#331): its last byte (quality 100) is not zero, so nothing is trimmed
-    payload = _ODOMETRY_HEAD.pack(t, p[0], p[1], p[2], q[3], q[0], q[1], q[2], v[0], v[1], v[2],
-                                  w[0], w[1], w[2]) + _ODOMETRY_TAIL
-    plen = len(payload.rstrip(b"\x00")) or 1
-    frame = header(253, plen, 0, 0, seq, src, comp, 331, 0) + payload[:plen]
+    crc16, crc_pack = _mcrf4xx, _CRC.pack
+    # ODOMETRY (#331), whole: its header and head in one pack, then the constant tail
+    frame = _ODOMETRY_FRAME_HEAD.pack(253, _ODOMETRY_SIZE, 0, 0, seq, src, comp, 331, 0, t, p[0],
+                                      p[1], p[2], q[3], q[0], q[1], q[2], v[0], v[1], v[2], w[0],
+                                      w[1], w[2]) + _ODOMETRY_TAIL
     odometry = frame + crc_pack(crc16(_ODOMETRY_CRC_EXTRA, crc16(frame[1:], 0xFFFF)))
-    # HIL_SENSOR (#107): accel and gyro, the rest zero and not flagged (sensor id 0)
-    payload = _HIL_SENSOR_HEAD.pack(t, a[0], a[1], a[2], w[0], w[1], w[2]) + _HIL_SENSOR_TAIL
-    plen = len(payload.rstrip(b"\x00")) or 1
-    frame = header(253, plen, 0, 0, (seq + 1) % 256, src, comp, 107, 0) + payload[:plen]
+    # HIL_SENSOR (#107): accel and gyro, the rest zero and not flagged (sensor id 0), trimmed
+    frame = _HIL_SENSOR_FRAME_HEAD.pack(253, _HIL_SENSOR_WIRE_LEN, 0, 0, (seq + 1) % 256, src,
+                                        comp, 107, 0, t, a[0], a[1], a[2], w[0], w[1], w[2]
+                                        ) + _HIL_SENSOR_WIRE_TAIL
     mav.seq = (seq + 2) % 256
     return odometry + frame + crc_pack(crc16(_HIL_SENSOR_CRC_EXTRA, crc16(frame[1:], 0xFFFF)))
 
