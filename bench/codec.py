@@ -6,7 +6,9 @@ The datagrams of a lockstep step as the pair exchanges them: the plant's state (
 HIL_SENSOR) and the autopilot's HIL_ACTUATOR_CONTROLS, decoded through the general path
 (``Codec.parse`` builds pymavlink message objects, then ``decode_odometry`` /
 ``decode_actuators``) and through the per-step fast decoders the processes use
-(``decode_state_datagram`` / ``decode_actuators_datagram``), and encoded as the processes do.
+(``decode_state_datagram`` / ``decode_actuators_datagram``), and encoded: the state by the
+general encoders and by the plant's ``encode_state_datagram``, the actuators (armed, four
+rotors) as the autopilot does at every step.
 Both decode paths give the same values (``tests/test_codec.py``).
 
 The sensor world's datagram (``decode_sim_datagram``, ``tests/test_codec_sensors.py``) in two
@@ -27,7 +29,7 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from autopilot import quaternion as quat  # noqa: E402
-from autopilot.codec import Codec  # noqa: E402
+from autopilot.codec import Codec, encode_state_datagram  # noqa: E402
 from autopilot.estimation.samples import (BaroSample, GpsSample, ImuSample, MagSample,  # noqa: E402
                                           MocapSample, SensorFrame)
 from sitl_plant.plant import make_plant  # noqa: E402
@@ -58,6 +60,8 @@ def cases() -> dict:
         "state: encode (ODOMETRY + HIL_SENSOR)":
             lambda: (plant_codec.encode_odometry(2000, st) + plant_codec.encode_hil_sensor(
                 2000, st.specific_force_m_s2, st.body_rate_rad_s)),
+        "state: encode_state_datagram (the plant's per-step encoder, the same bytes)":
+            lambda: encode_state_datagram(plant_codec, 2000, st),
         "actuators: encode": lambda: ap_codec.encode_actuators(2000, (0.3, 0.3, 0.3, 0.3), True,
                                                                lockstep=True),
         "sim (truth + IMU): parse + decode_sim_messages":
