@@ -354,18 +354,20 @@ class PlantProcess:
         self.peer_heard = time.monotonic()
         self.endpoint.send(datagram, addr)
 
-    def record(self) -> None:
+    def record(self, stamp_usec: int) -> None:
+        """The samples row (``--samples``) of the step at ``stamp_usec`` (its state datagram's
+        stamp): the true state, the thrust and torque last applied, on the ground or not."""
         if self.samples is None:
             return
         if self.state_kernel is not None:  # the kernel's arrays, not a PlantState: the same row
             v = self.plant.arrays_state.tolist()
             p, a, th, tq, g = self._row_index
-            self.samples.append((self.time_usec(self.tick), v[p], v[p + 1], v[p + 2], v[a],
+            self.samples.append((stamp_usec, v[p], v[p + 1], v[p + 2], v[a],
                                  v[a + 1], v[a + 2], v[a + 3], v[th], v[tq], v[tq + 1],
                                  v[tq + 2], 1.0 if v[g] != 0.0 else 0.0))
             return
         st = self.plant.state
-        self.samples.append((self.time_usec(self.tick), *st.position_m, *st.attitude,
+        self.samples.append((stamp_usec, *st.position_m, *st.attitude,
                              self.plant.last_thrust_N, *self.plant.last_torque_Nm,
                              float(st.on_ground)))
 
@@ -390,18 +392,19 @@ class PlantProcess:
                     self.pace_start -= delay
                     self.lag_s -= delay
                     self.resyncs += 1
+            stamp = self.time_usec(self.tick)  # the step's (state_datagram stamps it too)
             datagram = self.state_datagram()
             if self.timing is not None:  # --timing
                 self._t_sent(timing.now_ns())
                 self._t_tick(self.tick)
                 self._t_due(round(due * 1e9))
             self.send_state(datagram)
-            self.record()  # the step's samples row while the flight controller computes
+            self.record(stamp)  # the step's samples row while the flight controller computes
             if last_tick is not None and self.tick >= last_tick:
                 self.wall_end = time.monotonic()
                 self.settle_resends()
                 break
-            controls = self.await_actuators(self.time_usec(self.tick), datagram)
+            controls = self.await_actuators(stamp, datagram)
             if controls is None:
                 status = 0 if self.stop_requested else EXIT_LINK_LOST
                 break
