@@ -315,8 +315,9 @@ def _rates(vx, vy, vz, x, y, z, w, p, q, r, u1, tau, wrench, m, g, jx, jy, jz):
 
     Called with plain positional arguments only: a call with ``*`` (the wrench unpacked into
     force and torque, as this took them before) is CPython's generic call, which builds an
-    argument tuple, where a plain call of a Python function is specialised; about 0.1 µs of
-    ~0.9 a call, eight calls an attitude period (a timeit, 2026-12-25)."""
+    argument tuple, where a plain call of a Python function is specialised: 0.05–0.1 µs of
+    ~0.9 a call in a timeit, about 1 µs of an attitude period's eight calls in
+    ``bench/plant_kernel.py`` (README, "After ccc70e2")."""
     force, torque = wrench
     a = u1 / m
     # R(Q) e3: the body z axis in NED (third column of the consistent R)
