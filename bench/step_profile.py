@@ -2,6 +2,7 @@
 measured in place (the three processes interleaved on one CPU, as they fly), not in a hot loop.
 
     python bench/step_profile.py [--scenario seed] [--fast] [--busy-wait] [--cpu auto|none|N]
+                                 [--log] [--duration S] [--json PATH]
 
 Every function in ``PROBES`` is wrapped, in the plant's, the autopilot's and ``gcs lissajous``'s
 processes, by a ``sitecustomize`` put first on their PYTHONPATH: each call adds the thread CPU
@@ -15,6 +16,10 @@ Why in place: on a machine whose CPU is shared by the three processes every step
 finds its code and data evicted by the other two. A function costs several times more in place
 than in a hot loop (``bench/cascade_kernels.py``, ``bench/plant_kernel.py`` give the hot-loop
 figures): README, "Performance".
+
+``--json PATH`` writes the figures too: ``speed_factor``, ``probe_cost_us``, ``steps`` and, per
+process, each probed function's ``[ns, calls]`` over the flight (``bench/profile_compare.py``
+reads them). ``--duration S`` flies only the first S seconds of the scenario.
 """
 
 from __future__ import annotations
@@ -160,6 +165,9 @@ def main() -> int:
     ap.add_argument("--log", action="store_true",
                     help="the autopilot writes the telemetry log, as the sitl demo command has "
                          "it (the bench's flights and the default here: --no-log)")
+    ap.add_argument("--duration", type=float, default=None, metavar="S",
+                    help="fly only the first S seconds (default: the scenario's duration)")
+    ap.add_argument("--json", default=None, metavar="PATH", help="write the figures here too")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory(prefix="step-profile-") as tmp:
         site = Path(tmp) / "site"
@@ -175,7 +183,7 @@ def main() -> int:
             cpu = (supervisor.busy_cpus(args.cpu) if args.busy_wait
                    else supervisor.pick_cpu(args.cpu))
             metrics, _ = demo.run_demo(args.scenario, echo=False, cpu=cpu, fast=args.fast,
-                                       busy_wait=args.busy_wait,
+                                       busy_wait=args.busy_wait, duration_s=args.duration,
                                        log_path=Path(tmp) / "flight.tlog" if args.log else None)
         finally:
             for k, v in env_before.items():
@@ -194,6 +202,10 @@ def main() -> int:
     if not steps:
         print("no figures: the plant did not exit cleanly")
         return 1
+    if args.json:
+        Path(args.json).write_text(json.dumps({
+            "speed_factor": metrics["speed_factor"], "probe_cost_us": probe_cost_ns() / 1e3,
+            "steps": steps, "roles": found}))
     for role in PROBES:
         if role not in found:
             print(f"\n{role}: no figures (the process did not exit cleanly)")

@@ -181,3 +181,31 @@ def test_compare_exports_a_commit_without_touching_the_working_tree(tmp_path):
     compare = _load("compare")
     tree = compare.export("HEAD", tmp_path / "head")
     assert (tree / "autopilot" / "codec.py").is_file() and (tree / "pyproject.toml").is_file()
+
+
+def test_profile_compare_divides_each_function_by_the_gauge_flight_by_flight():
+    pc = _load("profile_compare")
+
+    def flight(gauge_us, other_us, steps=1000):  # µs per step -> the flight's [ns, calls]
+        return {"steps": steps, "roles": {"autopilot": {
+            "Commander.update": [gauge_us * 1e3 * steps, steps],
+            "Cascade.step": [other_us * 1e3 * steps, steps]}}}
+    # the host twice as slow in the second flight of each: the ratios do not move
+    runs = {"base": [flight(2.0, 6.0), flight(4.0, 12.0)],
+            "head": [flight(2.0, 5.0), flight(4.0, 10.0)]}
+    rows = pc.table(runs, ("autopilot", "Commander.update"))
+    cascade = next(r for r in rows if "Cascade.step" in r).split("|")
+    assert [c.strip() for c in cascade[3:8]] == ["9.00", "7.50", "3.000", "2.500", "-16.7 %"]
+    gauge = next(r for r in rows if "Commander.update" in r).split("|")
+    assert [c.strip() for c in gauge[5:8]] == ["1.000", "1.000", "+0.0 %"]
+    with pytest.raises(ValueError, match="gauge"):
+        pc.table(runs, ("autopilot", "Nowhere.called"))
+
+
+def test_profile_compare_flies_both_trees_under_the_probes(capsys):
+    pc = _load("profile_compare")
+    assert pc.main(["HEAD", "--runs", "1", "--duration", "1"]) == 0
+    out = capsys.readouterr().out
+    gauge = next(line for line in out.splitlines() if "| Commander.update |" in line)
+    assert gauge.split("|")[5].strip() == "1.000" and gauge.split("|")[6].strip() == "1.000"
+    assert "| sitl-plant | Plant.advance |" in out and "| autopilot | Cascade.step |" in out
