@@ -56,20 +56,34 @@ class NoDisturbance:
         return ZERO, ZERO
 
 
+_SEED_RATE_1 = 0.1 * math.pi  # rad/s: the seed's 0.1π t is (0.1 π) t, so this float times t
+_SEED_RATE_2 = 0.2 * math.pi
+
+
 class SeedDisturbance:
-    """The seed's δ_F(t), δ_τ(t), times ``scale``."""
+    """The seed's δ_F(t), δ_τ(t), times ``scale`` (read-only: the amplitudes are kept)."""
 
     pure = True  # a function of time alone
 
     def __init__(self, scale: float = 1.0) -> None:
-        self.scale = float(scale)
+        self._scale = k = float(scale)
+        # k · 0.1 · sin(...) is (k · 0.1) · sin(...): these floats, once (the plant evaluates
+        # the wrench twice a physics step)
+        self._amplitudes = (k * 0.1, k * 0.2, k * 0.3)
+
+    @property
+    def scale(self) -> float:
+        return self._scale
 
     def wrench(self, time_s: float) -> Wrench:
-        s1 = math.sin(0.1 * math.pi * time_s)
-        c1 = math.cos(0.1 * math.pi * time_s)
-        s2 = math.sin(0.2 * math.pi * time_s)
-        k = self.scale
-        return (k * 0.1 * s1, k * 0.2 * s1, k * 0.3 * s2), (k * 0.1 * s1, k * 0.2 * c1, k * 0.3 * s2)
+        # the printed products' floats in their order (tests/test_plant.py holds them to it)
+        a1 = _SEED_RATE_1 * time_s
+        s1 = math.sin(a1)
+        c1 = math.cos(a1)
+        s2 = math.sin(_SEED_RATE_2 * time_s)
+        k1, k2, k3 = self._amplitudes
+        f0, f2 = k1 * s1, k3 * s2
+        return (f0, k2 * s1, f2), (f0, k2 * c1, f2)
 
 
 @dataclass(frozen=True)

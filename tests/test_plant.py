@@ -118,6 +118,23 @@ def test_seed_disturbance_is_the_seed_formula_exactly():
     assert np.allclose(f2, 2 * np.array(f1)) and np.allclose(t2, 2 * np.array(t1))
 
 
+def test_seed_disturbance_is_the_printed_products_bit_for_bit_at_every_scale():
+    """The wrench's floats are those of k * 0.1 * sin(0.1 * pi * t) and its siblings, evaluated
+    as written (left to right), for every scale and time: compared by repr, so -0.0 counts."""
+    rng = np.random.default_rng(5)
+    times = [0.0, -0.0, 1e-300, 0.001, 0.0015, 5.0, 10.0, 19.999] + list(rng.uniform(0, 60, 500))
+    for k in (1.0, 0.5, 2.0, 3.7, 10.0, 0.0, -1.0, 1e-3):
+        d = disturbances.SeedDisturbance(k)
+        for t in times:
+            t = float(t)
+            want = ((k * 0.1 * math.sin(0.1 * math.pi * t), k * 0.2 * math.sin(0.1 * math.pi * t),
+                     k * 0.3 * math.sin(0.2 * math.pi * t)),
+                    (k * 0.1 * math.sin(0.1 * math.pi * t), k * 0.2 * math.cos(0.1 * math.pi * t),
+                     k * 0.3 * math.sin(0.2 * math.pi * t)))
+            assert repr(d.wrench(t)) == repr(want), (k, t)
+        assert d.scale == k
+
+
 def constant_push(t):
     return (0.5, 0.0, 0.0), (0.0, 0.0, 0.01)
 
