@@ -105,6 +105,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="fly only the first S seconds of the scenario")
     args = p.parse_args(argv)
+    if args.head == args.base:
+        p.error("BASE and HEAD are the same commit: give two (or BASE alone, against the "
+                "working tree)")
     role, _, label = args.gauge.partition(":")
     if not label:
         p.error(f"--gauge {args.gauge!r}: expected PROCESS:FUNCTION, e.g. "

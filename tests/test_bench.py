@@ -200,6 +200,8 @@ def test_profile_compare_divides_each_function_by_the_gauge_flight_by_flight():
     assert [c.strip() for c in gauge[5:8]] == ["1.000", "1.000", "+0.0 %"]
     with pytest.raises(ValueError, match="gauge"):
         pc.table(runs, ("autopilot", "Nowhere.called"))
+    with pytest.raises(SystemExit):  # one commit twice: refused before anything is exported
+        pc.main(["HEAD", "HEAD"])
 
 
 def test_profile_compare_flies_both_trees_under_the_probes(capsys):
