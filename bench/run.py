@@ -18,7 +18,10 @@ the JSON; what each one measures and models is in ``bench/README.md``):
   processes with the pair's datagram sizes and exchange rate (and the ground-station stream),
   on one CPU like the flight; ``floor_fraction`` = lockstep / floor, per run pair; and the
   unpinned pair of figures, ``socket_floor_unpinned_speed_factor`` and
-  ``floor_fraction_unpinned``;
+  ``floor_fraction_unpinned``; ``socket_floor_pair_waits_speed_factor``, the same exchange
+  waited for and sent as the pair does (an epoll, then ``recvfrom``; ``sendto`` on unconnected
+  sockets), with ``floor_fraction_pair_waits`` and ``wait_style_cost_us`` (µs a step that way
+  of waiting costs over the floor's one blocking ``recv`` on a connected socket);
 - ``inprocess_speed_factor``: the seed through ``sitl.runner.run_inprocess``;
   ``inprocess_fast_speed_factor`` (and ``_quad_x``): the same on the compiled loop
   (``fast=True``, ``sitl.fast_runner``);
@@ -320,6 +323,79 @@ def _floor_gcs(sock, peer, target, n_telemetry, cpu, conn) -> None:
         conn.send(("error", repr(exc)))
 
 
+def _epoll_recv(socks, timeout_s: float):
+    """The pair's way of waiting (``autopilot.udp.Readiness``, the plant's ``await_actuators``):
+    an epoll registered once on ``socks``; returns ``wait()`` -> the set of readable file
+    descriptors, BlockingIOError after ``timeout_s`` with none."""
+    import select
+    epoll = select.epoll()
+    for s in socks:
+        epoll.register(s.fileno(), select.EPOLLIN)
+    poll = epoll.poll
+
+    def wait():
+        events = poll(timeout_s)
+        if not events:
+            raise BlockingIOError("socket floor: nothing within the timeout")
+        return {fd for fd, _ in events}
+    return wait
+
+
+def _pair_plant(sock, peer, states, warmup, n, cpu, conn) -> None:
+    """The plant's exchange as it waits in the flight: ``sendto``, epoll, ``recvfrom``."""
+    try:
+        if cpu is not None:
+            os.sched_setaffinity(0, {cpu})
+        send, recv, wait, k = sock.sendto, sock.recvfrom, _epoll_recv([sock], RECV_TIMEOUT_S), \
+            len(states)
+        for i in range(warmup):
+            send(states[i % k], peer)
+            wait()
+            recv(65535)
+        t0 = time.perf_counter_ns()
+        for i in range(warmup, warmup + n):
+            send(states[i % k], peer)
+            wait()
+            recv(65535)
+        conn.send(("ok", time.perf_counter_ns() - t0))
+    except BaseException as exc:  # noqa: BLE001 - reported to the parent
+        conn.send(("error", repr(exc)))
+
+
+def _pair_autopilot(sock, gcs_sock, api_sock, gcs_peer, actuators, telemetry, total, cpu,
+                    conn) -> None:
+    """The autopilot's turn as in the flight: one epoll over its simulator link and its two
+    ground-station links, then ``recvfrom`` and ``sendto`` on each that is readable (the answer
+    and the telemetry on the simulator's turn, the ground station's targets drained on its)."""
+    try:
+        if cpu is not None:
+            os.sched_setaffinity(0, {cpu})
+        socks = [sock] + [s for s in (gcs_sock, api_sock) if s is not None]
+        wait, k = _epoll_recv(socks, RECV_TIMEOUT_S), len(actuators)
+        sim_fd = sock.fileno()
+        gcs_fd = gcs_sock.fileno() if gcs_sock is not None else None
+        recv, send = sock.recvfrom, sock.sendto
+        done = 0
+        while done < total:
+            ready = wait()
+            if sim_fd in ready:
+                _, addr = recv(65535)
+                send(actuators[done % k], addr)
+                tele = telemetry[done % k]
+                if tele and gcs_sock is not None:
+                    gcs_sock.sendto(tele, gcs_peer)
+                done += 1
+            if gcs_fd in ready:
+                try:
+                    while True:
+                        gcs_sock.recvfrom(65535)  # the ground station's targets
+                except BlockingIOError:
+                    pass
+        conn.send(("ok", 0))
+    except BaseException as exc:  # noqa: BLE001
+        conn.send(("error", repr(exc)))
+
+
 def _forked(jobs, timeout_s: float, label: str) -> list:
     """Run each (target, args) of ``jobs`` in a forked process, called as ``target(*args,
     conn)``, where ``conn`` is the pipe on which it sends ("ok", value) or ("error", text).
@@ -355,7 +431,7 @@ def _forked(jobs, timeout_s: float, label: str) -> list:
 
 def socket_floor(traffic: dict, round_trips: int, with_gcs: bool = True,
                  cpus: tuple[int | None, int | None, int | None] = (None, None, None),
-                 warmup: int = 500, busy: bool = False) -> dict:
+                 warmup: int = 500, busy: bool = False, pair_waits: bool = False) -> dict:
     """The bare ping-pong: a "plant" process sends a datagram of the state's size and blocks
     for one of the actuator message's size from an "autopilot" process, ``round_trips`` times
     (after ``warmup``); with ``with_gcs`` the autopilot also sends the telemetry datagrams of
@@ -364,7 +440,13 @@ def socket_floor(traffic: dict, round_trips: int, with_gcs: bool = True,
     beyond the socket calls. ``cpus``: the CPU of the plant, autopilot and ground-station
     process (None: wherever the scheduler puts it, as the pair runs). ``busy``: the plant and
     the autopilot poll for each other's datagram instead of blocking (``--busy-wait``'s floor;
-    give them a CPU each). Returns round trips per wall second and the speed factor."""
+    give them a CPU each). ``pair_waits``: the plant and the autopilot wait and send as the
+    flight's do instead (unconnected sockets, ``sendto``; one epoll, then ``recvfrom``; the
+    autopilot's epoll over its three endpoints): what their way of waiting costs beyond the
+    fastest exchange plain Python has (one blocking ``recv`` on a connected socket). Returns
+    round trips per wall second and the speed factor."""
+    if pair_waits and busy:
+        raise ValueError("socket_floor: pair_waits blocks in epoll; busy polls")
     k = len(traffic["state"])
     states = [b"s" * n for n in traffic["state"]]
     actuators = [b"a" * n for n in traffic["actuator"]]
@@ -375,18 +457,31 @@ def socket_floor(traffic: dict, round_trips: int, with_gcs: bool = True,
     gcs_sock = ap_gcs_sock = None
     if with_gcs:
         gcs_sock, ap_gcs_sock = _udp(), _udp()
-    jobs = [(_floor_autopilot, (ap_sock, plant_sock.getsockname(), ap_gcs_sock,
-                                gcs_sock.getsockname() if with_gcs else None, actuators, tele,
-                                total, cpus[1], busy))]
+    api_sock = _udp() if pair_waits else None  # the offboard-API link: registered, silent
+    for s in (plant_sock, ap_sock, ap_gcs_sock, api_sock):
+        if pair_waits and s is not None:
+            s.setblocking(False)
+    if pair_waits:
+        jobs = [(_pair_autopilot, (ap_sock, ap_gcs_sock, api_sock,
+                                   gcs_sock.getsockname() if with_gcs else None, actuators,
+                                   tele, total, cpus[1]))]
+    else:
+        jobs = [(_floor_autopilot, (ap_sock, plant_sock.getsockname(), ap_gcs_sock,
+                                    gcs_sock.getsockname() if with_gcs else None, actuators,
+                                    tele, total, cpus[1], busy))]
     if with_gcs:
         jobs.append((_floor_gcs, (gcs_sock, ap_gcs_sock.getsockname(), b"g" * traffic["target"],
                                   n_tele, cpus[2])))
-    jobs.append((_floor_plant, (plant_sock, ap_sock.getsockname(), states, warmup, round_trips,
-                                cpus[0], busy)))
+    if pair_waits:
+        jobs.append((_pair_plant, (plant_sock, ap_sock.getsockname(), states, warmup,
+                                   round_trips, cpus[0])))
+    else:
+        jobs.append((_floor_plant, (plant_sock, ap_sock.getsockname(), states, warmup,
+                                    round_trips, cpus[0], busy)))
     try:
         wall_ns = _forked(jobs, FLOOR_WALL_TIMEOUT_S, "socket floor")[-1]
     finally:
-        for s in (plant_sock, ap_sock, gcs_sock, ap_gcs_sock):
+        for s in (plant_sock, ap_sock, gcs_sock, ap_gcs_sock, api_sock):
             if s is not None:
                 s.close()
     rate = round_trips / (wall_ns / 1e9)
@@ -939,6 +1034,9 @@ def main(argv: list[str] | None = None) -> int:
                     continue
                 # the floor with the same placement as the flight: all on one CPU
                 floor = socket_floor(traffic, floor_trips, with_gcs=True, cpus=(cpu0,) * 3)
+                # and the same exchange waited for as the pair waits (epoll, then recvfrom)
+                waits = socket_floor(traffic, floor_trips, with_gcs=True, cpus=(cpu0,) * 3,
+                                     pair_waits=True)
                 add("lockstep_speed_factor", lock)
                 add("lockstep_fast_speed_factor", fast)
                 add("lockstep_logged_speed_factor", logged)
@@ -955,6 +1053,10 @@ def main(argv: list[str] | None = None) -> int:
                 add("socket_floor_speed_factor", floor["speed_factor"])
                 add("socket_floor_round_trips_per_s", floor["round_trips_per_s"])
                 add("floor_fraction", lock / floor["speed_factor"])
+                add("socket_floor_pair_waits_speed_factor", waits["speed_factor"])
+                add("floor_fraction_pair_waits", lock / waits["speed_factor"])
+                wait_cost_us = 1e6 / waits["round_trips_per_s"] - 1e6 / floor["round_trips_per_s"]
+                add("wait_style_cost_us", wait_cost_us)
                 # unpinned, as the scheduler places them: flight and floor
                 free = socket_floor(traffic, floor_trips, with_gcs=True)
                 add("lockstep_unpinned_speed_factor", loose)
@@ -980,6 +1082,8 @@ def main(argv: list[str] | None = None) -> int:
                     f"held {run['held_start_s']:.3f} s before the first target), "
                     f"{loose:.3f}x unpinned; socket floor {one['speed_factor']:.1f}x on one "
                     f"CPU ({floor['round_trips_per_s']:.0f} round trips/s), "
+                    f"{waits['speed_factor']:.1f}x waited for as the pair waits "
+                    f"({wait_cost_us:.1f} µs a step more), "
                     f"{free['speed_factor']:.1f}x unpinned, without the ground station "
                     f"{bare:.1f}x{line}")
         guarded("lockstep", lockstep)

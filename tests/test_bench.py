@@ -57,6 +57,19 @@ def test_socket_floor_ping_pong_runs(bench, traffic, with_gcs):
     assert out["speed_factor"] == pytest.approx(out["round_trips_per_s"] / 500)
 
 
+@pytest.mark.parametrize("with_gcs", [True, False])
+def test_socket_floor_waited_for_as_the_pair_waits(bench, traffic, with_gcs):
+    """The exchange with the pair's waits (epoll, recvfrom, sendto) runs every round trip and
+    its ground-station answers; busy polling is refused there."""
+    cpu = sorted(os.sched_getaffinity(0))[0]
+    out = bench.socket_floor(traffic, 600, with_gcs=with_gcs, cpus=(cpu, cpu, cpu), warmup=50,
+                             pair_waits=True)
+    assert out["round_trips_per_s"] > 0
+    assert out["speed_factor"] == pytest.approx(out["round_trips_per_s"] / 500)
+    with pytest.raises(ValueError, match="busy"):
+        bench.socket_floor(traffic, 10, pair_waits=True, busy=True)
+
+
 def test_socket_floor_pinned_to_one_cpu(bench, traffic):
     cpu = sorted(os.sched_getaffinity(0))[0]
     assert bench.socket_floor(traffic, 500, cpus=(cpu, cpu, cpu), warmup=50)["speed_factor"] > 0
