@@ -37,6 +37,13 @@ until a new target arrives: a stream that ended does not slow the rest of the fl
 starts with the stream and never outruns it — ``sitl demo`` uses it, and its runs repeat bit for
 bit however loaded the machine is.
 
+The main loop waits on every link at once (an epoll over the simulator link and the two
+ground-station links) except while a lockstep pair steps at full speed (a state stepped, the
+turn before begun within ``STEPPING_GAP_S``): then one system call a turn, a blocking read of
+the simulator link (at most ``SIM_WAIT_S``), the ground-station links looked at every
+``LINK_POLL_TURNS`` turns (well under a millisecond of wall time). Paced, holding for a target,
+idle or with the plant link lost, it is the wait on every link again.
+
 ``--busy-wait``: the main loop polls its links instead of sleeping on them, for up to
 ``autopilot.udp.BUSY_SPIN_S`` at a time (``Readiness``'s busy wait): a CPU kept busy while the
 pair flies, each state seen within microseconds of its arrival. For a lockstep pair at full
@@ -87,6 +94,16 @@ SIM_HELLO_PERIOD_S = 0.2
 PLANT_LINK_TIMEOUT_S = 1.0
 HOLD_MAX_S = 2.0
 GCS_DATAGRAMS_PER_WAKE = 64
+STEPPING_GAP_S = 0.0005
+"""A turn of the main loop that began within this much wall time of the one before, after a
+state was stepped, is a lockstep pair at full speed: the next turn reads the simulator link
+with one blocking call (``SIM_WAIT_S`` at most) instead of waiting on every link."""
+SIM_WAIT_S = 0.01
+"""How long such a blocking read of the simulator link waits (in the kernel's jiffies: up to
+a jiffy or two more) before the loop goes back to waiting on every link."""
+LINK_POLL_TURNS = 8
+"""While the pair steps so, the ground-station links are read (without waiting) every this many
+turns: 16 ms of simulated time, well under a millisecond of wall time at full speed."""
 MSG_ODOMETRY = mavlink2.MAVLINK_MSG_ID_ODOMETRY
 MSG_HIL_SENSOR = mavlink2.MAVLINK_MSG_ID_HIL_SENSOR
 MSG_HIL_GPS = mavlink2.MAVLINK_MSG_ID_HIL_GPS
@@ -167,6 +184,9 @@ class AutopilotProcess:
         # not the vehicle's and are ignored, counted in foreign_states
         self.sim_peer = (socket.gethostbyname(sim_address[0]), sim_address[1])
         self.foreign_states = 0
+        # datagrams from the simulator link read by the main loop in one blocking call (the
+        # pair stepping at full speed) and after a wait on every link (run)
+        self.sim_reads = self.sim_waits = 0
         self.links = [Link("gcs", UdpEndpoint(*gcs_bind), [gcs_remote] if gcs_remote else []),
                       Link("api", UdpEndpoint(*api_bind), [api_remote] if api_remote else [])]
         if signing_key is not None:
@@ -643,9 +663,40 @@ class AutopilotProcess:
                               busy=self.busy_wait)  # --busy-wait: poll, do not sleep
         sim_fd = self.sim.fileno()
         link_fds = [(link, link.endpoint.fileno()) for link in self.links]
+        # While the pair steps at full speed (a state stepped, the turn before began within
+        # STEPPING_GAP_S), one system call per turn: a blocking read of the simulator link,
+        # the ground-station links read every LINK_POLL_TURNS turns. Else (paced, holding,
+        # idle, --busy-wait) one wait on every link, as below.
+        blocking_read = readiness.epoll is not None and not self.busy_wait
+        link_readiness = links_ready = None
+        if blocking_read:
+            self.sim.set_receive_timeout(SIM_WAIT_S)
+            # -> the ground-station links' (fd, events) with a datagram waiting, at once
+            link_readiness = Readiness([link.endpoint for link in self.links])
+            links_ready = link_readiness.epoll.poll
+        fd_links = {fd: link for link, fd in link_fds}
+        stepping = False
+        last_turn = 0.0
+        polled = 0
         try:
             while not self.stop_requested:
                 now = time.monotonic()
+                if stepping and now - last_turn < STEPPING_GAP_S and self.pending is None \
+                        and now < next_heartbeat and not self.plant_link_lost:
+                    last_turn = now
+                    got = self.sim.recv_waiting()
+                    if got is None:  # nothing within SIM_WAIT_S: wait on every link again
+                        stepping = False
+                        continue
+                    self.sim_reads += 1
+                    self.drain_sim(got)
+                    polled += 1
+                    if polled >= LINK_POLL_TURNS:
+                        polled = 0
+                        for fd, _ in links_ready(0.0):  # (a read that finds none raises)
+                            self.drain_link(fd_links[fd])
+                    continue
+                last_turn = now
                 if now >= next_heartbeat:
                     self.server.heartbeat(self.plant_link_ok())
                     if self.started:  # still here (the plant adopts no other while it hears us)
@@ -664,13 +715,19 @@ class AutopilotProcess:
                     self.release_pending(force=True)  # the stream stopped: fly on without it
                 wait_s = next_heartbeat - now
                 ready = readiness.wait(wait_s if wait_s < 0.2 else 0.2)
+                stepping = blocking_read and sim_fd in ready
+                if stepping:
+                    polled = 0
                 if sim_fd in ready:
+                    self.sim_waits += 1
                     self.drain_sim()
                 for link, fd in link_fds:
                     if fd in ready:
                         self.drain_link(link)
         finally:
             readiness.close()
+            if link_readiness is not None:
+                link_readiness.close()
             if self.log is not None:
                 self.log.close()
             if self.foreign_states or self.bad_states:
@@ -679,11 +736,13 @@ class AutopilotProcess:
                       file=sys.stderr, flush=True)
         return 0
 
-    def drain_sim(self) -> None:
-        """One datagram from the plant (the main loop comes back at once when more wait)."""
-        got = self.sim.recv()
+    def drain_sim(self, got: tuple | None = None) -> None:
+        """One datagram from the plant, ``got`` (data, address) or the one waiting (the main loop
+        comes back at once when more wait)."""
         if got is None:
-            return
+            got = self.sim.recv()
+            if got is None:
+                return
         if got[1] != self.sim_peer:
             self.foreign_states += 1
             if self.foreign_states == 1:
@@ -925,7 +984,9 @@ def main(argv: list[str] | None = None) -> int:
         proc.write_samples(args.samples)
     if args.timing:
         proc.timing.save(args.timing)
-    print(f"autopilot: stopped at t = {proc.now_s:.3f} s", flush=True)
+    print(f"autopilot: stopped at t = {proc.now_s:.3f} s (simulator link: {proc.sim_reads} "
+          f"datagrams read in one call, {proc.sim_waits} after a wait on every link)",
+          flush=True)
     return status
 
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 import os
 import select
 import socket
+import struct
 import time
 
 MAX_DATAGRAM_BYTES = 65535
@@ -30,6 +31,8 @@ API_REMOTE_PORT_BASE = 14540
 """The offboard-API link sends here unasked (MAVSDK's ``udpin://0.0.0.0:14540``)."""
 
 Address = tuple[str, int]
+
+_DONTWAIT = getattr(socket, "MSG_DONTWAIT", 0)  # 0 where the system has no such flag
 
 
 class UdpEndpoint:
@@ -52,12 +55,32 @@ class UdpEndpoint:
             return False
 
     def recv(self) -> tuple[bytes, Address] | None:
-        """One datagram if one is waiting, else None (never blocks)."""
+        """One datagram if one is waiting, else None (never blocks, whatever
+        ``set_receive_timeout`` made of the socket)."""
+        try:
+            return self.sock.recvfrom(MAX_DATAGRAM_BYTES, _DONTWAIT)
+        except (BlockingIOError, InterruptedError):
+            return None
+        except OSError:  # e.g. ECONNREFUSED reported from an earlier send
+            return None
+
+    def set_receive_timeout(self, timeout_s: float) -> None:
+        """Make ``recv_waiting`` wait up to ``timeout_s`` for a datagram: the socket becomes
+        blocking with SO_RCVTIMEO, which the kernel keeps in whole jiffies (1-10 ms: the wait
+        ends up to a jiffy or two later than asked). ``recv`` still never blocks."""
+        usec = max(1, round(timeout_s * 1e6))
+        self.sock.setblocking(True)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO,
+                             struct.pack("ll", usec // 1_000_000, usec % 1_000_000))
+
+    def recv_waiting(self) -> tuple[bytes, Address] | None:
+        """One datagram, waited for in one system call for at most the receive timeout
+        (``set_receive_timeout``; without one, as ``recv``); None when none came."""
         try:
             return self.sock.recvfrom(MAX_DATAGRAM_BYTES)
         except (BlockingIOError, InterruptedError):
             return None
-        except OSError:  # e.g. ECONNREFUSED reported from an earlier send
+        except OSError:
             return None
 
     def fileno(self) -> int:

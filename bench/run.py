@@ -19,9 +19,13 @@ the JSON; what each one measures and models is in ``bench/README.md``):
   on one CPU like the flight; ``floor_fraction`` = lockstep / floor, per run pair; and the
   unpinned pair of figures, ``socket_floor_unpinned_speed_factor`` and
   ``floor_fraction_unpinned``; ``socket_floor_pair_waits_speed_factor``, the same exchange
-  waited for and sent as the pair does (an epoll, then ``recvfrom``; ``sendto`` on unconnected
-  sockets), with ``floor_fraction_pair_waits`` and ``wait_style_cost_us`` (µs a step that way
-  of waiting costs over the floor's one blocking ``recv`` on a connected socket);
+  waited for and sent as the pair does (``sendto``, ``recvfrom`` on unconnected sockets; the
+  plant waits in an epoll, the autopilot in one blocking read while the pair steps), with
+  ``floor_fraction_pair_waits`` and ``wait_style_cost_us`` (µs a step that way of waiting
+  costs over the floor's one blocking ``recv`` on a connected socket);
+  ``socket_floor_epoll_waits_speed_factor`` with the autopilot's epoll at every turn instead
+  (as before its blocking read), ``autopilot_read_gain_us`` what the blocking read saves a
+  step;
 - ``inprocess_speed_factor``: the seed through ``sitl.runner.run_inprocess``;
   ``inprocess_fast_speed_factor`` (and ``_quad_x``): the same on the compiled loop
   (``fast=True``, ``sitl.fast_runner``);
@@ -363,37 +367,70 @@ def _pair_plant(sock, peer, states, warmup, n, cpu, conn) -> None:
 
 
 def _pair_autopilot(sock, gcs_sock, api_sock, gcs_peer, actuators, telemetry, total, cpu,
-                    conn) -> None:
-    """The autopilot's turn as in the flight: one epoll over its simulator link and its two
-    ground-station links, then ``recvfrom`` and ``sendto`` on each that is readable (the answer
-    and the telemetry on the simulator's turn, the ground station's targets drained on its)."""
+                    style, conn) -> None:
+    """The autopilot's turn as in the flight. ``style`` "epoll": one epoll over its simulator
+    link and its two ground-station links, then ``recvfrom`` and ``sendto`` on each that is
+    readable (the answer and the telemetry on the simulator's turn, the ground station's
+    targets drained on its). "read": while the pair steps (``AutopilotProcess.run``), one
+    blocking ``recvfrom`` of the simulator link a turn, the ground-station links looked at (an
+    epoll that does not wait) every ``LINK_POLL_TURNS`` turns."""
     try:
         if cpu is not None:
             os.sched_setaffinity(0, {cpu})
-        socks = [sock] + [s for s in (gcs_sock, api_sock) if s is not None]
-        wait, k = _epoll_recv(socks, RECV_TIMEOUT_S), len(actuators)
+        links = [s for s in (gcs_sock, api_sock) if s is not None]
+        k = len(actuators)
         sim_fd = sock.fileno()
         gcs_fd = gcs_sock.fileno() if gcs_sock is not None else None
         recv, send = sock.recvfrom, sock.sendto
-        done = 0
-        while done < total:
-            ready = wait()
-            if sim_fd in ready:
+
+        def answer(done: int, addr) -> None:
+            send(actuators[done % k], addr)
+            tele = telemetry[done % k]
+            if tele and gcs_sock is not None:
+                gcs_sock.sendto(tele, gcs_peer)
+
+        def drain_gcs() -> None:
+            try:
+                while True:
+                    gcs_sock.recvfrom(65535)  # the ground station's targets
+            except BlockingIOError:
+                pass
+
+        if style == "read":
+            from autopilot.process import LINK_POLL_TURNS
+            _blocking_read(sock)
+            import select
+            links_epoll = select.epoll()
+            for s in links:
+                links_epoll.register(s.fileno(), select.EPOLLIN)
+            links_ready = links_epoll.poll
+            for done in range(total):
                 _, addr = recv(65535)
-                send(actuators[done % k], addr)
-                tele = telemetry[done % k]
-                if tele and gcs_sock is not None:
-                    gcs_sock.sendto(tele, gcs_peer)
-                done += 1
-            if gcs_fd in ready:
-                try:
-                    while True:
-                        gcs_sock.recvfrom(65535)  # the ground station's targets
-                except BlockingIOError:
-                    pass
+                answer(done, addr)
+                if done % LINK_POLL_TURNS == LINK_POLL_TURNS - 1:
+                    for fd, _ in links_ready(0.0):
+                        if fd == gcs_fd:
+                            drain_gcs()
+        else:
+            wait = _epoll_recv([sock] + links, RECV_TIMEOUT_S)
+            done = 0
+            while done < total:
+                ready = wait()
+                if sim_fd in ready:
+                    _, addr = recv(65535)
+                    answer(done, addr)
+                    done += 1
+                if gcs_fd in ready:
+                    drain_gcs()
         conn.send(("ok", 0))
     except BaseException as exc:  # noqa: BLE001
         conn.send(("error", repr(exc)))
+
+
+def _blocking_read(s: socket.socket) -> None:
+    """Blocking, its receive bounded by SO_RCVTIMEO (RECV_TIMEOUT_S: BlockingIOError after it)."""
+    s.setblocking(True)
+    s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO, struct.pack("ll", RECV_TIMEOUT_S, 0))
 
 
 def _forked(jobs, timeout_s: float, label: str) -> list:
@@ -431,7 +468,7 @@ def _forked(jobs, timeout_s: float, label: str) -> list:
 
 def socket_floor(traffic: dict, round_trips: int, with_gcs: bool = True,
                  cpus: tuple[int | None, int | None, int | None] = (None, None, None),
-                 warmup: int = 500, busy: bool = False, pair_waits: bool = False) -> dict:
+                 warmup: int = 500, busy: bool = False, pair_waits: str | None = None) -> dict:
     """The bare ping-pong: a "plant" process sends a datagram of the state's size and blocks
     for one of the actuator message's size from an "autopilot" process, ``round_trips`` times
     (after ``warmup``); with ``with_gcs`` the autopilot also sends the telemetry datagrams of
@@ -441,12 +478,17 @@ def socket_floor(traffic: dict, round_trips: int, with_gcs: bool = True,
     process (None: wherever the scheduler puts it, as the pair runs). ``busy``: the plant and
     the autopilot poll for each other's datagram instead of blocking (``--busy-wait``'s floor;
     give them a CPU each). ``pair_waits``: the plant and the autopilot wait and send as the
-    flight's do instead (unconnected sockets, ``sendto``; one epoll, then ``recvfrom``; the
-    autopilot's epoll over its three endpoints): what their way of waiting costs beyond the
-    fastest exchange plain Python has (one blocking ``recv`` on a connected socket). Returns
-    round trips per wall second and the speed factor."""
+    flight's do instead, on unconnected sockets with ``sendto`` and ``recvfrom``: the plant
+    waits in an epoll; the autopilot, "read", as it does while the pair steps (one blocking
+    read, its ground-station links looked at every ``LINK_POLL_TURNS`` turns) or, "epoll", in
+    one epoll over its three endpoints at every turn (as before 2026-12-25, and as it still does
+    when paced or holding). What their way of waiting costs beyond the fastest exchange plain
+    Python has (one blocking ``recv`` on a connected socket). Returns round trips per wall
+    second and the speed factor."""
+    if pair_waits not in (None, "read", "epoll"):
+        raise ValueError(f"socket_floor: pair_waits {pair_waits!r}: read, epoll or None")
     if pair_waits and busy:
-        raise ValueError("socket_floor: pair_waits blocks in epoll; busy polls")
+        raise ValueError("socket_floor: pair_waits blocks; busy polls")
     k = len(traffic["state"])
     states = [b"s" * n for n in traffic["state"]]
     actuators = [b"a" * n for n in traffic["actuator"]]
@@ -464,7 +506,7 @@ def socket_floor(traffic: dict, round_trips: int, with_gcs: bool = True,
     if pair_waits:
         jobs = [(_pair_autopilot, (ap_sock, ap_gcs_sock, api_sock,
                                    gcs_sock.getsockname() if with_gcs else None, actuators,
-                                   tele, total, cpus[1]))]
+                                   tele, total, cpus[1], pair_waits))]
     else:
         jobs = [(_floor_autopilot, (ap_sock, plant_sock.getsockname(), ap_gcs_sock,
                                     gcs_sock.getsockname() if with_gcs else None, actuators,
@@ -486,6 +528,20 @@ def socket_floor(traffic: dict, round_trips: int, with_gcs: bool = True,
                 s.close()
     rate = round_trips / (wall_ns / 1e9)
     return {"round_trips_per_s": rate, "speed_factor": rate / traffic["attitude_hz"]}
+
+
+def alternated_floors(traffic: dict, round_trips: int, cpus, styles, parts: int = 3) -> list:
+    """``socket_floor`` with ``pair_waits`` of each of ``styles``, each flown in ``parts``
+    slices of ``round_trips / parts`` alternated with the others' (so a host that changes
+    speed within seconds weighs on all alike); per style, the slice at its median speed."""
+    trips = max(1, round_trips // parts)
+    runs: dict[str, list] = {style: [] for style in styles}
+    for _ in range(parts):
+        for style in styles:
+            runs[style].append(socket_floor(traffic, trips, with_gcs=True, cpus=cpus,
+                                            pair_waits=style))
+    return [sorted(runs[style], key=lambda r: r["speed_factor"])[parts // 2]
+            for style in styles]
 
 
 # --- the bare pair: the same computation over bare sockets -------------------------------
@@ -1034,9 +1090,10 @@ def main(argv: list[str] | None = None) -> int:
                     continue
                 # the floor with the same placement as the flight: all on one CPU
                 floor = socket_floor(traffic, floor_trips, with_gcs=True, cpus=(cpu0,) * 3)
-                # and the same exchange waited for as the pair waits (epoll, then recvfrom)
-                waits = socket_floor(traffic, floor_trips, with_gcs=True, cpus=(cpu0,) * 3,
-                                     pair_waits=True)
+                # and the same exchange waited for as the pair waits; and as it waited before
+                # the autopilot's blocking read (an epoll at every turn on both sides)
+                waits, epolls = alternated_floors(traffic, floor_trips, (cpu0,) * 3,
+                                                  ("read", "epoll"))
                 add("lockstep_speed_factor", lock)
                 add("lockstep_fast_speed_factor", fast)
                 add("lockstep_logged_speed_factor", logged)
@@ -1057,6 +1114,10 @@ def main(argv: list[str] | None = None) -> int:
                 add("floor_fraction_pair_waits", lock / waits["speed_factor"])
                 wait_cost_us = 1e6 / waits["round_trips_per_s"] - 1e6 / floor["round_trips_per_s"]
                 add("wait_style_cost_us", wait_cost_us)
+                add("socket_floor_epoll_waits_speed_factor", epolls["speed_factor"])
+                read_gain_us = (1e6 / epolls["round_trips_per_s"]
+                                - 1e6 / waits["round_trips_per_s"])
+                add("autopilot_read_gain_us", read_gain_us)
                 # unpinned, as the scheduler places them: flight and floor
                 free = socket_floor(traffic, floor_trips, with_gcs=True)
                 add("lockstep_unpinned_speed_factor", loose)
@@ -1083,7 +1144,8 @@ def main(argv: list[str] | None = None) -> int:
                     f"{loose:.3f}x unpinned; socket floor {one['speed_factor']:.1f}x on one "
                     f"CPU ({floor['round_trips_per_s']:.0f} round trips/s), "
                     f"{waits['speed_factor']:.1f}x waited for as the pair waits "
-                    f"({wait_cost_us:.1f} µs a step more), "
+                    f"({wait_cost_us:.1f} µs a step more; {epolls['speed_factor']:.1f}x with an "
+                    f"epoll at every turn of the autopilot, {read_gain_us:.1f} µs more), "
                     f"{free['speed_factor']:.1f}x unpinned, without the ground station "
                     f"{bare:.1f}x{line}")
         guarded("lockstep", lockstep)

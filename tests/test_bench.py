@@ -57,17 +57,29 @@ def test_socket_floor_ping_pong_runs(bench, traffic, with_gcs):
     assert out["speed_factor"] == pytest.approx(out["round_trips_per_s"] / 500)
 
 
+@pytest.mark.parametrize("style", ["read", "epoll"])
 @pytest.mark.parametrize("with_gcs", [True, False])
-def test_socket_floor_waited_for_as_the_pair_waits(bench, traffic, with_gcs):
-    """The exchange with the pair's waits (epoll, recvfrom, sendto) runs every round trip and
-    its ground-station answers; busy polling is refused there."""
+def test_socket_floor_waited_for_as_the_pair_waits(bench, traffic, with_gcs, style):
+    """The exchange with the pair's waits (the plant's epoll, the autopilot's blocking read or
+    epoll; recvfrom, sendto) runs every round trip and its ground-station answers; busy
+    polling, or a style it does not know, is refused."""
     cpu = sorted(os.sched_getaffinity(0))[0]
     out = bench.socket_floor(traffic, 600, with_gcs=with_gcs, cpus=(cpu, cpu, cpu), warmup=50,
-                             pair_waits=True)
+                             pair_waits=style)
     assert out["round_trips_per_s"] > 0
     assert out["speed_factor"] == pytest.approx(out["round_trips_per_s"] / 500)
     with pytest.raises(ValueError, match="busy"):
-        bench.socket_floor(traffic, 10, pair_waits=True, busy=True)
+        bench.socket_floor(traffic, 10, pair_waits=style, busy=True)
+    with pytest.raises(ValueError, match="read, epoll or None"):
+        bench.socket_floor(traffic, 10, pair_waits="poll")
+
+
+def test_alternated_floors_gives_one_slice_per_style_in_order(bench, traffic):
+    cpu = sorted(os.sched_getaffinity(0))[0]
+    read, epoll = bench.alternated_floors(traffic, 900, (cpu, cpu, cpu), ("read", "epoll"))
+    for out in (read, epoll):
+        assert out["round_trips_per_s"] > 0
+        assert out["speed_factor"] == pytest.approx(out["round_trips_per_s"] / 500)
 
 
 def test_socket_floor_pinned_to_one_cpu(bench, traffic):

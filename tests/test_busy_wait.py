@@ -1,6 +1,8 @@
 """``--busy-wait``: the lockstep pair's processes poll instead of sleeping (``Readiness``'s busy
 wait), each on its own CPU (``busy_cpus``); refused where it cannot work. The flight it flies
-is the golden one, bit for bit: ``tests/test_bit_exact.py``."""
+is the golden one, bit for bit: ``tests/test_bit_exact.py``. And the waits without it: the
+epoll (``Readiness``) and the autopilot's blocking read of the simulator link
+(``UdpEndpoint.recv_waiting``)."""
 
 from __future__ import annotations
 
@@ -44,6 +46,35 @@ def test_a_waiting_datagram_is_seen_at_once_and_silence_waits_out_the_timeout(en
         assert b.recv()[0] == b"x"
     finally:
         readiness.close()
+
+
+def test_a_blocking_read_takes_a_datagram_at_once_waits_out_silence_and_recv_never_blocks(
+        endpoints):
+    """``recv_waiting`` after ``set_receive_timeout``: one datagram at once when it waits,
+    else None after the timeout (in whole jiffies: not before it); ``recv`` on the same
+    socket still returns at once."""
+    a, b = endpoints
+    b.set_receive_timeout(0.05)
+    start = time.monotonic()
+    assert b.recv() is None  # nothing waiting: at once, though the socket now blocks
+    assert time.monotonic() - start < 0.04
+    assert b.recv_waiting() is None  # nothing sent: None, after the timeout
+    assert time.monotonic() - start >= 0.05
+    a.send(b"x", b.address)
+    a.send(b"y", b.address)
+    start = time.monotonic()
+    assert b.recv_waiting() == (b"x", a.address)
+    assert b.recv() == (b"y", a.address)
+    assert time.monotonic() - start < 0.04
+    timer = threading.Timer(0.05, a.send, (b"late", b.address))
+    try:
+        b.set_receive_timeout(WAIT_GUARD_S)
+        start = time.monotonic()
+        timer.start()
+        assert b.recv_waiting() == (b"late", a.address)  # a datagram arriving ends the wait
+        assert 0.04 <= time.monotonic() - start < WAIT_GUARD_S / 2
+    finally:
+        timer.cancel()
 
 
 @pytest.mark.parametrize("busy", [False, True])

@@ -82,9 +82,10 @@ def test_sitl_demo_writes_the_log_and_the_report(tmp_path):
     assert json.loads((out / "metrics.json").read_text())["max_pos_err_after_3s_m"] <= 1e-3
 
 
-def fly_onboard(tmp_path, name, speed, duration_s=1.0):
+def fly_onboard(tmp_path, name, speed, duration_s=1.0, reads=None):
     """Plant + autopilot flying the scenario's trajectory onboard (a source inside the
-    lockstep); returns the plant's samples."""
+    lockstep); returns the plant's samples. ``reads``: a list that gets the autopilot's
+    (datagrams read in one call, read after a wait on every link) from its stop line."""
     samples = tmp_path / f"{name}.npz"
     pair = Pair("seed", speed=speed, plant_port=0, gcs_port=0, gcs_remote="none",
                 duration_s=duration_s, plant_extra=["--samples", str(samples)],
@@ -93,18 +94,31 @@ def fly_onboard(tmp_path, name, speed, duration_s=1.0):
         assert pair.plant.wait(timeout_s=120) == 0
     finally:
         pair.stop()
+    if reads is not None:
+        m = re.search(r"simulator link: (\d+) datagrams read in one call, (\d+) after a wait",
+                      "".join(pair.autopilot.output))
+        assert m, "".join(pair.autopilot.output)[-2000:]
+        reads.extend(int(g) for g in m.groups())
     return np.load(samples)
 
 
 def test_onboard_lockstep_runs_repeat_bit_for_bit_at_any_speed(tmp_path):
-    a = fly_onboard(tmp_path, "a", speed=0)
+    """The same flight at full speed, where the autopilot reads the simulator link in one
+    blocking call while the pair steps, and paced, where it waits on every link at each turn
+    (AutopilotProcess.run): bit for bit."""
+    fast_reads, paced_reads = [], []
+    a = fly_onboard(tmp_path, "a", speed=0, reads=fast_reads)
     b = fly_onboard(tmp_path, "b", speed=0)
-    c = fly_onboard(tmp_path, "c", speed=1)
+    c = fly_onboard(tmp_path, "c", speed=1, reads=paced_reads)
     assert len(a["time_usec"]) == 501
     for other in (b, c):
         assert np.array_equal(a["time_usec"], other["time_usec"])
         assert np.array_equal(a["position_m"], other["position_m"])
         assert np.array_equal(a["attitude"], other["attitude"])
+    # at full speed most of the 500 states come by the blocking read; paced, by the wait on
+    # every link (the read only for a turn that found its state already waiting)
+    assert fast_reads[0] > 0.5 * sum(fast_reads) and sum(fast_reads) >= 500, fast_reads
+    assert paced_reads[0] < 0.2 * sum(paced_reads) and sum(paced_reads) >= 500, paced_reads
 
 
 def start_sitl(*extra):
