@@ -35,10 +35,23 @@ def pytest_collection_modifyitems(session, config, items) -> None:
 
 
 def pytest_configure(config) -> None:
-    """Compile the fast path's kernels once, in the controller, before xdist starts its workers:
-    each worker then loads the cached machine code (a second) instead of compiling it (10 s of
-    CPU each on a clean clone, three at once on two cores)."""
-    if hasattr(config, "workerinput"):  # an xdist worker: the controller has compiled them
+    """Once, in the controller, before xdist starts its workers: write the project's bytecode,
+    and compile the fast path's kernels.
+
+    The bytecode: the suite starts some hundreds of plants, autopilots and ground-station
+    tools, each importing the project's modules. Where PYTHONDONTWRITEBYTECODE is set (as on
+    the machines CI runs on) no import writes a ``.pyc``, so each process would compile every
+    module it imports from source again: about 0.15 s of CPU a process start there (``import
+    autopilot.process`` 0.48-0.66 s against 0.35-0.42 s with the bytecode written). Imports
+    read a ``.pyc`` whatever that variable says, and one that is older than its source is not
+    used. The kernels: each worker then loads the cached machine code (a second) instead of
+    compiling it (10 s of CPU each on a clean clone, three at once on two cores)."""
+    if hasattr(config, "workerinput"):  # an xdist worker: the controller has done both
         return
+    import compileall
+    from pathlib import Path
+    root = Path(__file__).resolve().parent.parent
+    for package in ("autopilot", "sitl_plant", "gcs_tools", "sitl"):
+        compileall.compile_dir(str(root / package), quiet=1)
     from sitl.fast_runner import warm_up
     warm_up()
