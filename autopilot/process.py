@@ -99,8 +99,8 @@ STEPPING_GAP_S = 0.0005
 state was stepped, is a lockstep pair at full speed: the next turn reads the simulator link
 with one blocking call (``SIM_WAIT_S`` at most) instead of waiting on every link."""
 SIM_WAIT_S = 0.01
-"""How long such a blocking read of the simulator link waits (in the kernel's jiffies: up to
-a jiffy or two more) before the loop goes back to waiting on every link."""
+"""How long such a blocking read of the simulator link waits before the loop goes back to
+waiting on every link (in the kernel's jiffies: a jiffy more or less; nothing is timed by it)."""
 LINK_POLL_TURNS = 8
 """While the pair steps so, the ground-station links are read (without waiting) every this many
 turns: 16 ms of simulated time, well under a millisecond of wall time at full speed."""

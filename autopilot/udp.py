@@ -47,8 +47,10 @@ class UdpEndpoint:
         self.send_errors = 0
 
     def send(self, data: bytes, peer: Address) -> bool:
+        """Send ``data`` to ``peer``; False (counted in ``send_errors``) where it could not go.
+        Never blocks, whatever ``set_receive_timeout`` made of the socket."""
         try:
-            self.sock.sendto(data, peer)
+            self.sock.sendto(data, _DONTWAIT, peer)
             return True
         except OSError:
             self.send_errors += 1
@@ -66,8 +68,9 @@ class UdpEndpoint:
 
     def set_receive_timeout(self, timeout_s: float) -> None:
         """Make ``recv_waiting`` wait up to ``timeout_s`` for a datagram: the socket becomes
-        blocking with SO_RCVTIMEO, which the kernel keeps in whole jiffies (1-10 ms: the wait
-        ends up to a jiffy or two later than asked). ``recv`` still never blocks."""
+        blocking with SO_RCVTIMEO, which the kernel keeps in whole jiffies (1-10 ms each): the
+        wait may end up to a jiffy before or after ``timeout_s``, so it suits only a timeout
+        that nothing is timed by. ``recv`` and ``send`` still never block."""
         usec = max(1, round(timeout_s * 1e6))
         self.sock.setblocking(True)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO,
