@@ -25,7 +25,9 @@ state is sent again, ``RESEND_QUICK`` + 1 times at that pace, then after twice a
 to ``RESEND_S`` (50 ms, ``--resend``); the controller answers a repeated stamp from its cache,
 without stepping again. A resend whose step's first answer turns up after all was not needed,
 nor was one after the controller said it holds the state (a HEARTBEAT since the last send, as
-``autopilot --hold-for-target`` sends for a held step): ``lost_datagrams`` in the summary counts
+``autopilot --hold-for-target`` sends for each copy of a held step that it reads), nor one made
+before a loaded controller had read a state it then held, when more copies were acknowledged
+than the held resends account for: ``lost_datagrams`` in the summary counts
 the others (``resends`` all of them, ``needless_resends`` and ``held_resends`` the two kinds;
 after the last step the plant waits up to ``RESEND_S`` for the late answers still owed to its
 resends, which would otherwise count as lost). After
@@ -149,6 +151,9 @@ class PlantProcess:
         self.held_resends = 0  # resends of a state the controller had said it holds
         # steps resent lately -> how many of their resends no answer has shown needless yet
         self._resent_usec: collections.OrderedDict[int, int] = collections.OrderedDict()
+        # steps held lately -> answers still owed to copies a hold did not acknowledge
+        # (``_acknowledged``), before an answer shows one of the steps' resends needless
+        self._owed_usec: collections.OrderedDict[int, int] = collections.OrderedDict()
         self.duplicates = 0
         self.peer_heard = 0.0  # monotonic time of the last datagram from the flight controller
         self.foreign_greetings = 0  # HEARTBEATs of other flight controllers while it was live
@@ -251,6 +256,8 @@ class PlantProcess:
         else:
             ready_within = readiness.wait
         heard = False  # a HEARTBEAT from the controller since the state last went out
+        acks = 0  # HEARTBEATs from the controller since the state first went out
+        adopted = False  # a new controller adopted during this step
         while not self.stop_requested:
             now = time.monotonic()
             wait = min(last_sent + wait_s, last_heard + self.link_timeout_s) - now
@@ -267,6 +274,8 @@ class PlantProcess:
                         fast = decode_actuators_fast(data)  # decode_actuators_datagram's
                         if fast is not None:  # the plain case, without message objects
                             if fast[0] == expected_usec:
+                                if acks and not adopted:
+                                    self._acknowledged(expected_usec, resent, acks)
                                 return self._received(fast[1])
                             self._duplicate(fast[0])
                             got = endpoint.recv()
@@ -275,6 +284,7 @@ class PlantProcess:
                         if msg.get_msgId() == mavlink2.MAVLINK_MSG_ID_HEARTBEAT:
                             if addr == self.peer:
                                 heard = True  # it has the state (or is just alive)
+                                acks += 1
                                 if self.tick == 0:
                                     # at t = 0 a live controller may hold the clock for its
                                     # first target as long as a ground station takes to come
@@ -286,6 +296,7 @@ class PlantProcess:
                                 self.adopt(addr, datagram)
                                 last_heard = last_sent = time.monotonic()
                                 resent, heard = 0, False
+                                adopted = True  # copies went to the one before: acks unmatched
                                 wait_s = first_wait_s
                             else:
                                 self.refuse(addr)
@@ -294,6 +305,8 @@ class PlantProcess:
                             continue
                         stamp, controls, _armed = Codec.decode_actuators(msg)
                         if stamp == expected_usec:
+                            if acks and not adopted:
+                                self._acknowledged(expected_usec, resent, acks)
                             return self._received(controls)
                         self._duplicate(stamp)
                     got = endpoint.recv()
@@ -325,11 +338,38 @@ class PlantProcess:
             self._t_received(timing.now_ns())
         return controls
 
+    def _acknowledged(self, stamp: int, resent: int, acks: int) -> None:
+        """The answer to the step at ``stamp``, sent ``resent`` + 1 times, has come after
+        ``acks`` HEARTBEATs from the controller. A controller holding a state
+        (``--hold-for-target``) says so for each copy of it that it reads, and its answer at
+        the release is one more message, so at least ``acks`` copies have arrived. A resend
+        made after such a HEARTBEAT is counted held; one made before a loaded controller had
+        read the state is counted lost when it is made, unless the copies acknowledged show it
+        needless. A copy read after the release gets an answer of its own (from the cache):
+        the first answers of that kind are owed to the copies not yet acknowledged, and only
+        those beyond them show a resend made before the HEARTBEAT needless (``_duplicate``)."""
+        kept = self._resent_usec.get(stamp, 0)
+        if not kept:
+            return
+        unacknowledged = max(0, resent + 1 - acks)  # copies none of the messages accounts for
+        if unacknowledged < kept:  # more copies arrived than the state and the held resends
+            self.needless_resends += kept - unacknowledged
+            self._resent_usec[stamp] = unacknowledged
+        elif unacknowledged > kept:  # held copies still to be answered from the cache
+            owed = self._owed_usec
+            owed[stamp] = unacknowledged - kept
+            if len(owed) > RESENT_KEPT:
+                owed.popitem(last=False)
+
     def _duplicate(self, stamp: int) -> None:
         """An actuator message of another step: a late or duplicated one. Each extra answer
         of a step resent lately shows one of its resends needless (its first answer was slow,
         not lost)."""
         self.duplicates += 1
+        owed = self._owed_usec.get(stamp, 0)
+        if owed > 0:  # the cache's answer to a copy read after a hold's release
+            self._owed_usec[stamp] = owed - 1
+            return
         left = self._resent_usec.get(stamp, 0)
         if left > 0:
             self.needless_resends += 1

@@ -159,6 +159,76 @@ def test_a_slow_answer_makes_a_needless_resend_not_a_lost_datagram(tmp_path):
     assert s["lost_datagrams"] == 0 and s["needless_resends"] == s["resends"]
 
 
+def _late_hold(summary, drop_original: bool) -> dict:
+    """A controller that answers every state at once but the one stamped 10 ms, which it reads
+    only ``LATE_S`` after it came (a loaded autopilot, the plant's first resends made by then),
+    or, with ``drop_original``, never reads (lost) while reading its resends as they come. It
+    holds that step as ``autopilot --hold-for-target`` does (a HEARTBEAT for each copy read)
+    for ``HOLD_S``, then answers it, and answers the copies read after that from its "cache".
+    Returns the plant's summary."""
+    plant, address = _plant("--duration", "0.04", "--summary", str(summary))
+    ctl, codec = UdpEndpoint(), Codec(1, 1)
+    held_at = 10_000
+    late_s, hold_s = 0.005, 0.02
+    first_seen = released = None
+    queued: list[float] = []  # arrival times of the held step's copies not yet read
+    try:
+        ctl.send(codec.encode_heartbeat(), address)
+        deadline = time.monotonic() + WAIT_S
+        while plant.proc.poll() is None and time.monotonic() < deadline:
+            if wait_readable([ctl], 0.001):
+                while (got := ctl.recv()) is not None:
+                    stamp = Codec.decode_state_datagram(got[0])[0]
+                    if stamp != held_at:
+                        ctl.send(codec.encode_actuators(stamp, (0.25,) * 4, True,
+                                                        lockstep=True), address)
+                        continue
+                    now = time.monotonic()
+                    if first_seen is None:
+                        first_seen = now
+                        if drop_original:
+                            continue  # lost on the way
+                    queued.append(now)
+            now = time.monotonic()
+            # read the copies: the first LATE_S after the state came, the others then at once
+            while queued and (now - first_seen >= late_s or drop_original):
+                queued.pop(0)
+                if released is None:
+                    ctl.send(codec.encode_heartbeat(), address)  # held: "I have it"
+                else:
+                    ctl.send(codec.encode_actuators(held_at, (0.25,) * 4, True,
+                                                    lockstep=True), address)
+            if released is None and first_seen is not None and not queued and \
+                    now - first_seen >= late_s + hold_s:
+                released = now
+                ctl.send(codec.encode_actuators(held_at, (0.25,) * 4, True, lockstep=True),
+                         address)
+        assert plant.wait(timeout_s=WAIT_S) == 0
+    finally:
+        ctl.close()
+        plant.stop()
+    s = json.loads(summary.read_text())
+    assert s["sim_time_s"] == 0.04
+    return s
+
+
+def test_a_state_held_after_a_late_read_is_not_lost_and_one_lost_on_the_way_is(tmp_path):
+    """The plant resends a state its controller reads late and then holds: the copies the
+    controller says it holds (a HEARTBEAT each) show the resends made before it had read the
+    state needless, so nothing is counted lost (a suite run on a loaded host once counted one
+    in a ``sitl demo`` flight). The same hold of a state whose first copy was lost on the way
+    counts that one lost: one copy fewer is acknowledged."""
+    s = _late_hold(tmp_path / "late.json", drop_original=False)
+    print(f"read late, then held: {s}")
+    assert s["resends"] > RESEND_QUICK  # resent at 2 ms before the read and during the hold
+    assert s["lost_datagrams"] == 0, s
+    assert s["needless_resends"] >= 1 and s["held_resends"] >= 1, s
+    s = _late_hold(tmp_path / "lost.json", drop_original=True)
+    print(f"first copy lost, then held: {s}")
+    assert s["resends"] > RESEND_QUICK
+    assert s["lost_datagrams"] == 1, s
+
+
 def test_a_live_autopilot_holding_the_clock_keeps_the_plant_from_a_second_one(tmp_path):
     """The first autopilot holds t = 0 for a target stream that never comes
     (``--hold-for-target``); a second one greets the plant all the while. The plant stays with
@@ -234,11 +304,11 @@ def test_a_target_stream_that_ends_early_holds_the_clock_once_not_every_step(tmp
     one_hold = sum(1 for _ in _resend_schedule(HOLD_MAX_S + 1.0))
     assert 0 < s["held_resends"] <= one_hold, (s["held_resends"], one_hold)
     assert took >= HOLD_MAX_S - 0.5   # the hold itself (it may have begun before `ended`)
-    # The autopilot told the plant it holds the state: its resends then are not losses. The
-    # plant cannot tell those it made before a loaded autopilot had read the state (and then
-    # said it holds it): counted lost, at most the quick resends of that step. Measured 0
-    # alone, 2 on a busy host (of 53 resends, 41 held).
-    assert s["lost_datagrams"] <= RESEND_QUICK + 1 < s["held_resends"]
+    # The autopilot told the plant it holds the state, for each copy it read: its resends then
+    # are not losses, nor those made before a loaded autopilot had read the state (the copies
+    # acknowledged show them needless: test_a_state_held_after_a_late_read_is_not_lost_...;
+    # before that, 2 of 53 resends were counted lost once on a busy host).
+    assert s["lost_datagrams"] == 0 and s["held_resends"] > RESEND_QUICK + 1, s
 
 
 def _resend_schedule(seconds: float):

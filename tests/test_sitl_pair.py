@@ -19,13 +19,6 @@ from sitl.supervisor import Child, Pair, pid_alive, python_module
 from tests.helpers import free_instance
 
 WAIT_S = 30.0
-DEMO_LOST_MAX = 5
-"""A clean loopback link loses no datagram: the plant's resends are answered from the
-autopilot's cache (counted needless) or made while it holds the state (counted held). Measured
-0 in every run (five, three of them beside three CPU hogs). The few allowed are resends that no
-later datagram can show needless or held: made before a loaded autopilot read a state it then
-held. (The last step's late answers come after the flight has ended: the plant waits for them,
-``PlantProcess.settle_resends``.)"""
 
 
 @pytest.fixture(scope="module")
@@ -47,7 +40,14 @@ def test_seed_over_udp_meets_the_seed_claims(two_demos):
         assert metrics["speed_factor"] > 1.0
         # t = 0 is held while gcs lissajous starts (a Python process: not instant), apart
         assert 0.0 < metrics["held_start_s"] < 60.0
-        assert 0 <= metrics["lost_datagrams"] <= DEMO_LOST_MAX, metrics["lost_datagrams"]
+        # A clean loopback link loses no datagram: the plant's resends are answered from the
+        # autopilot's cache (counted needless) or made while it holds the state (counted
+        # held), and those made before a loaded autopilot read a state it then held are shown
+        # needless by the copies it acknowledged (PlantProcess._acknowledged; until then up to
+        # 5 were allowed here, and one was counted once in a suite run on a loaded host). The
+        # last step's late answers come after the flight: the plant waits for them
+        # (PlantProcess.settle_resends).
+        assert metrics["lost_datagrams"] == 0, metrics["lost_datagrams"]
 
 
 def test_ground_station_streamed_runs_agree_within_a_micrometre(two_demos):
