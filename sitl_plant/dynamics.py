@@ -317,7 +317,7 @@ def _rates(vx, vy, vz, x, y, z, w, p, q, r, u1, tau, wrench, m, g, jx, jy, jz):
     force and torque, as this took them before) is CPython's generic call, which builds an
     argument tuple, where a plain call of a Python function is specialised: 0.05–0.1 µs of
     ~0.9 a call in a timeit, about 1 µs of an attitude period's eight calls in
-    ``bench/plant_kernel.py`` (README, "After ccc70e2")."""
+    ``bench/plant_kernel.py`` (docs/performance.md, "After ccc70e2")."""
     force, torque = wrench
     a = u1 / m
     # R(Q) e3: the body z axis in NED (third column of the consistent R)
