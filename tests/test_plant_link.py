@@ -161,10 +161,10 @@ def test_a_slow_answer_makes_a_needless_resend_not_a_lost_datagram(tmp_path):
 
 def _late_hold(summary, drop_original: bool) -> dict:
     """A controller that answers every state at once but the one stamped 10 ms, which it reads
-    only ``LATE_S`` after it came (a loaded autopilot, the plant's first resends made by then),
-    or, with ``drop_original``, never reads (lost) while reading its resends as they come. It
+    only 5 ms after it came (a loaded autopilot, the plant's first resends made by then), or,
+    with ``drop_original``, never reads (lost) while reading its resends as they come. It
     holds that step as ``autopilot --hold-for-target`` does (a HEARTBEAT for each copy read)
-    for ``HOLD_S``, then answers it, and answers the copies read after that from its "cache".
+    for 20 ms, then answers it, and answers the copies read after that from its "cache".
     Returns the plant's summary."""
     plant, address = _plant("--duration", "0.04", "--summary", str(summary))
     ctl, codec = UdpEndpoint(), Codec(1, 1)
@@ -172,6 +172,9 @@ def _late_hold(summary, drop_original: bool) -> dict:
     late_s, hold_s = 0.005, 0.02
     first_seen = released = None
     queued: list[float] = []  # arrival times of the held step's copies not yet read
+
+    def answer(stamp: int) -> None:
+        ctl.send(codec.encode_actuators(stamp, (0.25,) * 4, True, lockstep=True), address)
     try:
         ctl.send(codec.encode_heartbeat(), address)
         deadline = time.monotonic() + WAIT_S
@@ -180,8 +183,7 @@ def _late_hold(summary, drop_original: bool) -> dict:
                 while (got := ctl.recv()) is not None:
                     stamp = Codec.decode_state_datagram(got[0])[0]
                     if stamp != held_at:
-                        ctl.send(codec.encode_actuators(stamp, (0.25,) * 4, True,
-                                                        lockstep=True), address)
+                        answer(stamp)
                         continue
                     now = time.monotonic()
                     if first_seen is None:
@@ -196,13 +198,11 @@ def _late_hold(summary, drop_original: bool) -> dict:
                 if released is None:
                     ctl.send(codec.encode_heartbeat(), address)  # held: "I have it"
                 else:
-                    ctl.send(codec.encode_actuators(held_at, (0.25,) * 4, True,
-                                                    lockstep=True), address)
+                    answer(held_at)  # from the "cache"
             if released is None and first_seen is not None and not queued and \
                     now - first_seen >= late_s + hold_s:
                 released = now
-                ctl.send(codec.encode_actuators(held_at, (0.25,) * 4, True, lockstep=True),
-                         address)
+                answer(held_at)
         assert plant.wait(timeout_s=WAIT_S) == 0
     finally:
         ctl.close()
