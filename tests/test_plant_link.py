@@ -161,17 +161,17 @@ def test_a_slow_answer_makes_a_needless_resend_not_a_lost_datagram(tmp_path):
 
 def _late_hold(summary, drop_original: bool) -> dict:
     """A controller that answers every state at once but the one stamped 10 ms, which it reads
-    only 5 ms after it came (a loaded autopilot, the plant's first resends made by then), or,
-    with ``drop_original``, never reads (lost) while reading its resends as they come. It
-    holds that step as ``autopilot --hold-for-target`` does (a HEARTBEAT for each copy read)
-    for 20 ms, then answers it, and answers the copies read after that from its "cache".
-    Returns the plant's summary."""
+    only once the plant's first resend of it has come too (a loaded autopilot), or, with
+    ``drop_original``, never reads (lost) while reading its resends as they come. It holds
+    that step as ``autopilot --hold-for-target`` does (a HEARTBEAT for each copy read) for
+    20 ms from its first read, then answers it, and answers the copies read after that from
+    its "cache". Returns the plant's summary."""
     plant, address = _plant("--duration", "0.04", "--summary", str(summary))
     ctl, codec = UdpEndpoint(), Codec(1, 1)
     held_at = 10_000
-    late_s, hold_s = 0.005, 0.02
-    first_seen = released = None
-    queued: list[float] = []  # arrival times of the held step's copies not yet read
+    hold_s = 0.02
+    reading = released = None  # when the held step's copies began to be read; its answer
+    queued = 0  # the held step's copies come and not yet read
 
     def answer(stamp: int) -> None:
         ctl.send(codec.encode_actuators(stamp, (0.25,) * 4, True, lockstep=True), address)
@@ -185,22 +185,20 @@ def _late_hold(summary, drop_original: bool) -> dict:
                     if stamp != held_at:
                         answer(stamp)
                         continue
-                    now = time.monotonic()
-                    if first_seen is None:
-                        first_seen = now
-                        if drop_original:
-                            continue  # lost on the way
-                    queued.append(now)
+                    if drop_original and reading is None:
+                        reading = time.monotonic()  # the first copy, lost on the way
+                        continue
+                    queued += 1
             now = time.monotonic()
-            # read the copies: the first LATE_S after the state came, the others then at once
-            while queued and (now - first_seen >= late_s or drop_original):
-                queued.pop(0)
+            if reading is None and queued >= 2:  # the state and its first resend: read them
+                reading = now
+            while queued and reading is not None:
+                queued -= 1
                 if released is None:
                     ctl.send(codec.encode_heartbeat(), address)  # held: "I have it"
                 else:
                     answer(held_at)  # from the "cache"
-            if released is None and first_seen is not None and not queued and \
-                    now - first_seen >= late_s + hold_s:
+            if released is None and reading is not None and now - reading >= hold_s:
                 released = now
                 answer(held_at)
         assert plant.wait(timeout_s=WAIT_S) == 0
@@ -220,12 +218,12 @@ def test_a_state_held_after_a_late_read_is_not_lost_and_one_lost_on_the_way_is(t
     counts that one lost: one copy fewer is acknowledged."""
     s = _late_hold(tmp_path / "late.json", drop_original=False)
     print(f"read late, then held: {s}")
-    assert s["resends"] > RESEND_QUICK  # resent at 2 ms before the read and during the hold
+    # resent before the read (needless) and during the hold (held), none lost
     assert s["lost_datagrams"] == 0, s
     assert s["needless_resends"] >= 1 and s["held_resends"] >= 1, s
     s = _late_hold(tmp_path / "lost.json", drop_original=True)
     print(f"first copy lost, then held: {s}")
-    assert s["resends"] > RESEND_QUICK
+    assert s["held_resends"] >= 1, s
     assert s["lost_datagrams"] == 1, s
 
 
