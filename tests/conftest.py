@@ -34,9 +34,24 @@ def pytest_collection_modifyitems(session, config, items) -> None:
     items.sort(key=lambda item: rank.get(item.path.name, len(LONG_FIRST)))  # stable
 
 
+SINGLE_THREADED_BLAS = {"OPENBLAS_NUM_THREADS": "1"}
+"""The environment every process the suite starts inherits, unless it is set already.
+
+numpy's OpenBLAS starts a worker thread per CPU the process may run on when numpy is imported,
+and each spins for a while before it sleeps: 0.11-0.15 s of CPU an unpinned process start on
+the 2-vCPU host of 2026-12-25 (``import numpy`` 0.26 s of CPU against 0.12 s with one thread,
+``import autopilot.process`` 0.45 s against 0.34; a pinned process gets no worker either way),
+taken from the other tests' CPU. The suite starts hundreds of plants, autopilots and
+ground-station tools, and none of them does linear algebra large enough for BLAS to thread
+(the filter and the cascades call no BLAS, ``autopilot/estimation/eskf.py``; the estimator's
+alignment a 3x3 pseudo-inverse). A full run there: 290 s against 312-317 s in three runs
+without it."""
+
+
 def pytest_configure(config) -> None:
-    """Once, in the controller, before xdist starts its workers: write the project's bytecode,
-    and compile the fast path's kernels.
+    """In the controller and every worker: ``SINGLE_THREADED_BLAS`` (so the workers' children
+    inherit it). Once, in the controller, before xdist starts its workers: write the project's
+    bytecode, and compile the fast path's kernels.
 
     The bytecode: the suite starts some hundreds of plants, autopilots and ground-station
     tools, each importing the project's modules. Where PYTHONDONTWRITEBYTECODE is set (as on
@@ -46,6 +61,9 @@ def pytest_configure(config) -> None:
     read a ``.pyc`` whatever that variable says, and one that is older than its source is not
     used. The kernels: each worker then loads the cached machine code (a second) instead of
     compiling it (10 s of CPU each on a clean clone, three at once on two cores)."""
+    import os
+    for name, value in SINGLE_THREADED_BLAS.items():
+        os.environ.setdefault(name, value)
     if hasattr(config, "workerinput"):  # an xdist worker: the controller has done both
         return
     import compileall

@@ -1,6 +1,7 @@
 """The suite's own rules: under CI=true a missing test dependency fails the run instead of
 skipping (a broken MAVSDK or MAVProxy wheel must not turn CI green with those flights
-untested); on a developer's machine it skips, as before.
+untested); on a developer's machine it skips, as before. And the processes the suite starts run
+numpy's BLAS on one thread (``tests/conftest.py``: ``SINGLE_THREADED_BLAS``).
 
 The check runs pytest as a subprocess on ``tests/test_mavsdk.py`` with a stand-in ``mavsdk``
 package first on the path whose import fails, as a broken wheel's would.
@@ -42,3 +43,19 @@ def test_outside_ci_a_missing_test_dependency_skips(tmp_path):
     out = collect_mavsdk_module(tmp_path, ci=False)
     assert out.returncode in (0, 5), out.stdout + out.stderr
     assert "SKIPPED" in out.stdout and "error" not in out.stdout.lower(), out.stdout
+
+
+BLAS_THREADS = """
+import os
+import numpy
+print(os.environ.get("OPENBLAS_NUM_THREADS"), len(os.listdir("/proc/self/task")))
+"""
+
+
+def test_a_process_the_suite_starts_imports_numpy_without_a_blas_worker():
+    """Unpinned, with the environment the suite gives its children: OPENBLAS_NUM_THREADS=1 and
+    one thread after ``import numpy`` (without it, OpenBLAS starts a spinning worker per other
+    CPU the process may use)."""
+    out = subprocess.run([sys.executable, "-c", BLAS_THREADS], capture_output=True, text=True,
+                         timeout=TIMEOUT_S, check=True)
+    assert out.stdout.split() == ["1", "1"], out.stdout + out.stderr
