@@ -35,7 +35,7 @@ def pytest_collection_modifyitems(session, config, items) -> None:
 
 
 SINGLE_THREADED_BLAS = {"OPENBLAS_NUM_THREADS": "1"}
-"""The environment every process the suite starts inherits, unless it is set already.
+"""Set in the suite's environment (whatever it was), so every process it starts has it.
 
 numpy's OpenBLAS starts a worker thread per CPU the process may run on when numpy is imported,
 and each spins for a while before it sleeps: 0.11-0.15 s of CPU an unpinned process start on
@@ -62,8 +62,7 @@ def pytest_configure(config) -> None:
     used. The kernels: each worker then loads the cached machine code (a second) instead of
     compiling it (10 s of CPU each on a clean clone, three at once on two cores)."""
     import os
-    for name, value in SINGLE_THREADED_BLAS.items():
-        os.environ.setdefault(name, value)
+    os.environ.update(SINGLE_THREADED_BLAS)
     if hasattr(config, "workerinput"):  # an xdist worker: the controller has done both
         return
     import compileall
